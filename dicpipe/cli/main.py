@@ -1,0 +1,61 @@
+"""The ``dicpipe`` application: registers one command per module."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from typing import Annotated, Optional
+
+import typer
+
+from dicpipe import __version__
+
+# Command name -> module in dicpipe.cli; each module defines ``command``.
+COMMANDS = {
+    "demo": "demo",
+    "simulate": "simulate",
+    "correlate": "correlate",
+    "strain": "strain",
+    "score": "score",
+    "export": "export",
+    "plot": "plot",
+}
+
+app = typer.Typer(
+    name="dicpipe",
+    help="Digital Image Correlation pipeline: simulate speckle images, correlate them, score the result.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"dicpipe {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[Optional[bool], typer.Option("--version", callback=_version, is_eager=True,
+                                                    help="Print the version and exit.")] = None,
+) -> None:
+    """Digital Image Correlation pipeline: simulate, correlate, strain, score."""
+
+
+for _name, _module in COMMANDS.items():
+    if importlib.util.find_spec(f"dicpipe.cli.{_module}") is None:
+        continue
+    _mod = importlib.import_module(f"dicpipe.cli.{_module}")
+    app.command(_name, help=_mod.__doc__)(_mod.command)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,166 @@
+"""Reading and writing images: the one place where images become float32 arrays.
+
+Readers accept grayscale TIFF (8/16-bit integer or float), PNG, BMP and JPEG.
+Colour images are converted to gray (with a warning). 16-bit data keep their full
+depth. Float images must be finite.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dicpipe.errors import InputFileError, ParameterError
+
+_TIFF_SUFFIXES = {".tif", ".tiff"}
+
+
+@dataclass(frozen=True)
+class Image:
+    """A grayscale image read from a file.
+
+    Attributes
+    ----------
+    data : ndarray of float32, shape (height, width)
+        Grey levels, in the file's own units (0..255 for 8-bit, 0..65535 for 16-bit).
+    bit_depth : int or None
+        8 or 16 for integer images, None for float images.
+    path : str
+        The file it came from.
+    sha256 : str
+        Checksum of the file's bytes.
+    """
+
+    data: np.ndarray
+    bit_depth: int | None
+    path: str
+    sha256: str
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.data.shape  # type: ignore[return-value]
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """Return the hex SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _to_gray(array: np.ndarray, path: Path, *, bgr: bool) -> np.ndarray:
+    """Reduce an (H, W, C) array to gray with ITU-R BT.601 weights."""
+    channels = array.shape[2]
+    if channels == 1:
+        return array[:, :, 0]
+    rgb = array[:, :, :3].astype(np.float64)
+    if bgr:
+        rgb = rgb[:, :, ::-1]
+    if not (np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 1], rgb[..., 2])):
+        warnings.warn(f"{path}: colour image converted to gray (BT.601 weights).", stacklevel=3)
+    gray = rgb @ np.array([0.299, 0.587, 0.114])
+    return gray
+
+
+def read_image(path: str | os.PathLike) -> Image:
+    """Read a grayscale image as float32.
+
+    Parameters
+    ----------
+    path : path-like
+        A TIFF, PNG, BMP or JPEG file.
+
+    Returns
+    -------
+    Image
+        The grey levels as float32 with the file's bit depth and checksum.
+
+    Raises
+    ------
+    InputFileError
+        If the file is missing, unreadable or corrupt, is not a 2-D image, has an
+        unsupported pixel type, or holds non-finite values.
+    """
+    import cv2
+
+    path = Path(path)
+    if not path.exists():
+        msg = f"Image {path} does not exist."
+        raise InputFileError(msg)
+    if not path.is_file():
+        msg = f"Image {path} is not a file."
+        raise InputFileError(msg)
+    is_bgr = False
+    try:
+        if path.suffix.lower() in _TIFF_SUFFIXES:
+            import tifffile
+
+            with tifffile.TiffFile(path) as tif:
+                array = tif.pages[0].asarray()
+        else:
+            array = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            is_bgr = True
+            if array is None:
+                raise ValueError("OpenCV could not decode it")
+    except Exception as exc:  # noqa: BLE001 - any decoder failure is a corrupt file to the user
+        msg = f"Image {path} cannot be read as an image ({type(exc).__name__}: {exc})."
+        raise InputFileError(msg) from None
+    array = np.asarray(array)
+    source_dtype = array.dtype
+    if array.ndim == 3 and array.shape[2] in (1, 3, 4):
+        array = _to_gray(array, path, bgr=is_bgr) if array.shape[2] != 1 else array[:, :, 0]
+    elif array.ndim != 2:
+        msg = f"Image {path} has shape {array.shape}; a 2-D grayscale image is needed."
+        raise InputFileError(msg)
+    bit_depth: int | None
+    if source_dtype == np.uint8:
+        bit_depth = 8
+    elif source_dtype == np.uint16:
+        bit_depth = 16
+    elif np.issubdtype(source_dtype, np.floating):
+        bit_depth = None
+    elif source_dtype == np.bool_:
+        bit_depth = 8
+        array = array.astype(np.uint8) * 255
+    else:
+        msg = f"Image {path} has pixel type {source_dtype}; 8-bit, 16-bit or float is needed."
+        raise InputFileError(msg)
+    data = np.ascontiguousarray(array, dtype=np.float32)
+    if not np.all(np.isfinite(data)):
+        bad = int(np.count_nonzero(~np.isfinite(data)))
+        msg = f"Image {path} holds {bad} NaN or infinite pixel values."
+        raise InputFileError(msg)
+    if min(data.shape) < 3:
+        msg = f"Image {path} is only {data.shape[1]} x {data.shape[0]} px."
+        raise InputFileError(msg)
+    return Image(data=data, bit_depth=bit_depth, path=str(path), sha256=sha256_file(path))
+
+
+def quantise(data: np.ndarray, bit_depth: int) -> np.ndarray:
+    """Round and clip grey levels to an unsigned integer image of ``bit_depth`` bits."""
+    if bit_depth == 8:
+        dtype, top = np.uint8, 255
+    elif bit_depth == 16:
+        dtype, top = np.uint16, 65535
+    else:
+        msg = f"Bit depth must be 8 or 16, not {bit_depth}."
+        raise ParameterError(msg)
+    return np.clip(np.rint(data), 0, top).astype(dtype)
+
+
+def write_tiff(path: str | os.PathLike, data: np.ndarray, *, description: str | None = None) -> None:
+    """Write a 2-D uint8/uint16 array as an uncompressed grayscale TIFF (byte-reproducible)."""
+    import tifffile
+
+    if data.dtype not in (np.uint8, np.uint16) or data.ndim != 2:
+        msg = f"write_tiff needs a 2-D uint8 or uint16 array, not {data.dtype} {data.shape}."
+        raise ParameterError(msg)
+    tifffile.imwrite(path, data, photometric="minisblack", description=description,
+                     metadata=None, software=None, datetime=None)
