@@ -1,0 +1,44 @@
+"""Compute strain from a result file: exx, eyy, gxy (engineering) and exy on the grid.
+
+Methods: differentiate (central differences), smooth-differentiate (the paper's
+(2n+1)^2 moving average, then differences), gradients (Extended DIC, raw),
+gradients-smoothed, window (least-squares plane over a (2n+1)^2-point window).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, stderr_console
+from dicpipe.strain import STRAIN_METHODS
+
+
+@handle_errors
+def command(
+    result: Annotated[Path, typer.Argument(help="Result file (.npz) written by dicpipe correlate.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Strain file to write (.npz).")],
+    method: Annotated[str, typer.Option("--method", "-m",
+                                        help=f"One of: {', '.join(STRAIN_METHODS)}.")] = "smooth-differentiate",
+    window: Annotated[Optional[int], typer.Option(
+        "--window", "-w",
+        help="Filter / plane window 2n+1 in grid points (odd, >= 3). Default: the odd number nearest "
+             "to subset_size / (2 step), at least 3 (the paper's half-subset filter).")] = None,
+    overwrite: OverwriteOption = False,
+    quiet: QuietOption = False,
+) -> None:
+    from dicpipe.io.atomic import check_outputs
+    from dicpipe.io.fieldfiles import load_result, save_strain
+    from dicpipe.io.images import sha256_file
+    from dicpipe.strain import compute_strain
+
+    check_outputs([output], overwrite=overwrite)
+    field = load_result(result)
+    strain = compute_strain(field, method=method, window=window)
+    strain.meta["input"] = {"path": str(result), "sha256": sha256_file(result)}
+    save_strain(output, strain)
+    if not quiet:
+        stderr_console().print(f"{output}: {strain.meta['method']} strain (window {strain.meta['window']}), "
+                               f"{int(strain.valid.sum())} of {strain.valid.size} points valid")
