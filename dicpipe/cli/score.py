@@ -1,0 +1,138 @@
+"""Score a result against the truth: displacement and strain errors, cost, noise bound.
+
+TRUTH is a simulate sidecar (truth.json), a field description such as
+translation:u=0.5,v=0.5 or "expression:u=0.1*sin(x/10),v=0", or a table:
+table:truth.csv (u(x) or v(y) columns, or one row per deformed file name).
+The report is JSON (-o, or --json on stdout); a table goes to stderr.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from dicpipe.cli._common import JsonOption, OverwriteOption, QuietOption, handle_errors, stderr_console
+
+
+def _find_images(result_path: Path, meta: dict, images: Optional[tuple[Path, Path]]):
+    """The reference and deformed images: --images, else the meta's paths if they exist."""
+    from dicpipe.io.images import read_image
+    from dicpipe.score.truth import image_paths
+
+    if images:
+        return read_image(images[0]), read_image(images[1]), "--images"
+    found = []
+    for recorded in image_paths(meta):
+        path = None
+        if recorded:
+            for candidate in (Path(recorded), result_path.parent / recorded, result_path.parent / Path(recorded).name):
+                if candidate.is_file():
+                    path = candidate
+                    break
+        found.append(path)
+    if found[0] is None:
+        return None, None, None
+    reference = read_image(found[0])
+    deformed = read_image(found[1]) if found[1] is not None else None
+    return reference, deformed, "the result's meta"
+
+
+def _print_table(report: dict, console) -> None:
+    from rich.table import Table
+
+    from dicpipe.score.report import report_rows
+
+    table = Table(title=f"score: {report['truth']['description']}", title_justify="left")
+    for column in ("quantity", "bias", "mae", "std", "rms", "max", "p95"):
+        table.add_column(column, justify="left" if column == "quantity" else "right")
+    for row in report_rows(report):
+        table.add_row(*row)
+    console.print(table)
+    invalid = ", ".join(f"{k} {v}" for k, v in report["invalid_by_status"].items()) or "none"
+    console.print(f"points {report['n_points']}: scored {report['n_scored']}, invalid {report['n_invalid']} "
+                  f"({invalid}), excluded {report['n_excluded']}")
+    cost = report["cost"]
+    if cost["seconds_per_point"] is not None or cost["mean_iterations"] is not None:
+        spp = "-" if cost["seconds_per_point"] is None else f"{cost['seconds_per_point'] * 1e3:.3g} ms"
+        its = "-" if cost["mean_iterations"] is None else f"{cost['mean_iterations']:.3g}"
+        console.print(f"cost: {spp} per point, {its} iterations on average")
+    noise = report.get("noise")
+    if noise and noise.get("predicted_std_u") is not None:
+        console.print(f"noise bound (sigma {noise['sigma']:.3g}, {noise['sigma_source']}): predicted std "
+                      f"u {noise['predicted_std_u']:.3g} / v {noise['predicted_std_v']:.3g} px, measured/predicted "
+                      f"{noise['ratio_u']:.3g} / {noise['ratio_v']:.3g}")
+    for note in report["notes"]:
+        console.print(f"note: {note}")
+
+
+@handle_errors
+def command(
+    result: Annotated[Path, typer.Argument(help="Result file (.npz) written by dicpipe correlate.")],
+    truth: Annotated[str, typer.Option("--truth", "-t", help="Sidecar (truth.json), NAME:key=value,... or "
+                                                              "table:FILE.csv[,u=COLUMN][,v=COLUMN].")],
+    output: Annotated[Optional[Path], typer.Option("--output", "-o", help="Report to write (JSON).")] = None,
+    strain: Annotated[Optional[list[Path]], typer.Option("--strain", "-s",
+                                                         help="Strain file(s) to score (repeatable).")] = None,
+    append: Annotated[Optional[Path], typer.Option("--append", help="Add one row to this CSV table.")] = None,
+    maps: Annotated[Optional[Path], typer.Option("--maps", help="Folder for PNG maps of fields and errors.")] = None,
+    images: Annotated[Optional[tuple[Path, Path]], typer.Option(
+        "--images", help="Reference and deformed images (default: the paths in the result's meta).")] = None,
+    noise_sigma: Annotated[Optional[float], typer.Option(
+        "--noise-sigma", help="Image noise std in grey levels (default: sidecar, else estimated).")] = None,
+    json_output: JsonOption = False,
+    overwrite: OverwriteOption = False,
+    quiet: QuietOption = False,
+) -> None:
+    from dicpipe.io.atomic import atomic_outputs, check_outputs
+    from dicpipe.io.fieldfiles import load_result, load_strain
+    from dicpipe.io.images import sha256_file
+    from dicpipe.score.report import append_row, flatten_report, score_field
+    from dicpipe.score.truth import read_truth
+
+    if output is not None:
+        check_outputs([output], overwrite=overwrite)
+    field = load_result(result)
+    strains = [load_strain(path) for path in strain or []]
+    reference, deformed, image_source = _find_images(result, field.meta, images)
+    image_size = (reference.shape[1], reference.shape[0]) if reference is not None else None
+    truth_model = read_truth(truth, result_meta=field.meta, image_size=image_size)
+    report = score_field(field, truth_model, strains=strains,
+                         reference_image=reference.data if reference is not None else None,
+                         deformed_image=deformed.data if deformed is not None else None,
+                         noise_sigma=noise_sigma)
+    report["inputs"] = {
+        "result": {"path": str(result), "sha256": sha256_file(result)},
+        "strain": [{"path": str(p), "sha256": sha256_file(p)} for p in strain or []],
+        "images": ({"source": image_source, "reference": reference.path,
+                    "deformed": deformed.path if deformed is not None else None} if reference is not None else None),
+    }
+    text = json.dumps(report, indent=2, sort_keys=False) + "\n"
+    written = []
+    if maps is not None:
+        from dicpipe.score.maps import render_score_maps, write_png
+
+        pictures = render_score_maps(field, truth_model, strains=strains,
+                                     reference_image=reference.data if reference is not None else None)
+        targets = {name: maps / f"{name}.png" for name in pictures}
+        check_outputs(list(targets.values()), overwrite=overwrite)
+        with atomic_outputs(list(targets.values())) as temporaries:
+            for (name, picture), tmp in zip(pictures.items(), temporaries):
+                write_png(tmp, picture)
+        written.append(f"{len(targets)} maps in {maps}")
+    if output is not None:
+        with atomic_outputs([output]) as (tmp,):
+            tmp.write_text(text, encoding="utf-8")
+        written.append(str(output))
+    if append is not None:
+        append_row(append, flatten_report(report))
+        written.append(f"a row in {append}")
+    if json_output:
+        typer.echo(text, nl=False)
+    if not quiet:
+        console = stderr_console()
+        _print_table(report, console)
+        if written:
+            console.print("wrote " + "; ".join(written))

@@ -1,0 +1,18 @@
+"""Scoring a measurement against the truth: metrics, truth descriptions, reports, maps.
+
+- :mod:`dicpipe.score.truth`: the truth at the exact measurement points (sidecars,
+  named fields, DIC Challenge tables);
+- :mod:`dicpipe.score.metrics`: error statistics (bias, MAE, std, RMS, max, p95,
+  the end-to-end point error);
+- :mod:`dicpipe.score.report`: :func:`score_field`, the report and CSV rows;
+- :mod:`dicpipe.score.noise`: the noise-limited displacement std;
+- :mod:`dicpipe.score.maps`: colour maps of fields and errors over the image.
+"""
+
+from __future__ import annotations
+
+from dicpipe.score.report import SCORE_SCHEMA, append_row, flatten_report, score_field
+from dicpipe.score.truth import Truth, TruthValues, affine_truth, read_truth
+
+__all__ = ["SCORE_SCHEMA", "Truth", "TruthValues", "affine_truth", "append_row", "flatten_report", "read_truth",
+           "score_field"]

@@ -1,0 +1,413 @@
+"""Score a displacement field (and strain fields) against the truth: the report.
+
+:func:`score_field` evaluates the truth at the exact measurement points of a
+result, computes the error statistics of :mod:`dicpipe.score.metrics` for u, v,
+the end-to-end error and each strain field, reads the cost from the result's meta
+and, given the reference image, the noise-limited displacement std
+(:mod:`dicpipe.score.noise`). The report is a JSON-ready dict, schema
+``dicpipe.score/1``; :func:`flatten_report` and :func:`append_row` turn it into one
+row of a CSV table for parameter sweeps.
+"""
+
+from __future__ import annotations
+
+import csv
+import fcntl
+import io
+import math
+import os
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from dicpipe import __version__
+from dicpipe.errors import OutputError, SidecarError
+from dicpipe.fields import DisplacementField, StrainField
+from dicpipe.score.metrics import (E2E_STATS, ERROR_STATS, end_to_end_statistics, error_statistics,
+                                   status_counts, status_legend)
+from dicpipe.score.noise import estimate_noise_sigma, predicted_displacement_std
+from dicpipe.score.truth import Truth, _meta_size, truth_summary
+
+SCORE_SCHEMA = "dicpipe.score/1"
+STRAIN_COMPONENTS = ("exx", "eyy", "gxy")
+RUN_PARAMETERS = ("image_width", "image_height", "subset_size", "step", "method", "interpolation", "noise_sigma")
+
+
+def _meta_value(meta: dict, *keys: str) -> Any:
+    """The first of ``keys`` found in meta or in its ``parameters``/``options``/``settings`` dicts."""
+    sources = [meta] + [meta[k] for k in ("parameters", "params", "options", "settings", "config")
+                        if isinstance(meta.get(k), dict)]
+    for key in keys:
+        for source in sources:
+            if key in source and source[key] is not None:
+                return source[key]
+    return None
+
+
+def _number_or_none(value: Any) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def truth_strain(values) -> dict[str, np.ndarray] | None:
+    """``exx, eyy, gxy`` of a :class:`~dicpipe.score.truth.TruthValues` (None without gradients)."""
+    if values.gradients is None:
+        return None
+    g = values.gradients
+    return {"exx": g["dudx"], "eyy": g["dvdy"], "gxy": g["dudy"] + g["dvdx"]}
+
+
+def displacement_errors(result: DisplacementField, truth: Truth) -> dict[str, np.ndarray]:
+    """Per-point errors ``eu, ev, e2e`` (NaN where not scored) and the truth ``u, v``.
+
+    The truth is evaluated at the result's exact point positions ``(x, y)``.
+    """
+    values = truth.evaluate(result.x, result.y)
+    scored = np.asarray(result.valid, bool) & np.isfinite(result.u) & np.isfinite(result.v)
+    scored &= np.isfinite(values.u) & np.isfinite(values.v)
+    eu = np.where(scored, result.u - values.u, np.nan)
+    ev = np.where(scored, result.v - values.v, np.nan)
+    return {"eu": eu, "ev": ev, "e2e": np.hypot(eu, ev), "u_true": values.u, "v_true": values.v,
+            "scored": scored, "values": values}
+
+
+def strain_errors(strain: StrainField, truth: Truth) -> dict[str, np.ndarray] | None:
+    """Per-point strain errors ``exx, eyy, gxy`` against the truth's analytic strain (None if unknown)."""
+    if not truth.has_gradients:
+        return None
+    true = truth_strain(truth.evaluate(strain.x, strain.y))
+    if true is None:
+        return None
+    out = {}
+    for name in STRAIN_COMPONENTS:
+        measured = getattr(strain, name)
+        ok = np.asarray(strain.valid, bool) & np.isfinite(measured) & np.isfinite(true[name])
+        out[name] = np.where(ok, measured - true[name], np.nan)
+        out[f"{name}_true"] = true[name]
+    return out
+
+
+def _strain_stats(errors: np.ndarray) -> dict[str, float | None]:
+    stats = error_statistics(errors)
+    for key in ("bias", "mae", "std", "rms", "max", "p95"):
+        stats[f"{key}_microstrain"] = None if stats[key] is None else stats[key] * 1e6
+    return stats
+
+
+def _cost(result: DisplacementField) -> dict[str, float | None]:
+    meta = result.meta
+    timings = meta.get("timings") if isinstance(meta.get("timings"), dict) else {}
+    merged = {**meta, **timings}
+    n_points = int(result.x.size)
+    seconds_per_point = _number_or_none(_meta_value(merged, "seconds_per_point", "time_per_point"))
+    total = _number_or_none(_meta_value(merged, "correlation_seconds", "correlate_seconds", "seconds",
+                                        "total_seconds", "total", "elapsed_seconds", "wall_seconds"))
+    if seconds_per_point is None and total is not None and n_points:
+        seconds_per_point = total / n_points
+    seconds_per_subset = _number_or_none(_meta_value(merged, "seconds_per_subset", "time_per_subset"))
+    if seconds_per_subset is None and seconds_per_point is not None:
+        seconds_per_subset = seconds_per_point
+    mean_iterations = _number_or_none(_meta_value(merged, "mean_iterations"))
+    valid = np.asarray(result.valid, bool)
+    if mean_iterations is None and valid.any() and np.any(result.iterations[valid] > 0):
+        mean_iterations = float(np.mean(result.iterations[valid]))
+    return {"seconds_per_point": seconds_per_point, "seconds_per_subset": seconds_per_subset,
+            "total_seconds": total, "mean_iterations": mean_iterations}
+
+
+def _strain_key(strain: StrainField, taken: set[str]) -> str:
+    base = str(strain.meta.get("method") or "strain")
+    key = base
+    if key in taken and strain.meta.get("window"):
+        key = f"{base}-w{strain.meta['window']}"
+    index = 2
+    while key in taken:
+        key = f"{base}-{index}"
+        index += 1
+    return key
+
+
+def score_field(result: DisplacementField, truth: Truth, *, strains: Iterable[StrainField] = (),
+                reference_image: np.ndarray | None = None, deformed_image: np.ndarray | None = None,
+                noise_sigma: float | None = None) -> dict[str, Any]:
+    """Score a measured displacement field (and strain fields) against the truth.
+
+    Parameters
+    ----------
+    result : DisplacementField
+        The measurement; only points with ``valid`` and finite ``u, v`` are scored.
+    truth : Truth
+        Evaluated at the result's exact point positions (:mod:`dicpipe.score.truth`).
+    strains : iterable of StrainField
+        Strain fields to score (keyed by their meta's method). When the result has
+        Extended DIC gradients and no strain field of method ``gradients`` is given,
+        the raw gradients are scored too, as ``strain.gradients``.
+    reference_image, deformed_image : ndarray, optional
+        The images; the reference gives the predicted noise floor of u and v.
+    noise_sigma : float, optional
+        Image noise std (grey levels). Default: the truth's camera noise (sidecar),
+        else estimated from the images (:func:`~dicpipe.score.noise.estimate_noise_sigma`).
+
+    Returns
+    -------
+    dict
+        The report (schema ``dicpipe.score/1``): ``n_points, n_valid, n_scored,
+        n_invalid, n_excluded, invalid_by_status, excluded``,
+        ``displacement.{u,v}.{bias,mae,std,rms,max,p95}``,
+        ``displacement.e2e.{mean,std,rms,max}``, ``strain.<method>.<component>``
+        (the same statistics, also in microstrain), ``cost``, ``noise``, ``truth``,
+        ``run`` and ``notes``.
+
+    Raises
+    ------
+    SidecarError
+        If the truth was made for images of another size than the result's, or does
+        not cover the points.
+
+    References
+    ----------
+    Hassan, Dyskin & MacNish (DISTRESS): mean absolute error, its std and the
+    end-to-end point error. Reu et al., Exp. Mech. 58 (2018) 1067,
+    doi:10.1007/s11340-017-0349-0.
+    """
+    result_size = _meta_size(result.meta)
+    if truth.image_size and result_size and tuple(truth.image_size) != tuple(result_size):
+        msg = (f"The result was measured on {result_size[0]} x {result_size[1]} px images but the truth "
+               f"({truth.description}) is for {truth.image_size[0]} x {truth.image_size[1]} px images; "
+               f"give the sidecar of the images that were correlated.")
+        raise SidecarError(msg)
+    notes: list[str] = list(truth.notes)
+    errors = displacement_errors(result, truth)
+    valid = np.asarray(result.valid, bool)
+    scored = errors["scored"]
+    excluded_mask = valid & ~scored
+    excluded: dict[str, int] = {}
+    if excluded_mask.any():
+        nan_measure = valid & ~(np.isfinite(result.u) & np.isfinite(result.v))
+        nan_truth = valid & ~nan_measure & ~scored
+        if nan_measure.any():
+            excluded["valid_but_nan_displacement"] = int(nan_measure.sum())
+        if nan_truth.any():
+            excluded["truth_not_finite"] = int(nan_truth.sum())
+    invalid_by_status = status_counts(result.status, ~valid)
+    if "OK" in invalid_by_status:  # invalid but flagged OK: a file from another tool
+        invalid_by_status["unflagged"] = invalid_by_status.pop("OK")
+    report: dict[str, Any] = {
+        "schema": SCORE_SCHEMA,
+        "dicpipe_version": __version__,
+        "truth": truth_summary(truth),
+        "run": _run_parameters(result, truth, noise_sigma),
+        "n_points": int(result.x.size),
+        "n_valid": int(valid.sum()),
+        "n_scored": int(scored.sum()),
+        "n_invalid": int((~valid).sum()),
+        "n_excluded": int(excluded_mask.sum()),
+        "invalid_by_status": invalid_by_status,
+        "excluded": excluded,
+        "status_legend": status_legend(list(invalid_by_status)),
+        "displacement": {
+            "u": error_statistics(errors["eu"][scored]),
+            "v": error_statistics(errors["ev"][scored]),
+            "e2e": end_to_end_statistics(errors["eu"][scored], errors["ev"][scored]),
+        },
+        "strain": {},
+    }
+    if not scored.any():
+        notes.append("no point could be scored: every statistic is null")
+    strain_list = list(strains)
+    if not truth.has_gradients:
+        if strain_list or result.gradients is not None:
+            notes.append("strain not scored: the truth gives no gradients")
+    else:
+        taken: set[str] = set()
+        if result.gradients is not None and not any(s.meta.get("method") == "gradients" for s in strain_list):
+            from dicpipe.strain import compute_strain
+
+            strain_list.insert(0, compute_strain(result, method="gradients"))
+            notes.append("strain.gradients: the result's own Extended DIC gradients, raw")
+        for strain in strain_list:
+            key = _strain_key(strain, taken)
+            taken.add(key)
+            strain_err = strain_errors(strain, truth)
+            entry: dict[str, Any] = {name: _strain_stats(strain_err[name]) for name in STRAIN_COMPONENTS}
+            entry["n_scored"] = int(np.isfinite(strain_err["exx"]).sum())
+            entry["window"] = strain.meta.get("window")
+            report["strain"][key] = entry
+    report["cost"] = _cost(result)
+    report["noise"] = _noise_report(result, truth, scored, report, reference_image, deformed_image,
+                                    noise_sigma, notes)
+    if report["noise"] and report["run"]["noise_sigma"] is None:
+        report["run"]["noise_sigma"] = report["noise"]["sigma"]
+    report["notes"] = notes
+    return report
+
+
+def _run_parameters(result: DisplacementField, truth: Truth, noise_sigma: float | None) -> dict[str, Any]:
+    meta = result.meta
+    size = _meta_size(meta) or truth.image_size or (None, None)
+    sigma = noise_sigma if noise_sigma is not None else truth.noise_sigma
+    return {
+        "image_width": size[0],
+        "image_height": size[1],
+        "subset_size": _meta_value(meta, "subset_size"),
+        "step": _meta_value(meta, "step"),
+        "method": _meta_value(meta, "method"),
+        "interpolation": _meta_value(meta, "interpolation"),
+        "noise_sigma": sigma,
+    }
+
+
+def _noise_report(result, truth, scored, report, reference_image, deformed_image, noise_sigma, notes):
+    if reference_image is None:
+        return None
+    subset = _number_or_none(_meta_value(result.meta, "subset_size"))
+    if subset is None:
+        notes.append("noise bound not computed: the result's meta gives no subset_size")
+        return None
+    if noise_sigma is not None:
+        sigma, source = float(noise_sigma), "given"
+    elif truth.noise_sigma is not None:
+        sigma, source = float(truth.noise_sigma), "sidecar camera noise"
+    else:
+        estimates = [estimate_noise_sigma(reference_image)]
+        if deformed_image is not None:
+            estimates.append(estimate_noise_sigma(deformed_image))
+        sigma = float(np.sqrt(np.mean(np.square(estimates))))
+        source = ("estimated from the images (Immerkaer's Laplacian difference, median-based; speckle edges "
+                  "make it an upper estimate)")
+    entry: dict[str, Any] = {"sigma": sigma, "sigma_source": source, "subset_size": int(subset)}
+    if sigma <= 0 or not scored.any():
+        entry.update(predicted_std_u=None, predicted_std_v=None, ratio_u=None, ratio_v=None)
+        return entry
+    std_u, std_v = predicted_displacement_std(reference_image, result.x[scored], result.y[scored],
+                                              subset_size=int(subset), noise_sigma=sigma)
+    pred_u = float(np.sqrt(np.nanmean(std_u ** 2))) if np.isfinite(std_u).any() else None
+    pred_v = float(np.sqrt(np.nanmean(std_v ** 2))) if np.isfinite(std_v).any() else None
+    meas_u = report["displacement"]["u"]["std"]
+    meas_v = report["displacement"]["v"]["std"]
+    entry.update(
+        predicted_std_u=pred_u, predicted_std_v=pred_v,
+        ratio_u=meas_u / pred_u if pred_u and meas_u is not None else None,
+        ratio_v=meas_v / pred_v if pred_v and meas_v is not None else None,
+        definition="predicted std = sqrt(2) sigma / sqrt(sum over the subset of (df/dx)^2) for u, (df/dy)^2 for v; "
+                   "RMS over the scored points; ratio = measured std / predicted (Pan et al. 2010, "
+                   "doi:10.1016/j.optlaseng.2009.08.010)",
+    )
+    return entry
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def flatten_report(report: dict[str, Any]) -> dict[str, Any]:
+    """One flat row: the run's parameters, then every numeric metric as ``a.b.c``.
+
+    The column order is fixed by the report's structure, so runs with the same
+    options give the same header.
+    """
+    row: dict[str, Any] = {}
+    for key in RUN_PARAMETERS:
+        row[key] = report.get("run", {}).get(key)
+    row["truth"] = report.get("truth", {}).get("description")
+    for key in ("n_points", "n_valid", "n_scored", "n_invalid", "n_excluded"):
+        row[key] = report.get(key)
+    for comp in ("u", "v"):
+        for stat in ERROR_STATS:
+            row[f"displacement.{comp}.{stat}"] = report["displacement"][comp][stat]
+    for stat in E2E_STATS:
+        row[f"displacement.e2e.{stat}"] = report["displacement"]["e2e"][stat]
+    # short aliases used by plots, like the paper's figure axes
+    row["e2e_mean"] = report["displacement"]["e2e"]["mean"]
+    row["e2e_std"] = report["displacement"]["e2e"]["std"]
+    for method, entry in report.get("strain", {}).items():
+        for comp in STRAIN_COMPONENTS:
+            for stat in ("bias", "mae", "std", "rms", "max"):
+                row[f"strain.{method}.{comp}.{stat}"] = entry[comp][stat]
+    for key, value in (report.get("cost") or {}).items():
+        row[f"cost.{key}"] = value
+    noise = report.get("noise") or {}
+    for key in ("sigma", "predicted_std_u", "predicted_std_v", "ratio_u", "ratio_v"):
+        row[f"noise.{key}"] = noise.get(key)
+    return row
+
+
+def _format_cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def append_row(path: str | os.PathLike, row: dict[str, Any]) -> None:
+    """Append one row to a CSV table, writing the header if the file is new or empty.
+
+    The file is locked (``fcntl.flock``) while it is checked and written, so that
+    runs in a shell loop or in parallel do not interleave or duplicate the header.
+
+    Raises
+    ------
+    OutputError
+        If the file's header differs from this row's columns, or it cannot be written.
+    """
+    path = Path(path)
+    columns = list(row)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow([_format_cell(row[c]) for c in columns])
+    line = buffer.getvalue()
+    header_buffer = io.StringIO()
+    csv.writer(header_buffer, lineterminator="\n").writerow(columns)
+    header = header_buffer.getvalue()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "a+", newline="", encoding="utf-8") as handle:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
+            try:
+                handle.seek(0)
+                first = handle.readline()
+                if first == "":
+                    handle.write(header)
+                elif next(csv.reader([first])) != columns:
+                    existing = next(csv.reader([first]))
+                    missing = [c for c in columns if c not in existing][:3]
+                    extra = [c for c in existing if c not in columns][:3]
+                    detail = (f"this run adds {', '.join(missing)}" if missing else
+                              f"this run lacks {', '.join(extra)}" if extra else "the order differs")
+                    msg = (f"Table {path} has a different header ({detail}); append to a new table or run with "
+                           f"the same options (--strain files) as the rows already in it.")
+                    raise OutputError(msg)
+                handle.seek(0, os.SEEK_END)
+                handle.write(line)
+                handle.flush()
+            finally:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+    except OSError as exc:
+        msg = f"Cannot append to table {path}: {exc.strerror or exc}."
+        raise OutputError(msg) from None
+
+
+def report_rows(report: dict[str, Any]) -> list[tuple[str, ...]]:
+    """Rows ``(quantity, bias, mae, std, rms, max, p95)`` of formatted numbers, for a table on stderr."""
+
+    def fmt(value, scale=1.0):
+        return "-" if value is None else f"{value * scale:.4g}"
+
+    rows = []
+    for comp in ("u", "v"):
+        s = report["displacement"][comp]
+        rows.append((f"{comp} (px)", *(fmt(s[k]) for k in ERROR_STATS)))
+    e = report["displacement"]["e2e"]
+    rows.append(("end-to-end (px)", "-", fmt(e["mean"]), fmt(e["std"]), fmt(e["rms"]), fmt(e["max"]), "-"))
+    for method, entry in report.get("strain", {}).items():
+        for comp in STRAIN_COMPONENTS:
+            s = entry[comp]
+            rows.append((f"{method} {comp} (microstrain)", *(fmt(s[k], 1e6) for k in ERROR_STATS)))
+    return rows
+
+
+__all__ = ["SCORE_SCHEMA", "score_field", "flatten_report", "append_row", "report_rows", "displacement_errors",
+           "strain_errors", "truth_strain"]
