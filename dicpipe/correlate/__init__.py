@@ -1,0 +1,12 @@
+"""Correlation: measure displacement between a reference and a deformed image.
+
+- :mod:`~dicpipe.correlate.grid`: points of interest (pure geometry);
+- :mod:`~dicpipe.correlate.zncc`: Basic DIC (integer ZNCC search, quadratic peak fit);
+- :mod:`~dicpipe.correlate.interp` and :mod:`~dicpipe.correlate.icgn`: Extended DIC;
+- :mod:`~dicpipe.correlate.seeds`: initial guesses (global seed, reliability-guided propagation);
+- :mod:`~dicpipe.correlate.pipeline`: :func:`correlate_pair`, all of it from two arrays.
+"""
+
+from dicpipe.correlate.pipeline import CorrelateOptions, correlate_pair
+
+__all__ = ["CorrelateOptions", "correlate_pair"]

@@ -1,0 +1,510 @@
+"""The correlate pipeline: grid, checks, initial guesses, Basic or Extended DIC.
+
+:func:`correlate_pair` takes two images as arrays and returns a
+:class:`~dicpipe.fields.DisplacementField`. Stages:
+
+1. the grid of points of interest in the ROI (:mod:`dicpipe.correlate.grid`), with the
+   points whose subset leaves the ROI, lies outside the mask or has no texture flagged;
+2. an optional Gaussian prefilter of both images;
+3. Basic DIC (:mod:`dicpipe.correlate.zncc`): integer ZNCC search around zero within the
+   search radius and a quadratic peak fit;
+4. if that search fails (peak on the window's edge or ZNCC below the threshold) for more
+   than ``fallback_fraction`` of the points, the displacement is larger than the search
+   window: a global seed search and reliability-guided propagation replace it
+   (:mod:`dicpipe.correlate.seeds`);
+5. Extended DIC: inverse-compositional Gauss-Newton refinement
+   (:mod:`dicpipe.correlate.icgn`) from the Basic DIC displacement (gradients zero);
+6. points that failed are tried once more from their solved neighbours (propagation).
+
+The texture rule: a point is ``NO_TEXTURE`` when its reference subset's grey-level
+standard deviation is at most ``texture_threshold`` times the reference image's
+dynamic range in the ROI (99.5th minus 0.5th percentile of the grey levels).
+
+References
+----------
+D. J. Chen et al., Applied Optics 32 (1993) 1839, doi:10.1364/AO.32.001839 (Basic DIC).
+B. Pan, K. Li, W. Tong, Exp. Mech. 53 (2013) 1277, doi:10.1007/s11340-012-9663-5 (IC-GN).
+B. Pan, Applied Optics 48 (2009) 1535, doi:10.1364/AO.48.001535 (reliability-guided DIC).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Callable, Literal
+
+import numpy as np
+
+from dicpipe.correlate.grid import make_grid, mask_fraction
+from dicpipe.correlate.seeds import choose_seed_candidates, global_seed, propagate
+from dicpipe.correlate.zncc import SEARCH_METHODS, basic_dic, subset_std
+from dicpipe.errors import ParameterError
+from dicpipe.fields import GRADIENT_NAMES, DisplacementField, Status
+
+METHODS = ("basic", "extended")
+SHAPE_FUNCTIONS = ("affine", "quadratic")
+INITIAL_GUESSES = ("auto", "search", "seeded")
+
+DEFAULT_SUBSET_SIZE = 31
+DEFAULT_STEP = 5
+DEFAULT_SEARCH_RADIUS = 6
+DEFAULT_ZNCC_THRESHOLD = 0.6
+DEFAULT_TEXTURE_THRESHOLD = 0.01
+DEFAULT_MIN_MASK_FRACTION = 0.9
+DEFAULT_FALLBACK_FRACTION = 0.1
+DEFAULT_LOCAL_SEARCH_RADIUS = 3
+_SEED_TRIES = 5
+
+
+def _default_interpolation() -> str:
+    from dicpipe.correlate.interp import DEFAULT_INTERPOLATION
+
+    return DEFAULT_INTERPOLATION
+
+
+def _default_tolerance() -> float:
+    from dicpipe.correlate.icgn import DEFAULT_TOLERANCE
+
+    return DEFAULT_TOLERANCE
+
+
+@dataclass(frozen=True)
+class CorrelateOptions:
+    """Options of :func:`correlate_pair` (the ``dicpipe correlate`` options, same names).
+
+    Attributes
+    ----------
+    method : {"basic", "extended"}
+        Basic DIC (integer search + quadratic peak fit) or Extended DIC (IC-GN refinement).
+    subset_size : int
+        Odd side of the square subset, px.
+    step : int
+        Distance between points of interest, px.
+    roi : tuple of int or None
+        ``(x0, y0, x1, y1)``, inclusive-exclusive pixel bounds; None for the whole image.
+    search_radius : int
+        Integer search window ``-R..R`` px around zero (Basic DIC, initial guesses).
+    interpolation : str or None
+        Interpolant of the deformed image for Extended DIC (None: the default of
+        :mod:`dicpipe.correlate.interp`).
+    prefilter_sigma : float
+        Standard deviation (px) of a Gaussian applied to both images; 0 = none.
+    max_iterations : int
+        IC-GN iteration limit.
+    tolerance : float, "paper" or None
+        IC-GN convergence tolerance (None: the default of :mod:`dicpipe.correlate.icgn`).
+    shape_function : {"affine", "quadratic"}
+        Subset shape function of Extended DIC.
+    seed_point : tuple of float or None
+        ``(x, y)`` of the seed for propagation; None chooses one near the ROI centre.
+    zncc_threshold : float
+        Points whose ZNCC is below it are ``LOW_CORRELATION``.
+    initial_guess : {"auto", "search", "seeded"}
+        "search": Basic DIC around zero; "seeded": global seed + propagation; "auto":
+        search, falling back to seeded when it fails at more than ``fallback_fraction``.
+    search_method : {"auto", "box", "template"}
+        How the integer search is computed (same numbers; see :mod:`zncc`).
+    texture_threshold : float
+        NO_TEXTURE below this fraction of the image's dynamic range (subset std).
+    min_mask_fraction : float
+        With a mask: the fraction of a subset's pixels that must be in the mask.
+    fallback_fraction : float
+        See ``initial_guess``.
+    local_search_radius : int
+        Search radius (px) around a neighbour's displacement during propagation (Basic DIC).
+    """
+
+    method: Literal["basic", "extended"] = "extended"
+    subset_size: int = DEFAULT_SUBSET_SIZE
+    step: int = DEFAULT_STEP
+    roi: tuple[int, int, int, int] | None = None
+    search_radius: int = DEFAULT_SEARCH_RADIUS
+    interpolation: str | None = None
+    prefilter_sigma: float = 0.0
+    max_iterations: int = 40
+    tolerance: float | str | None = None
+    shape_function: Literal["affine", "quadratic"] = "affine"
+    seed_point: tuple[float, float] | None = None
+    zncc_threshold: float = DEFAULT_ZNCC_THRESHOLD
+    initial_guess: Literal["auto", "search", "seeded"] = "auto"
+    search_method: Literal["auto", "box", "template"] = "auto"
+    texture_threshold: float = DEFAULT_TEXTURE_THRESHOLD
+    min_mask_fraction: float = DEFAULT_MIN_MASK_FRACTION
+    fallback_fraction: float = DEFAULT_FALLBACK_FRACTION
+    local_search_radius: int = DEFAULT_LOCAL_SEARCH_RADIUS
+
+    def __post_init__(self) -> None:
+        def choice(name: str, value, allowed) -> None:
+            if value not in allowed:
+                flag = name.replace("_", "-")
+                msg = f"--{flag} must be one of {', '.join(allowed)}, not {value!r}."
+                raise ParameterError(msg)
+
+        def whole(name: str, value, minimum: int) -> None:
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+                flag = name.replace("_", "-")
+                msg = f"--{flag} must be a whole number >= {minimum}, not {value!r}."
+                raise ParameterError(msg)
+
+        def number(name: str, value, low: float, high: float, *, low_open: bool = False) -> None:
+            flag = name.replace("_", "-")
+            ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
+            ok = ok and np.isfinite(value) and (value > low if low_open else value >= low) and value <= high
+            if not ok:
+                side = "(" if low_open else "["
+                msg = f"--{flag} must be a number in {side}{low}, {high}], not {value!r}."
+                raise ParameterError(msg)
+
+        choice("method", self.method, METHODS)
+        choice("shape_function", self.shape_function, SHAPE_FUNCTIONS)
+        choice("initial_guess", self.initial_guess, INITIAL_GUESSES)
+        choice("search_method", self.search_method, SEARCH_METHODS)
+        whole("step", self.step, 1)
+        whole("search_radius", self.search_radius, 1)
+        whole("max_iterations", self.max_iterations, 1)
+        whole("local_search_radius", self.local_search_radius, 1)
+        number("prefilter_sigma", self.prefilter_sigma, 0.0, 100.0)
+        number("zncc_threshold", self.zncc_threshold, -1.0, 1.0)
+        number("texture_threshold", self.texture_threshold, 0.0, 1.0)
+        number("min_mask_fraction", self.min_mask_fraction, 0.0, 1.0, low_open=True)
+        number("fallback_fraction", self.fallback_fraction, 0.0, 1.0)
+        if self.tolerance is not None and self.tolerance != "paper":
+            number("tolerance", self.tolerance, 0.0, 1.0, low_open=True)
+        if self.interpolation is not None:
+            from dicpipe.correlate.interp import INTERPOLATIONS
+
+            choice("interpolation", self.interpolation, INTERPOLATIONS)
+        if self.seed_point is not None:
+            values = tuple(self.seed_point)
+            if len(values) != 2 or not all(np.isfinite(float(v)) for v in values):
+                msg = f"--seed-point must be two numbers X,Y, not {self.seed_point!r}."
+                raise ParameterError(msg)
+
+    def resolved(self) -> dict:
+        """The options with the defaults of other modules filled in (for ``meta``)."""
+        values = asdict(self)
+        if values["interpolation"] is None:
+            values["interpolation"] = _default_interpolation()
+        if values["tolerance"] is None:
+            values["tolerance"] = _default_tolerance()
+        for key in ("roi", "seed_point"):
+            if values[key] is not None:
+                values[key] = list(values[key])
+        return values
+
+
+def _check_image(name: str, image: np.ndarray) -> np.ndarray:
+    array = np.asarray(image)
+    if array.ndim != 2:
+        msg = f"The {name} image must be a 2-D grayscale array, not of shape {array.shape}."
+        raise ParameterError(msg)
+    if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
+        msg = f"The {name} image must hold numbers, not {array.dtype}."
+        raise ParameterError(msg)
+    array = np.ascontiguousarray(array, dtype=np.float32)
+    if not np.all(np.isfinite(array)):
+        bad = int(np.count_nonzero(~np.isfinite(array)))
+        msg = f"The {name} image holds {bad} NaN or infinite pixel values."
+        raise ParameterError(msg)
+    return array
+
+
+def _versions() -> dict[str, str]:
+    import cv2
+    import scipy
+
+    from dicpipe import __version__
+
+    return {"dicpipe": __version__, "numpy": np.__version__, "opencv": cv2.__version__,
+            "scipy": scipy.__version__}
+
+
+class _Progress:
+    """Maps stage progress onto one ``callback(done, total)`` over the whole run."""
+
+    def __init__(self, callback: Callable[[int, int], None] | None, n_points: int, stages: int):
+        self.callback = callback
+        self.n_points = max(n_points, 1)
+        self.total = self.n_points * stages
+        self.offset = 0
+
+    def stage(self, index: int) -> Callable[[int, int], None] | None:
+        if self.callback is None:
+            return None
+        base = index * self.n_points
+
+        def report(done: int, total: int) -> None:
+            fraction = done / total if total else 1.0
+            self.callback(min(base + int(round(fraction * self.n_points)), self.total), self.total)
+
+        return report
+
+    def finish(self) -> None:
+        if self.callback is not None:
+            self.callback(self.total, self.total)
+
+
+def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: CorrelateOptions | None = None,
+                   *, mask: np.ndarray | None = None,
+                   progress: Callable[[int, int], None] | None = None) -> DisplacementField:
+    """Measure the displacement field between two images (Basic or Extended DIC).
+
+    Parameters
+    ----------
+    reference, deformed : ndarray, shape (H, W)
+        Grayscale images (any real dtype; used as float32), same shape.
+    options : CorrelateOptions, optional
+        Defaults: Extended DIC, subset 31 px, step 5 px, whole image.
+    mask : ndarray, shape (H, W), optional
+        Non-zero where the specimen is to be measured.
+    progress : callable, optional
+        ``progress(done, total)``, called as the work advances.
+
+    Returns
+    -------
+    DisplacementField
+        Grid-shaped ``x, y, u, v, valid, status, zncc, iterations`` (and the gradients
+        for Extended DIC); NaN values where ``status`` is not OK. ``meta`` holds the
+        resolved options, versions, timings, counts per status and the guess strategy.
+
+    Raises
+    ------
+    ParameterError
+        For images of different shapes, non-finite pixels, bad options, an empty mask,
+        or when no point can be measured at all (e.g. a textureless region).
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> import cv2
+    >>> base = cv2.GaussianBlur(rng.random((140, 140)).astype(np.float32), (0, 0), 2)
+    >>> reference, deformed = base[10:130, 10:130], base[8:128, 11:131]
+    >>> field = correlate_pair(reference, deformed, CorrelateOptions(method="basic", step=20))
+    >>> float(np.nanmedian(field.u)), float(np.nanmedian(field.v))
+    (-1.0, 2.0)
+    """
+    started = time.perf_counter()
+    options = CorrelateOptions() if options is None else options
+    reference = _check_image("reference", reference)
+    deformed = _check_image("deformed", deformed)
+    if reference.shape != deformed.shape:
+        msg = (f"The images differ in size: reference {reference.shape[1]} x {reference.shape[0]} px, "
+               f"deformed {deformed.shape[1]} x {deformed.shape[0]} px; they must be the same.")
+        raise ParameterError(msg)
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.shape != reference.shape:
+            msg = (f"The mask is {mask.shape[1] if mask.ndim > 1 else '?'} x {mask.shape[0]} px but the images "
+                   f"are {reference.shape[1]} x {reference.shape[0]} px; they must be the same size.")
+            raise ParameterError(msg)
+        if not np.any(mask):
+            msg = "The mask is empty (no non-zero pixel), so there is nothing to measure."
+            raise ParameterError(msg)
+    resolved = options.resolved()
+    timings: dict[str, float] = {}
+
+    grid = make_grid(reference.shape, subset_size=options.subset_size, step=options.step, roi=options.roi)
+    half = grid.half
+    n_rows, n_cols = grid.shape
+    status = np.where(grid.inside, int(Status.OK), int(Status.SUBSET_OUTSIDE_IMAGE)).astype(np.int8)
+
+    tick = time.perf_counter()
+    if options.prefilter_sigma > 0:
+        import cv2
+
+        reference = cv2.GaussianBlur(reference, (0, 0), options.prefilter_sigma, borderType=cv2.BORDER_REFLECT)
+        deformed = cv2.GaussianBlur(deformed, (0, 0), options.prefilter_sigma, borderType=cv2.BORDER_REFLECT)
+    timings["prefilter"] = time.perf_counter() - tick
+
+    # Checks on the points whose subset fits: mask, then texture.
+    tick = time.perf_counter()
+    inside = grid.inside
+    if mask is not None:
+        in_mask = np.zeros(grid.shape, bool)
+        xi, yi = grid.x[inside], grid.y[inside]
+        fraction = mask_fraction(mask, xi, yi, options.subset_size)
+        in_mask[inside] = (mask[yi, xi] != 0) & (fraction >= options.min_mask_fraction - 1e-12)
+        status[inside & ~in_mask] = Status.OUTSIDE_MASK
+    x0, y0, x1, y1 = grid.roi
+    roi_pixels = reference[y0:y1, x0:x1]
+    low, high = np.percentile(roi_pixels, [0.5, 99.5])
+    dynamic_range = float(high - low)
+    texture = np.full(grid.shape, np.nan)
+    texture[inside] = subset_std(reference, grid.x[inside], grid.y[inside], options.subset_size)
+    texture_floor = max(options.texture_threshold * dynamic_range,
+                        1e-6 * max(float(np.max(np.abs(roi_pixels))), 1e-30))
+    status[(status == Status.OK) & ~(texture > texture_floor)] = Status.NO_TEXTURE
+    candidates = status == Status.OK
+    n_candidates = int(np.count_nonzero(candidates))
+    timings["checks"] = time.perf_counter() - tick
+    if n_candidates == 0:
+        counts = {Status(code).name: int(np.count_nonzero(status == code)) for code in np.unique(status)}
+        detail = ", ".join(f"{count} {name}" for name, count in counts.items())
+        msg = (f"No point of interest can be measured ({detail}); check the ROI, the mask, the "
+               f"subset size and that the region has speckle texture.")
+        raise ParameterError(msg)
+
+    extended = options.method == "extended"
+    n_params = 2
+    if extended:
+        from dicpipe.correlate.icgn import IcgnOptions, refine_points
+        from dicpipe.correlate.interp import build_interpolant
+
+        icgn_options = IcgnOptions(subset_size=options.subset_size, shape_function=options.shape_function,
+                                   max_iterations=options.max_iterations, tolerance=resolved["tolerance"])
+        n_params = icgn_options.n_params
+    tracker = _Progress(progress, n_candidates, 2 if extended else 1)
+
+    flat_x = grid.x.ravel()
+    flat_y = grid.y.ravel()
+    params = np.full((n_rows, n_cols, n_params), np.nan)
+    zncc = np.full(grid.shape, np.nan)
+    iterations = np.zeros(grid.shape, np.int16)
+    candidate_index = np.flatnonzero(candidates.ravel())
+
+    if extended:
+        tick = time.perf_counter()
+        interpolant = build_interpolant(deformed, resolved["interpolation"])
+        timings["interpolant"] = time.perf_counter() - tick
+
+        def solve(index: np.ndarray, initial: np.ndarray, report=None):
+            result = refine_points(reference, interpolant, flat_x[index], flat_y[index], initial,
+                                   icgn_options, progress=report)
+            code = np.asarray(result.status, dtype=np.int8).copy()
+            code[(code == Status.OK) & ~(result.zncc >= options.zncc_threshold)] = Status.LOW_CORRELATION
+            return result.params, result.zncc, code, result.iterations
+    else:
+        def solve(index: np.ndarray, initial: np.ndarray, report=None):
+            guess = np.rint(initial[:, :2])
+            basic = basic_dic(reference, deformed, flat_x[index], flat_y[index],
+                              subset_size=options.subset_size, search_radius=options.local_search_radius,
+                              zncc_threshold=options.zncc_threshold, guess_x=guess[:, 0], guess_y=guess[:, 1],
+                              method=options.search_method, progress=report)
+            return np.stack([basic.u, basic.v], axis=1), basic.zncc, basic.status, np.zeros(index.size)
+
+    strategy = options.initial_guess
+    search_method_used = None
+    failed_fraction = None
+    seed_info = None
+    flat_status = status.ravel()
+    flat_params = params.reshape(-1, n_params)
+    flat_zncc = zncc.ravel()
+
+    # Stage: Basic DIC search around zero.
+    solved = np.zeros(grid.shape, bool)
+    attempted = ~candidates
+    if strategy in ("auto", "search"):
+        tick = time.perf_counter()
+        basic = basic_dic(reference, deformed, flat_x[candidate_index], flat_y[candidate_index],
+                          subset_size=options.subset_size, search_radius=options.search_radius,
+                          zncc_threshold=options.zncc_threshold, method=options.search_method,
+                          progress=tracker.stage(0))
+        timings["basic_search"] = time.perf_counter() - tick
+        search_method_used = basic.method
+        failed = np.isin(basic.status, (Status.PEAK_ON_SEARCH_EDGE, Status.LOW_CORRELATION))
+        failed_fraction = float(np.mean(failed))
+        if strategy == "auto" and failed_fraction > options.fallback_fraction:
+            strategy = "seeded"
+        else:
+            strategy = "search"
+            flat_status[candidate_index] = basic.status
+            flat_zncc[candidate_index] = basic.zncc
+            flat_params[candidate_index, 0] = basic.u
+            flat_params[candidate_index, 1] = basic.v
+            if n_params > 2:
+                flat_params[candidate_index, 2:] = 0.0
+            ok = basic.status == Status.OK
+            if extended:
+                tick = time.perf_counter()
+                good = candidate_index[ok]
+                if good.size:
+                    initial = np.zeros((good.size, n_params))
+                    initial[:, :2] = flat_params[good, :2]
+                    p, z, s, it = solve(good, initial, tracker.stage(1))
+                    flat_params[good], flat_zncc[good], flat_status[good] = p, z, s
+                    iterations.ravel()[good] = it
+                timings["refinement"] = time.perf_counter() - tick
+            solved = status == Status.OK
+            # Points whose own search or refinement failed get one more try from a neighbour.
+            attempted = ~candidates | solved
+
+    if strategy == "seeded":
+        tick = time.perf_counter()
+        flat_status[candidate_index] = Status.NO_INITIAL_GUESS
+        flat_zncc[candidate_index] = np.nan
+        flat_params[candidate_index] = np.nan
+        seeds = choose_seed_candidates(grid.x, grid.y, candidates, texture, roi=grid.roi,
+                                       seed_point=options.seed_point, count=_SEED_TRIES)
+        tries = []
+        for index in seeds:
+            seed = global_seed(reference, deformed, int(flat_x[index]), int(flat_y[index]),
+                               subset_size=options.subset_size, index=index)
+            if not seed.ok:
+                tries.append({"x": int(flat_x[index]), "y": int(flat_y[index]), "zncc": None})
+                continue
+            initial = np.zeros((1, n_params))
+            initial[0, :2] = seed.u, seed.v
+            if not extended:
+                # Basic DIC at the seed from the rounded global peak.
+                initial[0, :2] = np.rint(initial[0, :2])
+            idx = np.array([index])
+            p, z, s, it = solve(idx, initial)
+            tries.append({"x": int(flat_x[index]), "y": int(flat_y[index]), "zncc": float(seed.zncc),
+                          "u": float(seed.u), "v": float(seed.v), "status": Status(int(s[0])).name})
+            flat_params[idx], flat_zncc[idx], flat_status[idx] = p, z, s
+            iterations.ravel()[idx] = it
+            if s[0] == Status.OK:
+                break
+        seed_info = {"tries": tries}
+        solved = status == Status.OK
+        attempted = ~candidates | solved
+        attempted.ravel()[seeds[:len(tries)]] = True
+        timings["seed"] = time.perf_counter() - tick
+
+    # Stage: reliability-guided propagation into the points still unsolved.
+    tick = time.perf_counter()
+    waves = 0
+    if solved.any():
+        stage = tracker.stage(1 if extended else 0)
+        waves = propagate(grid.x, grid.y, candidates=candidates, solved=solved, attempted=attempted,
+                          params=params, zncc=zncc, status=status, iterations=iterations,
+                          solve=solve, progress=stage)
+    timings["propagation"] = time.perf_counter() - tick
+    tracker.finish()
+
+    valid = status == Status.OK
+    u = np.where(valid, params[:, :, 0], np.nan)
+    v = np.where(valid, params[:, :, 1], np.nan)
+    gradients = None
+    if extended:
+        gradients = {name: np.where(valid, params[:, :, 2 + k], np.nan) for k, name in enumerate(GRADIENT_NAMES)}
+    zncc = np.where(np.isfinite(zncc), zncc, np.nan)
+    total = time.perf_counter() - started
+    timings["total"] = total
+    timings["per_point"] = total / n_candidates
+    counts = {Status(code).name: int(np.count_nonzero(status == code)) for code in Status}
+    meta = {
+        "method": options.method,
+        "options": resolved,
+        "image_shape": [int(reference.shape[0]), int(reference.shape[1])],
+        "grid_shape": [n_rows, n_cols],
+        "roi": list(grid.roi),
+        "n_points": int(status.size),
+        "n_measurable": n_candidates,
+        "n_valid": int(np.count_nonzero(valid)),
+        "status_counts": counts,
+        "initial_guess_strategy": strategy,
+        "basic_failed_fraction": failed_fraction,
+        "search_method": search_method_used,
+        "seed": seed_info,
+        "propagation_waves": waves,
+        "mean_iterations": float(np.mean(iterations[valid])) if extended and valid.any() else 0.0,
+        "texture_floor": texture_floor,
+        "dynamic_range": dynamic_range,
+        "mask": mask is not None,
+        "versions": _versions(),
+        "timings": timings,
+    }
+    return DisplacementField(x=grid.x.astype(np.float64), y=grid.y.astype(np.float64), u=u, v=v,
+                             valid=valid, status=status, zncc=zncc, iterations=iterations,
+                             gradients=gradients, meta=meta)

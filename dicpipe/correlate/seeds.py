@@ -1,0 +1,214 @@
+"""Initial guesses: a global seed search and reliability-guided propagation.
+
+When the displacement is larger than the search radius, a per-point search around
+zero finds nothing. Then one well-textured *seed* point is searched over the whole
+deformed image (one ``cv2.matchTemplate`` call), and the solution grows outwards from
+it: each newly reached point starts from its most reliable solved neighbour (the one
+with the highest ZNCC), its displacement carried over with the neighbour's gradients,
+``u = u_nb + dudx (x - x_nb) + dudy (y - y_nb)`` (likewise ``v``). This is the
+reliability-guided DIC of Pan (2009), run in *waves*: all points of the current
+frontier (unsolved points next to a solved one, 4-neighbours on the grid) are solved in
+one vectorised call, then the next frontier is formed. Points that are never reached
+keep the status ``NO_INITIAL_GUESS``.
+
+References
+----------
+B. Pan, "Reliability-guided digital image correlation for image deformation measurement",
+Applied Optics 48 (2009) 1535-1542, doi:10.1364/AO.48.001535.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from dicpipe.correlate.zncc import fit_peak
+from dicpipe.fields import Status
+
+# solve(flat_indices, initial (K, P)) -> (params (K, P), zncc (K,), status (K,), iterations (K,))
+Solver = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+
+# 4-neighbours on the grid: (row offset, column offset).
+_NEIGHBOURS = ((-1, 0), (1, 0), (0, -1), (0, 1))
+
+
+@dataclass(frozen=True)
+class SeedResult:
+    """Displacement of one point from a search over the whole deformed image."""
+
+    index: int
+    u: float
+    v: float
+    zncc: float
+    ok: bool
+
+
+def choose_seed_candidates(x: np.ndarray, y: np.ndarray, candidates: np.ndarray, texture: np.ndarray,
+                           *, roi: tuple[int, int, int, int], seed_point: tuple[float, float] | None = None,
+                           count: int = 5) -> list[int]:
+    """Flat indices of up to ``count`` seed points, in order of preference.
+
+    With ``seed_point``, the measurable grid points nearest to it come first. Otherwise
+    the well-textured points (subset grey-level standard deviation in the upper quartile
+    of the measurable points) nearest to the ROI's centre.
+
+    Parameters
+    ----------
+    x, y : ndarray, any shape
+        Grid point positions.
+    candidates : ndarray of bool
+        Points that may be measured.
+    texture : ndarray of float
+        Subset grey-level standard deviation at each point (NaN where unknown).
+    roi : tuple of int
+        ``(x0, y0, x1, y1)``.
+    seed_point : tuple of float, optional
+        ``(x, y)`` of a user-chosen seed.
+    count : int
+        How many candidates to return.
+    """
+    flat_candidates = np.flatnonzero(np.asarray(candidates).ravel())
+    if flat_candidates.size == 0:
+        return []
+    px = np.asarray(x, dtype=float).ravel()[flat_candidates]
+    py = np.asarray(y, dtype=float).ravel()[flat_candidates]
+    if seed_point is not None:
+        cx, cy = float(seed_point[0]), float(seed_point[1])
+        pool = np.arange(flat_candidates.size)
+    else:
+        x0, y0, x1, y1 = roi
+        cx, cy = (x0 + x1 - 1) / 2.0, (y0 + y1 - 1) / 2.0
+        values = np.asarray(texture, dtype=float).ravel()[flat_candidates]
+        threshold = np.nanpercentile(values, 75) if np.isfinite(values).any() else -np.inf
+        pool = np.flatnonzero(values >= threshold)
+        if pool.size == 0:
+            pool = np.arange(flat_candidates.size)
+    distance = (px[pool] - cx) ** 2 + (py[pool] - cy) ** 2
+    order = pool[np.argsort(distance, kind="stable")]
+    return [int(flat_candidates[i]) for i in order[:count]]
+
+
+def global_seed(reference: np.ndarray, deformed: np.ndarray, x: int, y: int, *, subset_size: int,
+                index: int = -1) -> SeedResult:
+    """Search one reference subset over the whole deformed image (``TM_CCOEFF_NORMED``).
+
+    The integer peak is refined by the quadratic 3 x 3 fit of Basic DIC
+    (:func:`dicpipe.correlate.zncc.fit_peak`); a peak on the image border is kept at
+    integer precision.
+
+    Parameters
+    ----------
+    reference, deformed : ndarray of float32, shape (H, W)
+    x, y : int
+        The seed point; its subset must lie inside the reference image.
+    subset_size : int
+        Odd subset side (px).
+    index : int
+        The point's flat index on the grid, carried into the result.
+
+    Returns
+    -------
+    SeedResult
+        ``u, v`` (px), the peak ZNCC, and ``ok`` (False if nothing could be evaluated).
+    """
+    import cv2
+
+    half = subset_size // 2
+    template = np.ascontiguousarray(reference[y - half:y + half + 1, x - half:x + half + 1], dtype=np.float32)
+    scores = cv2.matchTemplate(np.ascontiguousarray(deformed, dtype=np.float32), template,
+                               cv2.TM_CCOEFF_NORMED)
+    scores = np.where(np.isfinite(scores), scores, -np.inf)
+    peak_row, peak_col = np.unravel_index(int(np.argmax(scores)), scores.shape)
+    peak = float(scores[peak_row, peak_col])
+    if not np.isfinite(peak):
+        return SeedResult(index=index, u=float("nan"), v=float("nan"), zncc=float("nan"), ok=False)
+    u = float(peak_col + half - x)
+    v = float(peak_row + half - y)
+    if 0 < peak_row < scores.shape[0] - 1 and 0 < peak_col < scores.shape[1] - 1:
+        offset_x, offset_y, ok = fit_peak(scores[None, peak_row - 1:peak_row + 2, peak_col - 1:peak_col + 2])
+        if ok[0]:
+            u += float(offset_x[0])
+            v += float(offset_y[0])
+    return SeedResult(index=index, u=u, v=v, zncc=peak, ok=True)
+
+
+def _propagated_guess(params: np.ndarray, x: np.ndarray, y: np.ndarray, target: np.ndarray,
+                      source: np.ndarray) -> np.ndarray:
+    """Initial parameters at ``target`` points carried over from ``source`` neighbours."""
+    initial = params[source].copy()
+    if initial.shape[1] >= 6:
+        dx = (x[target] - x[source]).astype(np.float64)
+        dy = (y[target] - y[source]).astype(np.float64)
+        # [u, v, dudx, dudy, dvdx, dvdy]
+        initial[:, 0] += initial[:, 2] * dx + initial[:, 3] * dy
+        initial[:, 1] += initial[:, 4] * dx + initial[:, 5] * dy
+    return initial
+
+
+def propagate(x: np.ndarray, y: np.ndarray, *, candidates: np.ndarray, solved: np.ndarray,
+              attempted: np.ndarray, params: np.ndarray, zncc: np.ndarray, status: np.ndarray,
+              iterations: np.ndarray, solve: Solver,
+              progress: Callable[[int, int], None] | None = None) -> int:
+    """Grow a solution from its solved points to their neighbours, in waves (Pan 2009).
+
+    Arrays are updated in place. Each candidate point is attempted at most once: it is
+    solved from the solved 4-neighbour with the highest ZNCC when it first joins the
+    frontier; it becomes a source for its own neighbours only if its status is OK.
+
+    Parameters
+    ----------
+    x, y : ndarray of int, shape (n_rows, n_cols)
+        Grid positions.
+    candidates : ndarray of bool, shape (n_rows, n_cols)
+        Points that may be measured.
+    solved : ndarray of bool
+        Points solved already (sources of the first wave); updated.
+    attempted : ndarray of bool
+        Points that must not be (re)attempted; updated.
+    params : ndarray of float64, shape (n_rows, n_cols, P)
+        ``[u, v]`` or ``[u, v, dudx, dudy, dvdx, dvdy, ...]``; updated.
+    zncc, status, iterations : ndarray, shape (n_rows, n_cols)
+        Updated for every attempted point.
+    solve : callable
+        ``solve(flat_indices, initial) -> (params, zncc, status, iterations)``.
+    progress : callable, optional
+        ``progress(done, total)``: points attempted out of the candidates.
+
+    Returns
+    -------
+    int
+        The number of waves run.
+    """
+    n_rows, n_cols = x.shape
+    flat_x, flat_y = x.ravel(), y.ravel()
+    flat_params = params.reshape(n_rows * n_cols, -1)
+    total = int(np.count_nonzero(candidates))
+    waves = 0
+    while True:
+        quality = np.where(solved, np.nan_to_num(zncc, nan=-1.0), -np.inf)
+        padded = np.pad(quality, 1, constant_values=-np.inf)
+        neighbour_quality = np.stack([padded[1 + dr:1 + dr + n_rows, 1 + dc:1 + dc + n_cols]
+                                      for dr, dc in _NEIGHBOURS])
+        best = np.argmax(neighbour_quality, axis=0)
+        reachable = np.take_along_axis(neighbour_quality, best[None], axis=0)[0] > -np.inf
+        frontier = candidates & ~attempted & reachable
+        if not frontier.any():
+            break
+        rows, cols = np.nonzero(frontier)
+        offsets = np.array(_NEIGHBOURS)[best[rows, cols]]
+        target = rows * n_cols + cols
+        source = (rows + offsets[:, 0]) * n_cols + (cols + offsets[:, 1])
+        initial = _propagated_guess(flat_params, flat_x, flat_y, target, source)
+        new_params, new_zncc, new_status, new_iterations = solve(target, initial)
+        flat_params[target] = new_params
+        zncc.ravel()[target] = new_zncc
+        status.ravel()[target] = new_status
+        iterations.ravel()[target] = new_iterations
+        attempted.ravel()[target] = True
+        solved.ravel()[target] = np.asarray(new_status) == Status.OK
+        waves += 1
+        if progress is not None:
+            progress(int(np.count_nonzero(attempted & candidates)), total)
+    return waves
