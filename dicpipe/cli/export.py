@@ -1,0 +1,46 @@
+"""Export a result to CSV, MATLAB .mat or legacy VTK (ParaView); format from --format or the suffix.
+
+CSV: one row per point (x, y, u, v, gradients, strains, zncc, status name).
+MAT: grid-shaped arrays and the meta as a JSON string. VTK: STRUCTURED_POINTS with
+a displacement vector field and scalars; NaN where a point is invalid.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, stderr_console
+
+
+@handle_errors
+def command(
+    result: Annotated[Path, typer.Argument(help="Result file (.npz) written by dicpipe correlate.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="File to write (.csv, .mat or .vtk).")],
+    fmt: Annotated[Optional[str], typer.Option("--format", "-f", help="csv, mat or vtk (default: from the suffix).")
+                   ] = None,
+    strain: Annotated[Optional[Path], typer.Option("--strain", "-s", help="Strain file (.npz) to include.")] = None,
+    overwrite: OverwriteOption = False,
+    quiet: QuietOption = False,
+) -> None:
+    from dicpipe.export import infer_format, to_csv_text, to_mat_dict, to_vtk_text
+    from dicpipe.io.atomic import atomic_outputs, check_outputs
+    from dicpipe.io.fieldfiles import load_result, load_strain
+
+    kind = infer_format(output.suffix, fmt)
+    check_outputs([output], overwrite=overwrite)
+    field = load_result(result)
+    strain_field = load_strain(strain) if strain is not None else None
+    with atomic_outputs([output]) as (tmp,):
+        if kind == "csv":
+            tmp.write_text(to_csv_text(field, strain_field), encoding="utf-8")
+        elif kind == "vtk":
+            tmp.write_text(to_vtk_text(field, strain_field, title=f"dicpipe result {result.name}"), encoding="ascii")
+        else:
+            import scipy.io
+
+            scipy.io.savemat(tmp, to_mat_dict(field, strain_field), do_compression=True)
+    if not quiet:
+        stderr_console().print(f"wrote {output} ({kind}, {field.x.size} points)")

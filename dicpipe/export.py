@@ -1,0 +1,187 @@
+"""Export a result (and strain) to CSV, MATLAB .mat or legacy VTK for other tools.
+
+Formats:
+
+``csv``
+    A header row, then one row per point (row-major over the grid): ``x, y, u, v``,
+    the gradients ``dudx, dudy, dvdx, dvdy`` when the result has them, the strains
+    ``exx, eyy, gxy, exy`` when a strain field is given (or derived from the
+    gradients), ``zncc``, ``iterations``, ``valid`` (0/1) and ``status`` (the
+    :class:`~dicpipe.fields.Status` name). Invalid values are written as ``nan``.
+``mat``
+    MATLAB file (``scipy.io.savemat``): the same quantities as grid-shaped arrays
+    (``n_rows x n_cols``), ``status`` as int8 codes, ``status_names`` and ``meta``
+    (the result's meta as a JSON string).
+``vtk``
+    Legacy ASCII VTK, ``DATASET STRUCTURED_POINTS`` with the grid's origin (the
+    first point, z = 0), spacing (the grid step, px) and ``POINT_DATA``: a
+    ``displacement`` VECTORS field (u, v, 0) and one SCALARS field per quantity;
+    NaN for invalid points. ParaView and VisIt read it (VTK file formats,
+    https://vtk.org/wp-content/uploads/2015/04/file-formats.pdf).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from typing import Literal
+
+import numpy as np
+
+from dicpipe.errors import ParameterError
+from dicpipe.fields import GRADIENT_NAMES, DisplacementField, Status, StrainField
+
+EXPORT_FORMATS = ("csv", "mat", "vtk")
+ExportFormat = Literal["csv", "mat", "vtk"]
+
+
+def export_columns(result: DisplacementField, strain: StrainField | None = None) -> dict[str, np.ndarray]:
+    """The quantities to export, grid-shaped, in column order (invalid -> NaN).
+
+    Strains come from ``strain`` if given (it must be on the result's grid), else
+    from the result's own gradients (``exx = dudx``, ``eyy = dvdy``,
+    ``gxy = dudy + dvdx``, ``exy = gxy / 2``), else are left out.
+    """
+    valid = np.asarray(result.valid, bool)
+    columns: dict[str, np.ndarray] = {
+        "x": np.asarray(result.x, np.float64),
+        "y": np.asarray(result.y, np.float64),
+        "u": np.where(valid, result.u, np.nan),
+        "v": np.where(valid, result.v, np.nan),
+    }
+    if result.gradients is not None:
+        for name in GRADIENT_NAMES:
+            columns[name] = np.where(valid, result.gradients[name], np.nan)
+    if strain is not None:
+        if strain.x.shape != result.x.shape or not np.allclose(strain.x, result.x, equal_nan=True) \
+                or not np.allclose(strain.y, result.y, equal_nan=True):
+            msg = (f"The strain field's grid ({strain.x.shape[1]} x {strain.x.shape[0]} points) is not the result's "
+                   f"({result.x.shape[1]} x {result.x.shape[0]}); give the strain file computed from this result.")
+            raise ParameterError(msg)
+        ok = np.asarray(strain.valid, bool)
+        columns["exx"] = np.where(ok, strain.exx, np.nan)
+        columns["eyy"] = np.where(ok, strain.eyy, np.nan)
+        columns["gxy"] = np.where(ok, strain.gxy, np.nan)
+        columns["exy"] = columns["gxy"] / 2.0
+    elif result.gradients is not None:
+        columns["exx"] = columns["dudx"].copy()
+        columns["eyy"] = columns["dvdy"].copy()
+        columns["gxy"] = columns["dudy"] + columns["dvdx"]
+        columns["exy"] = columns["gxy"] / 2.0
+    columns["zncc"] = np.asarray(result.zncc, np.float64)
+    columns["iterations"] = np.asarray(result.iterations, np.int64)
+    columns["valid"] = valid.astype(np.int64)
+    columns["status"] = np.asarray(result.status, np.int64)
+    return columns
+
+
+def _status_name(code: int) -> str:
+    try:
+        return Status(int(code)).name
+    except ValueError:
+        return f"code_{int(code)}"
+
+
+def to_csv_text(result: DisplacementField, strain: StrainField | None = None) -> str:
+    """The CSV text (header row, one row per point; status as its name)."""
+    columns = export_columns(result, strain)
+    names = list(columns)
+    flat = {name: np.asarray(columns[name]).ravel() for name in names}
+    out = io.StringIO()
+    out.write(",".join(names) + "\n")
+    n = flat["x"].size
+    status_names = [_status_name(c) for c in flat["status"]]
+    for i in range(n):
+        cells = []
+        for name in names:
+            if name == "status":
+                cells.append(status_names[i])
+            elif name in ("iterations", "valid"):
+                cells.append(str(int(flat[name][i])))
+            else:
+                cells.append(repr(float(flat[name][i])))
+        out.write(",".join(cells) + "\n")
+    return out.getvalue()
+
+
+def to_mat_dict(result: DisplacementField, strain: StrainField | None = None) -> dict[str, object]:
+    """The variables of the .mat file (grid-shaped arrays, status names, meta JSON)."""
+    columns = export_columns(result, strain)
+    variables: dict[str, object] = {name: np.asarray(a, np.float64) for name, a in columns.items()
+                                    if name not in ("status", "valid", "iterations")}
+    variables["valid"] = np.asarray(columns["valid"], np.uint8)
+    variables["iterations"] = np.asarray(columns["iterations"], np.int16)
+    variables["status"] = np.asarray(columns["status"], np.int8)
+    variables["status_names"] = np.array([f"{int(s)}={s.name}" for s in Status], dtype=object)
+    meta = dict(result.meta)
+    if strain is not None:
+        meta["strain"] = strain.meta
+    variables["meta"] = json.dumps(meta, sort_keys=True, default=str)
+    return variables
+
+
+def _grid_geometry(result: DisplacementField) -> tuple[tuple[float, float], tuple[float, float]]:
+    x = np.asarray(result.x, np.float64)
+    y = np.asarray(result.y, np.float64)
+    n_rows, n_cols = x.shape
+    step_x = float(np.median(np.diff(x, axis=1))) if n_cols > 1 else 1.0
+    step_y = float(np.median(np.diff(y, axis=0))) if n_rows > 1 else 1.0
+    expected_x = x[0, 0] + step_x * np.arange(n_cols)[None, :]
+    expected_y = y[0, 0] + step_y * np.arange(n_rows)[:, None]
+    if not (np.allclose(x, expected_x, atol=1e-6) and np.allclose(y, expected_y, atol=1e-6)):
+        msg = "VTK STRUCTURED_POINTS needs a regular grid, and this result's points are not evenly spaced; use csv or mat."
+        raise ParameterError(msg)
+    return (float(x[0, 0]), float(y[0, 0])), (step_x, step_y)
+
+
+def _vtk_number(value: float) -> str:
+    if np.isnan(value):
+        return "nan"
+    return repr(float(value))
+
+
+def to_vtk_text(result: DisplacementField, strain: StrainField | None = None, *, title: str = "dicpipe result") -> str:
+    """Legacy ASCII VTK STRUCTURED_POINTS text (see the module docstring)."""
+    (x0, y0), (sx, sy) = _grid_geometry(result)
+    columns = export_columns(result, strain)
+    n_rows, n_cols = result.x.shape
+    n = n_rows * n_cols
+    out = io.StringIO()
+    out.write("# vtk DataFile Version 3.0\n")
+    out.write(title.replace("\n", " ")[:255] + "\n")
+    out.write("ASCII\nDATASET STRUCTURED_POINTS\n")
+    out.write(f"DIMENSIONS {n_cols} {n_rows} 1\n")
+    out.write(f"ORIGIN {x0!r} {y0!r} 0.0\n")
+    out.write(f"SPACING {sx!r} {sy!r} 1.0\n")
+    out.write(f"POINT_DATA {n}\n")
+    u = columns["u"].ravel()
+    v = columns["v"].ravel()
+    out.write("VECTORS displacement double\n")
+    for a, b in zip(u, v):
+        out.write(f"{_vtk_number(a)} {_vtk_number(b)} 0.0\n")
+    for name, array in columns.items():
+        if name in ("x", "y"):
+            continue
+        kind = "int" if name in ("valid", "status", "iterations") else "double"
+        out.write(f"SCALARS {name} {kind} 1\nLOOKUP_TABLE default\n")
+        flat = np.asarray(array).ravel()
+        if kind == "int":
+            out.write("\n".join(str(int(value)) for value in flat) + "\n")
+        else:
+            out.write("\n".join(_vtk_number(value) for value in flat) + "\n")
+    return out.getvalue()
+
+
+def infer_format(suffix: str, fmt: str | None) -> ExportFormat:
+    """The export format from ``--format`` or the output's suffix (``.csv``, ``.mat``, ``.vtk``)."""
+    if fmt is not None:
+        fmt = fmt.lower()
+        if fmt not in EXPORT_FORMATS:
+            msg = f"--format {fmt!r} is not one of {', '.join(EXPORT_FORMATS)}."
+            raise ParameterError(msg)
+        return fmt  # type: ignore[return-value]
+    guess = suffix.lower().lstrip(".")
+    if guess in EXPORT_FORMATS:
+        return guess  # type: ignore[return-value]
+    msg = f"Cannot tell the format from the suffix {suffix!r}; name the output .csv, .mat or .vtk, or pass --format."
+    raise ParameterError(msg)

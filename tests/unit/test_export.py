@@ -1,0 +1,136 @@
+"""Export round trips: CSV (numpy), .mat (scipy), VTK (parsed here)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.io
+from typer.testing import CliRunner
+
+from dicpipe.cli.main import app
+from dicpipe.errors import ParameterError
+from dicpipe.export import export_columns, infer_format, to_csv_text, to_mat_dict, to_vtk_text
+from dicpipe.fields import DisplacementField, Status
+from dicpipe.io.fieldfiles import save_result
+from dicpipe.strain import compute_strain
+
+
+def make_result(gradients=True):
+    y, x = np.mgrid[0:3, 0:4].astype(float)
+    x = 15.0 + 8.0 * x
+    y = 11.0 + 8.0 * y
+    valid = np.ones(x.shape, bool)
+    valid[1, 2] = False
+    u = np.where(valid, 0.01 * x + 0.25, np.nan)
+    v = np.where(valid, -0.02 * y, np.nan)
+    grads = None
+    if gradients:
+        grads = {"dudx": np.where(valid, 0.01, np.nan), "dudy": np.where(valid, 0.001, np.nan),
+                 "dvdx": np.where(valid, 0.002, np.nan), "dvdy": np.where(valid, -0.02, np.nan)}
+    status = np.where(valid, 0, Status.NOT_CONVERGED).astype(np.int8)
+    return DisplacementField(x=x, y=y, u=u, v=v, valid=valid, status=status, zncc=np.where(valid, 0.99, np.nan),
+                             iterations=np.full(x.shape, 5, np.int16), gradients=grads,
+                             meta={"method": "extended", "subset_size": 21, "step": 8})
+
+
+def test_csv_round_trip():
+    result = make_result()
+    text = to_csv_text(result)
+    header = text.splitlines()[0].split(",")
+    assert header[:8] == ["x", "y", "u", "v", "dudx", "dudy", "dvdx", "dvdy"]
+    assert header[-1] == "status" and "gxy" in header
+    data = np.genfromtxt(text.splitlines(), delimiter=",", names=True, dtype=None, encoding="utf-8")
+    np.testing.assert_allclose(data["x"], result.x.ravel(), rtol=0, atol=0)
+    np.testing.assert_allclose(data["u"], result.u.ravel(), rtol=0, atol=0, equal_nan=True)
+    np.testing.assert_allclose(data["gxy"][0], 0.003, rtol=0, atol=1e-15)
+    assert data["status"][6] == "NOT_CONVERGED" and data["status"][0] == "OK"
+    assert np.isnan(data["v"][6]) and data["valid"][6] == 0
+
+
+def test_csv_takes_strain_from_a_strain_file():
+    result = make_result(gradients=False)
+    strain = compute_strain(result, method="differentiate")
+    data = np.genfromtxt(to_csv_text(result, strain).splitlines(), delimiter=",", names=True, dtype=None,
+                         encoding="utf-8")
+    assert "dudx" not in data.dtype.names
+    np.testing.assert_allclose(data["exx"][0], 0.01, rtol=0, atol=1e-12)
+    other = compute_strain(make_result(), method="differentiate")
+    other.x = other.x + 1.0
+    with pytest.raises(ParameterError, match="grid"):
+        export_columns(result, other)
+
+
+def test_mat_round_trip(tmp_path):
+    result = make_result()
+    path = tmp_path / "r.mat"
+    scipy.io.savemat(path, to_mat_dict(result))
+    back = scipy.io.loadmat(path)
+    assert back["u"].shape == (3, 4)
+    np.testing.assert_allclose(back["u"], result.u, rtol=0, atol=0, equal_nan=True)
+    np.testing.assert_allclose(back["exx"], np.where(result.valid, 0.01, np.nan), rtol=0, atol=0, equal_nan=True)
+    assert back["status"][1, 2] == Status.NOT_CONVERGED
+    assert '"subset_size": 21' in str(back["meta"][0])
+
+
+def parse_vtk(text):
+    lines = text.splitlines()
+    assert lines[0].startswith("# vtk DataFile Version")
+    assert lines[2] == "ASCII" and lines[3] == "DATASET STRUCTURED_POINTS"
+    dims = [int(t) for t in lines[4].split()[1:]]
+    origin = [float(t) for t in lines[5].split()[1:]]
+    spacing = [float(t) for t in lines[6].split()[1:]]
+    n = int(lines[7].split()[1])
+    fields = {}
+    i = 8
+    while i < len(lines):
+        parts = lines[i].split()
+        if parts[0] == "VECTORS":
+            fields[parts[1]] = np.array([[float(t) for t in lines[i + 1 + k].split()] for k in range(n)])
+            i += 1 + n
+        elif parts[0] == "SCALARS":
+            assert lines[i + 1] == "LOOKUP_TABLE default"
+            fields[parts[1]] = np.array([float(lines[i + 2 + k]) for k in range(n)])
+            i += 2 + n
+        else:
+            raise AssertionError(f"unexpected line {lines[i]!r}")
+    return dims, origin, spacing, fields
+
+
+def test_vtk_structure_and_values():
+    result = make_result()
+    dims, origin, spacing, fields = parse_vtk(to_vtk_text(result))
+    assert dims == [4, 3, 1]
+    assert origin == [15.0, 11.0, 0.0] and spacing == [8.0, 8.0, 1.0]
+    disp = fields["displacement"]
+    np.testing.assert_allclose(disp[:, 0], result.u.ravel(), rtol=0, atol=0, equal_nan=True)
+    np.testing.assert_allclose(disp[:, 1], result.v.ravel(), rtol=0, atol=0, equal_nan=True)
+    assert np.isnan(disp[6, 0]) and disp[6, 2] == 0.0
+    assert fields["status"][6] == Status.NOT_CONVERGED
+    np.testing.assert_allclose(fields["exx"][0], 0.01, rtol=0, atol=0)
+
+
+def test_vtk_refuses_an_irregular_grid():
+    result = make_result()
+    result.x[0, 1] += 0.3
+    with pytest.raises(ParameterError, match="regular grid"):
+        to_vtk_text(result)
+
+
+def test_format_from_suffix():
+    assert infer_format(".VTK", None) == "vtk"
+    assert infer_format(".txt", "csv") == "csv"
+    with pytest.raises(ParameterError, match="suffix"):
+        infer_format(".txt", None)
+
+
+def test_export_command(tmp_path):
+    save_result(tmp_path / "r.npz", make_result())
+    runner = CliRunner()
+    for name in ("out.csv", "out.mat", "out.vtk"):
+        res = runner.invoke(app, ["export", str(tmp_path / "r.npz"), "-o", str(tmp_path / name), "-q"])
+        assert res.exit_code == 0, res.output
+        assert (tmp_path / name).stat().st_size > 0
+    res = runner.invoke(app, ["export", str(tmp_path / "r.npz"), "-o", str(tmp_path / "out.txt")])
+    assert res.exit_code == 2
+    assert "Error: Cannot tell the format" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "out.txt").exists()
