@@ -1,0 +1,592 @@
+"""Extended DIC: sub-pixel refinement of subset warps by inverse-compositional Gauss-Newton.
+
+Each point of interest has a square reference subset of ``subset_size`` pixels centred on
+an integer pixel. Its warp into the deformed image is either first order (``"affine"``, six
+parameters) or second order (``"quadratic"``, twelve parameters, Lu & Cary 2000). The
+warp is refined by the inverse-compositional Gauss-Newton algorithm (IC-GN; Baker &
+Matthews 2004, Pan, Li & Tong 2013) minimising the zero-normalised sum of squared
+differences (ZNSSD), which is insensitive to an offset and a scale of the grey levels.
+
+Parameter order (``IcgnResult.params`` columns, also the order of ``initial``)::
+
+    0 u      1 v      2 du/dx    3 du/dy    4 dv/dx    5 dv/dy
+    6 d2u/dx2   7 d2u/dxdy   8 d2u/dy2   9 d2v/dx2   10 d2v/dxdy   11 d2v/dy2   (quadratic)
+
+so that a reference subset point at offset ``(dx, dy)`` from the point of interest
+``(x, y)`` is found in the deformed image at::
+
+    x + dx + u + du/dx dx + du/dy dy + 1/2 d2u/dx2 dx^2 + d2u/dxdy dx dy + 1/2 d2u/dy2 dy^2
+    y + dy + v + dv/dx dx + dv/dy dy + 1/2 d2v/dx2 dx^2 + d2v/dxdy dx dy + 1/2 d2v/dy2 dy^2
+
+(a Taylor series of the Lagrangian displacement about the point; CONVENTIONS.md).
+
+How the work is organised (Pan, Li & Tong 2013): the reference subsets, their gradients,
+the steepest-descent images and the inverse Hessians are computed once per point; each
+iteration then warps the subset grid of every active point of a chunk with one matrix
+product, samples the deformed image for the whole chunk in one ``Interpolant.sample``
+(``cv2.remap``) call and obtains the increments with one batched matrix product.
+
+References
+----------
+S. Baker and I. Matthews, "Lucas-Kanade 20 years on: a unifying framework", International
+Journal of Computer Vision 56(3), 221-255, 2004. doi:10.1023/B:VISI.0000011205.11775.fd
+
+B. Pan, K. Li and W. Tong, "Fast, robust and accurate digital image correlation calculation
+without redundant computations", Experimental Mechanics 53, 1277-1289, 2013.
+doi:10.1007/s11340-012-9663-5
+
+H. Lu and P. D. Cary, "Deformation measurements by digital image correlation:
+implementation of a second-order displacement gradient", Experimental Mechanics 40,
+393-400, 2000. doi:10.1007/BF02326485
+
+Y. Gao, T. Cheng, Y. Su, X. Xu, Y. Zhang and Q. Zhang, "High-efficiency and high-accuracy
+digital image correlation for three-dimensional measurement", Optics and Lasers in
+Engineering 65, 73-80, 2015. doi:10.1016/j.optlaseng.2014.05.013
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from dicpipe.correlate.interp import Interpolant, reference_gradients
+from dicpipe.errors import ParameterError
+from dicpipe.fields import Status
+
+SHAPE_FUNCTIONS = ("affine", "quadratic")
+N_PARAMS = {"affine": 6, "quadratic": 12}
+PARAM_NAMES = (
+    "u", "v", "dudx", "dudy", "dvdx", "dvdy",
+    "d2udx2", "d2udxdy", "d2udy2", "d2vdx2", "d2vdxdy", "d2vdy2",
+)  # fmt: skip
+
+# Convergence: the Euclidean norm of the increment with every term expressed as the
+# displacement it causes at the subset's half-width h (px): du, dv, h*d(du/dx), ...,
+# h^2/2*d(d2u/dx2), h^2*d(d2u/dxdy), ... Chosen with benchmarks/bench_icgn.py (tolerance sweep).
+DEFAULT_TOLERANCE = 1e-4
+# The DISTRESS paper's criteria: change of the sum of the parameters below 0.5e-8 and change
+# of the correlation coefficient below 1e-8.
+PAPER_PARAMETER_CHANGE = 0.5e-8
+PAPER_CORRELATION_CHANGE = 1e-8
+DEFAULT_CHUNK_POINTS = 256
+
+# A reference subset whose grey-level standard deviation is below this fraction of the whole
+# image's is NO_TEXTURE; one whose Jacobi-scaled Gauss-Newton Hessian has a condition number
+# above MAX_CONDITION is ILL_CONDITIONED (typical speckle subsets: 2-30 affine, 10-300 quadratic).
+MIN_RELATIVE_TEXTURE = 1e-4
+MAX_CONDITION = 1e6
+
+ProgressCallback = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class IcgnOptions:
+    """Options of the Extended DIC refinement.
+
+    Attributes
+    ----------
+    subset_size : int
+        Side of the square subset in pixels; odd, at least 5.
+    shape_function : {"affine", "quadratic"}
+        First-order (6 parameters) or second-order (12 parameters, Lu & Cary 2000) warp.
+    max_iterations : int
+        Iteration limit per point; points that have not converged by then are NOT_CONVERGED.
+    tolerance : float or "paper"
+        Stop when the increment's norm (px at the subset's half-width, see module notes) is
+        below this; ``"paper"`` selects the DISTRESS paper's criteria (change of the sum of
+        the parameters < 0.5e-8 and change of ZNCC < 1e-8).
+    chunk_points : int
+        Points refined together in one vectorised chunk (bounds the memory: about
+        ``chunk_points * subset_size**2 * (n_params + 8) * 4`` bytes).
+    """
+
+    subset_size: int
+    shape_function: str = "affine"
+    max_iterations: int = 40
+    tolerance: float | str = DEFAULT_TOLERANCE
+    chunk_points: int = DEFAULT_CHUNK_POINTS
+
+    def __post_init__(self) -> None:
+        size = self.subset_size
+        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 5 or size % 2 == 0:
+            msg = f"subset_size must be an odd integer of at least 5 pixels, got {size!r}."
+            raise ParameterError(msg)
+        if self.shape_function not in SHAPE_FUNCTIONS:
+            msg = f"shape_function must be 'affine' or 'quadratic', got {self.shape_function!r}."
+            raise ParameterError(msg)
+        iters = self.max_iterations
+        if isinstance(iters, bool) or not isinstance(iters, (int, np.integer)) or iters < 1:
+            msg = f"max_iterations must be a positive integer, got {iters!r}."
+            raise ParameterError(msg)
+        tol = self.tolerance
+        if isinstance(tol, str):
+            if tol != "paper":
+                msg = f"tolerance must be a positive number of pixels or 'paper', got {tol!r}."
+                raise ParameterError(msg)
+        elif isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)) or not (tol > 0) or not np.isfinite(tol):
+            msg = f"tolerance must be a positive number of pixels or 'paper', got {tol!r}."
+            raise ParameterError(msg)
+        chunk = self.chunk_points
+        if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+            msg = f"chunk_points must be a positive integer, got {chunk!r}."
+            raise ParameterError(msg)
+
+    @property
+    def n_params(self) -> int:
+        return N_PARAMS[self.shape_function]
+
+
+@dataclass
+class IcgnResult:
+    """Per-point output of :func:`refine_points`.
+
+    Attributes
+    ----------
+    params : ndarray of float64, shape (N, 6) or (N, 12)
+        Warp parameters in the order of ``PARAM_NAMES`` (module notes); NaN where status
+        is not OK.
+    zncc : ndarray of float64, shape (N,)
+        Zero-normalised cross-correlation (= 1 - ZNSSD / 2) of the reference subset and the
+        deformed subset sampled at the last iteration's warp; NaN where status is not OK.
+    iterations : ndarray of int, shape (N,)
+        Gauss-Newton iterations made.
+    status : ndarray of int8, shape (N,)
+        :class:`dicpipe.fields.Status` codes: OK, NOT_CONVERGED, ILL_CONDITIONED,
+        LEFT_IMAGE, NO_TEXTURE or NO_INITIAL_GUESS (non-finite initial guess).
+    """
+
+    params: np.ndarray
+    zncc: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+
+
+def _subset_offsets(subset_size: int) -> tuple[np.ndarray, np.ndarray]:
+    half = subset_size // 2
+    offsets = np.arange(-half, half + 1, dtype=np.float64)
+    dy, dx = np.meshgrid(offsets, offsets, indexing="ij")
+    return dx.ravel(), dy.ravel()
+
+
+def _monomials(dx: np.ndarray, dy: np.ndarray, quadratic: bool) -> np.ndarray:
+    """Rows of the warp basis: [dx, dy, 1] or [dx^2, dx dy, dy^2, dx, dy, 1]."""
+    rows = [dx, dy, np.ones_like(dx)]
+    if quadratic:
+        rows = [dx * dx, dx * dy, dy * dy] + rows
+    return np.stack(rows)
+
+
+def _warp_matrices(params: np.ndarray, quadratic: bool) -> np.ndarray:
+    """Warp matrices acting on the monomial vector (3x3 affine; 6x6 of Gao et al. 2015).
+
+    Affine: ``[dx', dy', 1] = M [dx, dy, 1]``. Quadratic: ``M`` maps
+    ``[dx^2, dx dy, dy^2, dx, dy, 1]`` to the same monomials of the warped offsets, keeping
+    the terms up to second order (exact for the last three rows); the inverse-compositional
+    update ``M <- M(p) M(dp)^-1`` is then exact at its fixed point dp = 0.
+    """
+    k = params.shape[0]
+    u, v, ux, uy, vx, vy = (params[:, i] for i in range(6))
+    a1, a2, b1, b2 = 1.0 + ux, uy, vx, 1.0 + vy
+    if not quadratic:
+        m = np.zeros((k, 3, 3))
+        m[:, 0, 0], m[:, 0, 1], m[:, 0, 2] = a1, a2, u
+        m[:, 1, 0], m[:, 1, 1], m[:, 1, 2] = b1, b2, v
+        m[:, 2, 2] = 1.0
+        return m
+    uxx, uxy, uyy, vxx, vxy, vyy = (params[:, i] for i in range(6, 12))
+    # dx' = u + a1 dx + a2 dy + A dx^2 + B dx dy + C dy^2 (A = uxx/2, B = uxy, C = uyy/2)
+    qa, qb, qc = 0.5 * uxx, uxy, 0.5 * uyy
+    ra, rb, rc = 0.5 * vxx, vxy, 0.5 * vyy
+    m = np.zeros((k, 6, 6))
+    # row dx'^2
+    m[:, 0] = np.stack([a1 * a1 + 2 * u * qa, 2 * a1 * a2 + 2 * u * qb, a2 * a2 + 2 * u * qc,
+                        2 * u * a1, 2 * u * a2, u * u], axis=1)  # fmt: skip
+    # row dx' dy'
+    m[:, 1] = np.stack([a1 * b1 + u * ra + v * qa, a1 * b2 + a2 * b1 + u * rb + v * qb,
+                        a2 * b2 + u * rc + v * qc, u * b1 + v * a1, u * b2 + v * a2, u * v], axis=1)  # fmt: skip
+    # row dy'^2
+    m[:, 2] = np.stack([b1 * b1 + 2 * v * ra, 2 * b1 * b2 + 2 * v * rb, b2 * b2 + 2 * v * rc,
+                        2 * v * b1, 2 * v * b2, v * v], axis=1)  # fmt: skip
+    m[:, 3] = np.stack([qa, qb, qc, a1, a2, u], axis=1)
+    m[:, 4] = np.stack([ra, rb, rc, b1, b2, v], axis=1)
+    m[:, 5, 5] = 1.0
+    return m
+
+
+def _params_from_matrices(m: np.ndarray, quadratic: bool) -> np.ndarray:
+    if not quadratic:
+        return np.stack(
+            [m[:, 0, 2], m[:, 1, 2], m[:, 0, 0] - 1.0, m[:, 0, 1], m[:, 1, 0], m[:, 1, 1] - 1.0], axis=1
+        )
+    r3, r4 = m[:, 3], m[:, 4]
+    return np.stack(
+        [r3[:, 5], r4[:, 5], r3[:, 3] - 1.0, r3[:, 4], r4[:, 3], r4[:, 4] - 1.0,
+         2 * r3[:, 0], r3[:, 1], 2 * r3[:, 2], 2 * r4[:, 0], r4[:, 1], 2 * r4[:, 2]], axis=1,
+    )  # fmt: skip
+
+
+def _param_scales(half: float, quadratic: bool) -> np.ndarray:
+    """Displacement (px) at the subset's half-width caused by a unit change of each parameter."""
+    scales = [1.0, 1.0, half, half, half, half]
+    if quadratic:
+        scales += [0.5 * half**2, half**2, 0.5 * half**2] * 2
+    return np.asarray(scales)
+
+
+def _check_inputs(reference, deformed, x, y, initial, options):
+    if not isinstance(options, IcgnOptions):
+        msg = f"options must be an IcgnOptions, got {type(options).__name__}."
+        raise ParameterError(msg)
+    if not isinstance(deformed, Interpolant):
+        msg = "deformed must be an Interpolant from dicpipe.correlate.interp.build_interpolant."
+        raise ParameterError(msg)
+    ref = np.asarray(reference)
+    if ref.ndim != 2:
+        msg = f"the reference image must be 2-D, got shape {ref.shape}."
+        raise ParameterError(msg)
+    if not np.all(np.isfinite(ref)):
+        msg = "the reference image contains NaN or infinite values."
+        raise ParameterError(msg)
+    x = np.asarray(x, dtype=np.float64).ravel()
+    y = np.asarray(y, dtype=np.float64).ravel()
+    if x.shape != y.shape:
+        msg = f"x and y must have the same length, got {x.size} and {y.size}."
+        raise ParameterError(msg)
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))) or np.any(x != np.round(x)) or np.any(y != np.round(y)):
+        msg = "the points of interest x, y must be integer pixel centres."
+        raise ParameterError(msg)
+    half = options.subset_size // 2
+    height, width = ref.shape
+    if x.size and (x.min() < half or y.min() < half or x.max() > width - 1 - half or y.max() > height - 1 - half):
+        msg = (
+            f"every {options.subset_size} x {options.subset_size} reference subset must lie inside the "
+            f"{height} x {width} reference image; points must be at least {half} px from its border."
+        )
+        raise ParameterError(msg)
+    n_params = options.n_params
+    init = np.asarray(initial, dtype=np.float64)
+    if init.ndim != 2 or init.shape[0] != x.size or init.shape[1] not in (6, n_params):
+        msg = (
+            f"initial must have shape ({x.size}, {n_params})"
+            + (" or (N, 6)" if n_params == 12 else "")
+            + f" for the {options.shape_function} shape function, got {init.shape}."
+        )
+        raise ParameterError(msg)
+    if init.shape[1] < n_params:
+        init = np.concatenate([init, np.zeros((init.shape[0], n_params - init.shape[1]))], axis=1)
+    return ref, x, y, init
+
+
+def refine_points(
+    reference: np.ndarray,
+    deformed: Interpolant,
+    x: np.ndarray,
+    y: np.ndarray,
+    initial: np.ndarray,
+    options: IcgnOptions,
+    *,
+    progress: ProgressCallback | None = None,
+) -> IcgnResult:
+    """Refine subset warps to sub-pixel accuracy with inverse-compositional Gauss-Newton.
+
+    Parameters
+    ----------
+    reference : ndarray, 2-D
+        Reference image (grey levels; float32 recommended).
+    deformed : Interpolant
+        The deformed image, from :func:`dicpipe.correlate.interp.build_interpolant`.
+    x, y : ndarray, shape (N,)
+        Integer pixel centres of the points of interest; every subset must lie inside the
+        reference image.
+    initial : ndarray, shape (N, 6) or (N, 12)
+        Initial warp parameters (module notes for the order); for the quadratic shape
+        function an (N, 6) guess is extended with zero second derivatives.
+    options : IcgnOptions
+    progress : callable, optional
+        ``progress(done, total)`` after each chunk of points.
+
+    Returns
+    -------
+    IcgnResult
+
+    Notes
+    -----
+    ZNSSD Gauss-Newton increment (Pan, Li & Tong 2013, eq. 14)::
+
+        dp = -H^-1 sum_subset J^T [(f - f_mean) - (df / dg) (g - g_mean)]
+
+    with ``J = grad f . dW/dp`` the steepest-descent images of the reference subset (its
+    gradients from the derivative of the quintic B-spline,
+    :func:`dicpipe.correlate.interp.reference_gradients`), ``H = sum J^T J``, ``f`` and
+    ``g`` the reference and warped deformed subsets and ``df``, ``dg`` their root sums of
+    squared deviations. ``H^-1 J^T`` is computed once per point, so that an iteration costs
+    one sampling and one matrix product. The warp is updated inverse-compositionally,
+    ``W(p) <- W(p) o W(dp)^-1`` (3x3 matrices for the affine warp, the 6x6 matrices of Gao
+    et al. 2015 for the quadratic one). Status codes: NO_TEXTURE (reference subset without
+    grey-level variation), ILL_CONDITIONED (Hessian condition number above
+    ``MAX_CONDITION``), LEFT_IMAGE (a warped subset sample outside the deformed image's
+    pixels), NOT_CONVERGED (no convergence within ``max_iterations``).
+
+    With ``tolerance="paper"``, a point also counts as converged when an iteration leaves
+    the sampled deformed subset bit-for-bit unchanged: the increment is then below the
+    float32 resolution of the sampling positions and no further iteration can change the
+    result (the paper's 0.5e-8 is below that resolution for images wider than about 100 px).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from dicpipe.correlate.interp import build_interpolant
+    >>> yy, xx = np.mgrid[0:64, 0:64].astype(float)
+    >>> def pattern(x, y):
+    ...     return np.sin(x / 3.1) * np.cos(y / 2.3) + np.sin((x + y) / 4.7)
+    >>> ref = pattern(xx, yy).astype(np.float32)
+    >>> deformed = build_interpolant(pattern(xx - 0.3, yy + 0.2), "bspline5")
+    >>> out = refine_points(ref, deformed, np.array([32.0]), np.array([32.0]), np.zeros((1, 6)),
+    ...                     IcgnOptions(subset_size=21))
+    >>> np.round(out.params[0, :2], 3).tolist(), int(out.status[0])
+    ([0.3, -0.2], 0)
+    """
+    ref, x, y, init = _check_inputs(reference, deformed, x, y, initial, options)
+    n_points = x.size
+    n_params = options.n_params
+    params = np.full((n_points, n_params), np.nan)
+    zncc = np.full(n_points, np.nan)
+    iterations = np.zeros(n_points, dtype=np.int64)
+    status = np.full(n_points, int(Status.OK), dtype=np.int8)
+    if n_points == 0:
+        return IcgnResult(params, zncc, iterations, status)
+
+    half = options.subset_size // 2
+    # Gradients and grey levels over the bounding box of the subsets (plus a margin that
+    # makes the B-spline prefilter's boundary effect negligible: its influence decays as
+    # 0.43^distance).
+    margin = 24
+    height, width = ref.shape
+    row0 = int(max(0, y.min() - half - margin))
+    row1 = int(min(height, y.max() + half + margin + 1))
+    col0 = int(max(0, x.min() - half - margin))
+    col1 = int(min(width, x.max() + half + margin + 1))
+    window = np.asarray(ref[row0:row1, col0:col1], dtype=np.float64)
+    grad_x, grad_y = reference_gradients(window, order=5)
+    window32 = window.astype(np.float32)
+    global_std = float(np.std(ref, dtype=np.float64))
+
+    finite = np.all(np.isfinite(init), axis=1)
+    status[~finite] = Status.NO_INITIAL_GUESS
+    todo = np.flatnonzero(finite)
+    chunk = int(options.chunk_points)
+    n_chunks = max(1, -(-todo.size // chunk))
+    context = _Context(options, deformed, window32, grad_x, grad_y, row0, col0, global_std)
+    skipped = n_points - todo.size
+    for index in range(n_chunks):
+        sel = todo[index * chunk : (index + 1) * chunk]
+        if sel.size:
+            p, c, it, st = context.refine_chunk(x[sel], y[sel], init[sel])
+            params[sel], zncc[sel], iterations[sel], status[sel] = p, c, it, st
+        if progress is not None:
+            progress(skipped + min((index + 1) * chunk, todo.size), n_points)
+    bad = status != Status.OK
+    params[bad] = np.nan
+    zncc[bad] = np.nan
+    return IcgnResult(params, zncc, iterations, status)
+
+
+class _Context:
+    """What every chunk shares: the subset geometry, the images, the options."""
+
+    def __init__(self, options, deformed, window, grad_x, grad_y, row0, col0, global_std):
+        self.options = options
+        self.deformed = deformed
+        self.window, self.grad_x, self.grad_y = window, grad_x, grad_y
+        self.row0, self.col0 = row0, col0
+        self.global_std = global_std
+        self.quadratic = options.shape_function == "quadratic"
+        self.half = options.subset_size // 2
+        dx, dy = _subset_offsets(options.subset_size)
+        self.dx, self.dy = dx, dy
+        self.n_samples = dx.size
+        self.basis = _monomials(dx, dy, self.quadratic).astype(np.float32)  # (n_terms, n)
+        self.scales = _param_scales(float(self.half), self.quadratic)
+        # Normalised offsets for the scaled steepest-descent images.
+        xn, yn = dx / self.half, dy / self.half
+        if self.quadratic:
+            sd_terms = [xn * xn, xn * yn, yn * yn]
+        else:
+            sd_terms = []
+        self.sd_poly = np.stack([np.ones_like(xn), xn, yn] + sd_terms).astype(np.float32)  # (t, n)
+        shape = (options.subset_size, options.subset_size)
+        self.windows = np.lib.stride_tricks.sliding_window_view(window, shape)
+        self.windows_gx = np.lib.stride_tricks.sliding_window_view(grad_x, shape)
+        self.windows_gy = np.lib.stride_tricks.sliding_window_view(grad_y, shape)
+        # Subset corners suffice to bound an affine warp; a quadratic one is checked on all samples.
+        corner = [0, options.subset_size - 1, self.n_samples - options.subset_size, self.n_samples - 1]
+        self.corners = np.asarray(corner)
+        tol = options.tolerance
+        self.paper = isinstance(tol, str)
+        self.tolerance = None if self.paper else float(tol)
+        self.x_range = deformed.x_range
+        self.y_range = deformed.y_range
+
+    def _precompute(self, x, y):
+        """Reference subsets, ZNSSD normalisation, H^-1 J^T per point (Pan 2013)."""
+        size = self.options.subset_size
+        rows = (y - self.row0 - self.half).astype(np.int64)
+        cols = (x - self.col0 - self.half).astype(np.int64)
+        k = x.size
+        # (k, size, size) windows gathered row by row from sliding-window views.
+        f = self.windows[rows, cols].reshape(k, -1)
+        gx = self.windows_gx[rows, cols].reshape(k, -1)
+        gy = self.windows_gy[rows, cols].reshape(k, -1)
+        del size
+        f_mean = f.mean(axis=1, dtype=np.float64)
+        fc = (f - f_mean[:, None].astype(np.float32)).astype(np.float32)
+        f_norm = np.sqrt(np.einsum("kn,kn->k", fc, fc, dtype=np.float64))
+        # Scaled steepest-descent images: [gx * poly..., gy * poly...] per the parameter order.
+        poly = self.sd_poly  # rows: 1, xn, yn[, xn^2, xn yn, yn^2]
+        if self.quadratic:
+            # order: u, v, ux, uy, vx, vy, uxx, uxy, uyy, vxx, vxy, vyy
+            # scaled columns: u, v, h ux, h uy, h vx, h vy, h^2/2 uxx, h^2 uxy, h^2/2 uyy, ...
+            jac = np.stack(
+                [gx, gy, gx * poly[1], gx * poly[2], gy * poly[1], gy * poly[2],
+                 gx * poly[3], gx * poly[4], gx * poly[5], gy * poly[3], gy * poly[4], gy * poly[5]], axis=1,
+            )  # fmt: skip
+        else:
+            jac = np.stack([gx, gy, gx * poly[1], gx * poly[2], gy * poly[1], gy * poly[2]], axis=1)
+        # jac: (k, n_params, n) float32
+        hessian = np.matmul(jac, jac.transpose(0, 2, 1)).astype(np.float64)
+        diag = np.sqrt(np.clip(np.einsum("kii->ki", hessian), 0.0, None))
+        texture_floor = MIN_RELATIVE_TEXTURE * self.global_std * np.sqrt(self.n_samples)
+        no_texture = (f_norm <= texture_floor) | np.any(diag <= 0.0, axis=1)
+        safe_diag = np.where(diag > 0.0, diag, 1.0)
+        jacobi = hessian / (safe_diag[:, :, None] * safe_diag[:, None, :])
+        eig = np.linalg.eigvalsh(jacobi)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            condition = np.where(eig[:, 0] > 0.0, eig[:, -1] / eig[:, 0], np.inf)
+        ill = (~no_texture) & ~(condition <= MAX_CONDITION)
+        usable = ~(no_texture | ill)
+        # H^-1 J^T for the usable points (the Jacobi scaling keeps the inverse well posed).
+        steepest = np.zeros_like(jac)
+        if np.any(usable):
+            inv_jacobi = np.linalg.inv(jacobi[usable])
+            d = safe_diag[usable]
+            inverse = (inv_jacobi / (d[:, :, None] * d[:, None, :])).astype(np.float32)
+            steepest[usable] = np.matmul(inverse, jac[usable])
+        # The constant part of the increment, -H^-1 J^T (f - f_mean), is computed once.
+        constant = np.matmul(steepest, fc[:, :, None])[:, :, 0].astype(np.float64)
+        return fc, f_norm, steepest, constant, no_texture, ill
+
+    def _maps(self, x, y, matrices):
+        """Sample positions of the warped subset grid, one row per point (float32)."""
+        rows = 3 if self.quadratic else 0
+        coef_x = matrices[:, rows + 0, :].astype(np.float32)
+        coef_y = matrices[:, rows + 1, :].astype(np.float32)
+        map_x = coef_x @ self.basis
+        map_y = coef_y @ self.basis
+        map_x += x.astype(np.float32)[:, None]
+        map_y += y.astype(np.float32)[:, None]
+        return map_x, map_y
+
+    def _inside(self, map_x, map_y):
+        if self.quadratic:
+            mx, my = map_x, map_y
+        else:
+            mx, my = map_x[:, self.corners], map_y[:, self.corners]
+        x_lo, x_hi = self.x_range
+        y_lo, y_hi = self.y_range
+        return (
+            (mx.min(axis=1) >= x_lo) & (mx.max(axis=1) <= x_hi) & (my.min(axis=1) >= y_lo) & (my.max(axis=1) <= y_hi)
+        )
+
+    def refine_chunk(self, x, y, init):
+        options = self.options
+        quadratic = self.quadratic
+        k = x.size
+        out_status = np.full(k, int(Status.OK), dtype=np.int8)
+        out_iter = np.zeros(k, dtype=np.int64)
+        out_zncc = np.full(k, np.nan)
+        fc, f_norm, steepest, constant, no_texture, ill = self._precompute(x, y)
+        out_status[no_texture] = Status.NO_TEXTURE
+        out_status[ill] = Status.ILL_CONDITIONED
+        matrices = _warp_matrices(init, quadratic)
+        active = np.flatnonzero(~(no_texture | ill))
+        # Working copies restricted to the active set; compacted when it shrinks enough.
+        work = _Active(active, x, y, fc, f_norm, steepest, constant)
+        previous_zncc = np.full(k, np.nan)
+        previous_sum = np.full(k, np.nan)
+        inv_scales = 1.0 / self.scales
+        for iteration in range(1, options.max_iterations + 1):
+            if work.size == 0:
+                break
+            idx = work.index
+            map_x, map_y = self._maps(work.x, work.y, matrices[idx])
+            inside = self._inside(map_x, map_y)
+            if not np.all(inside):
+                left = idx[~inside]
+                out_status[left] = Status.LEFT_IMAGE
+                out_iter[left] = iteration - 1
+                work.drop(inside)
+                if work.size == 0:
+                    break
+                idx = work.index
+                map_x, map_y = map_x[inside], map_y[inside]
+            g = self.deformed.sample(map_x, map_y)
+            g_mean = g.mean(axis=1, dtype=np.float64).astype(np.float32)
+            g -= g_mean[:, None]
+            g_norm = np.sqrt(np.einsum("kn,kn->k", g, g, dtype=np.float64))
+            cross = np.einsum("kn,kn->k", work.fc, g, dtype=np.float64)
+            flat = g_norm <= 0.0
+            g_norm_safe = np.where(flat, 1.0, g_norm)
+            correlation = cross / (work.f_norm * g_norm_safe)
+            projected = np.matmul(work.steepest, g[:, :, None])[:, :, 0].astype(np.float64)
+            scaled_step = -work.constant + (work.f_norm / g_norm_safe)[:, None] * projected
+            step = scaled_step * inv_scales  # parameter increments (unscaled)
+            # inverse-compositional update: M <- M(p) M(dp)^-1
+            matrices[idx] = np.matmul(matrices[idx], np.linalg.inv(_warp_matrices(step, quadratic)))
+            out_iter[idx] = iteration
+            out_zncc[idx] = correlation
+            if self.paper:
+                step_sum = step.sum(axis=1)
+                done = (np.abs(step_sum) < PAPER_PARAMETER_CHANGE) & (
+                    np.abs(correlation - previous_zncc[idx]) < PAPER_CORRELATION_CHANGE
+                )
+                stalled = (correlation == previous_zncc[idx]) & (step_sum == previous_sum[idx])
+                done |= stalled
+                previous_zncc[idx] = correlation
+                previous_sum[idx] = step_sum
+            else:
+                done = np.sqrt(np.einsum("kp,kp->k", scaled_step, scaled_step)) < self.tolerance
+            done &= ~flat
+            out_status[idx[flat]] = Status.NOT_CONVERGED
+            finished = done | flat
+            if np.any(finished):
+                work.drop(~finished)
+        # points still active after the last iteration did not converge
+        if work.size:
+            out_status[work.index] = Status.NOT_CONVERGED
+        params = _params_from_matrices(matrices, quadratic)
+        return params, out_zncc, out_iter, out_status
+
+
+class _Active:
+    """The still-iterating points of a chunk; their arrays are compacted whenever points finish."""
+
+    def __init__(self, index, x, y, fc, f_norm, steepest, constant):
+        self.index = index
+        self.x, self.y = x[index], y[index]
+        self.fc, self.f_norm = fc[index], f_norm[index]
+        self.steepest, self.constant = steepest[index], constant[index]
+
+    @property
+    def size(self) -> int:
+        return int(self.index.size)
+
+    def drop(self, keep: np.ndarray) -> None:
+        """Keep only the points where ``keep`` is True (one copy per change of the set)."""
+        if np.all(keep):
+            return
+        self.index = self.index[keep]
+        self.x, self.y = self.x[keep], self.y[keep]
+        self.fc, self.f_norm = self.fc[keep], self.f_norm[keep]
+        self.steepest, self.constant = self.steepest[keep], self.constant[keep]

@@ -1,0 +1,361 @@
+"""Image sampling at sub-pixel positions: the only image-sampling code of the correlator.
+
+An :class:`Interpolant` is built once per deformed image by :func:`build_interpolant` and
+then sampled at float positions (x = column, y = row, pixel centre (0, 0); see
+CONVENTIONS.md) with :meth:`Interpolant.sample`. Every method evaluates through
+``cv2.remap`` (OpenCV >= 5 evaluates linear and cubic interpolation at the exact float
+position; OpenCV 4.x snapped positions to 1/32 px, which ``tests/unit/test_interp.py``
+would catch).
+
+Methods (``INTERPOLATIONS``; the bias figures come from ``benchmarks/bench_interp_bias.py``,
+see ``docs/extended-dic.md``):
+
+``"bspline5-up4"`` (default)
+    The image is represented by its quintic B-spline (coefficients from
+    ``scipy.ndimage.spline_filter``, mirror boundary), sampled once on a grid four times
+    finer than the pixels; the correlator then samples that grid bilinearly, at
+    ``cv2.remap`` speed. Memory: 16 float32 values per pixel (64 MB for 1000 x 1000).
+``"bspline5-up8"``
+    As above on an eight times finer grid (64 values per pixel: 256 MB for 1000 x 1000);
+    four times smaller bias.
+``"bspline3"``, ``"bspline5"``
+    Exact cubic / quintic B-spline interpolation. Because B-spline weights are positive,
+    each pair of neighbouring taps along an axis is one linear fetch at a shifted position
+    (Sigg & Hadwiger 2005), so a cubic B-spline is 2 x 2 = 4 bilinear ``cv2.remap`` fetches
+    and a quintic one 3 x 3 = 9, plus the weight arithmetic in NumPy.
+``"linear"``, ``"cubic"``
+    Plain ``cv2.remap`` ``INTER_LINEAR`` and ``INTER_CUBIC`` (Keys' kernel with a = -0.75,
+    which does not reproduce quadratics and biases sub-pixel positions; kept for
+    comparison only).
+
+References
+----------
+M. Unser, "Splines: a perfect fit for signal and image processing", IEEE Signal Processing
+Magazine 16(6), 22-38, 1999. doi:10.1109/79.799930
+
+C. Sigg and M. Hadwiger, "Fast third-order texture filtering", in GPU Gems 2, ch. 20,
+Addison-Wesley, 2005.
+
+R. G. Keys, "Cubic convolution interpolation for digital image processing", IEEE Trans.
+ASSP 29(6), 1153-1160, 1981. doi:10.1109/TASSP.1981.1163711
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from dicpipe.errors import ParameterError
+
+INTERPOLATIONS = ("bspline5-up4", "bspline5-up8", "bspline3", "bspline5", "linear", "cubic")
+DEFAULT_INTERPOLATION = "bspline5-up4"
+
+# cv2.remap refuses maps with a side of SHRT_MAX (32767) or more; tile below that.
+_MAP_SIDE_LIMIT = 32767
+_TILE_COLUMNS = 4096
+# Margin (in original pixels) of the up-sampled grid beyond the outermost pixel centres.
+_UPSAMPLE_MARGIN = 2
+
+
+def _bspline5_weights(t: np.ndarray) -> list[np.ndarray]:
+    """Weights of the six quintic B-spline taps at offsets -2..3 for fractions t in [0, 1)."""
+    s = 1.0 - t
+    t2, s2 = t * t, s * s
+    t5, s5 = t2 * t2 * t, s2 * s2 * s
+    one_t = 1.0 + t
+    one_s = 1.0 + s
+    w0 = s5 / 120.0
+    w5 = t5 / 120.0
+    w1 = ((one_s * one_s) ** 2 * one_s - 6.0 * s5) / 120.0  # beta5(t + 1)
+    w4 = ((one_t * one_t) ** 2 * one_t - 6.0 * t5) / 120.0  # beta5(2 - t)
+    # Inner taps from the partition of unity and the first moment: stable, no cancellation
+    # of large terms. sum(w) = 1 and sum(w_k * (k - t)) = 0 for offsets k = -2..3.
+    rest = 1.0 - (w0 + w1 + w4 + w5)
+    moment = -(w0 * (-2.0 - t) + w1 * (-1.0 - t) + w4 * (2.0 - t) + w5 * (3.0 - t))
+    # w2 * (0 - t) + w3 * (1 - t) = moment and w2 + w3 = rest
+    w3 = moment + t * rest
+    w2 = rest - w3
+    return [w0, w1, w2, w3, w4, w5]
+
+
+def _bspline3_weights(t: np.ndarray) -> list[np.ndarray]:
+    """Weights of the four cubic B-spline taps at offsets -1..2 for fractions t in [0, 1)."""
+    s = 1.0 - t
+    w0 = s * s * s / 6.0
+    w3 = t * t * t / 6.0
+    w1 = 2.0 / 3.0 - t * t * (1.0 - 0.5 * t)  # beta3(t)
+    w2 = 1.0 - w0 - w1 - w3
+    return [w0, w1, w2, w3]
+
+
+_FIRST_TAP = {3: -1, 5: -2}
+_WEIGHTS = {3: _bspline3_weights, 5: _bspline5_weights}
+
+
+def _remap(source: np.ndarray, map_x: np.ndarray, map_y: np.ndarray, flags: int) -> np.ndarray:
+    """``cv2.remap`` of any number of positions, tiled below OpenCV's map-size limit."""
+    if map_x.ndim == 2 and max(map_x.shape) < _MAP_SIDE_LIMIT and map_x.size > 0:
+        return cv2.remap(
+            source,
+            np.ascontiguousarray(map_x, dtype=np.float32),
+            np.ascontiguousarray(map_y, dtype=np.float32),
+            flags,
+            borderMode=cv2.BORDER_REFLECT_101,
+        )
+    flat_x = np.ascontiguousarray(map_x, dtype=np.float32).ravel()
+    flat_y = np.ascontiguousarray(map_y, dtype=np.float32).ravel()
+    count = flat_x.size
+    out = np.empty(count, dtype=np.float32)
+    block = _TILE_COLUMNS * (_MAP_SIDE_LIMIT - 1)
+    for start in range(0, count, block):
+        stop = min(start + block, count)
+        length = stop - start
+        rows = -(-length // _TILE_COLUMNS)
+        padded = rows * _TILE_COLUMNS
+        tile_x = np.zeros(padded, dtype=np.float32)
+        tile_y = np.zeros(padded, dtype=np.float32)
+        tile_x[:length] = flat_x[start:stop]
+        tile_y[:length] = flat_y[start:stop]
+        values = cv2.remap(
+            source,
+            tile_x.reshape(rows, _TILE_COLUMNS),
+            tile_y.reshape(rows, _TILE_COLUMNS),
+            flags,
+            borderMode=cv2.BORDER_REFLECT_101,
+        )
+        out[start:stop] = values.ravel()[:length]
+    return out.reshape(map_x.shape)
+
+
+def _upsample_axis(coefficients: np.ndarray, factor: int, margin: int, axis: int) -> np.ndarray:
+    """Evaluate a quintic B-spline (given by its coefficients) along one axis every 1/factor px.
+
+    The output samples lie at positions ``-margin + q / factor`` for
+    ``q = 0 .. factor * (n - 1 + 2 * margin)``; coefficients are mirror-extended.
+    """
+    data = np.moveaxis(coefficients, axis, 0)
+    n = data.shape[0]
+    pad = margin + 3
+    extended = np.pad(data, [(pad, pad)] + [(0, 0)] * (data.ndim - 1), mode="reflect")
+    n_out = factor * (n - 1 + 2 * margin) + 1
+    out = np.zeros((n_out,) + data.shape[1:], dtype=np.float64)
+    for phase in range(factor):
+        t = np.array(phase / factor)
+        weights = _bspline5_weights(t)
+        # output q = factor * j + phase sits at x = -margin + j + t, taps at -margin + j + d
+        n_phase = len(range(phase, n_out, factor))
+        acc = np.zeros((n_phase,) + data.shape[1:], dtype=np.float64)
+        for d, w in zip(range(-2, 4), weights):
+            first = pad - margin + d
+            acc += float(w) * extended[first : first + n_phase]
+        out[phase::factor] = acc
+    return np.moveaxis(out, 0, axis)
+
+
+@dataclass(frozen=True)
+class Interpolant:
+    """A deformed image prepared for sampling at float positions.
+
+    Build it with :func:`build_interpolant`. ``x_range`` and ``y_range`` give the domain in
+    which samples are meaningful: the area covered by the image's pixels,
+    ``[-0.5, width - 0.5] x [-0.5, height - 0.5]``; positions outside it belong to no pixel
+    (the correlator flags such points LEFT_IMAGE). Inside it, the boundary is handled by
+    mirror extension of the B-spline coefficients (``scipy.ndimage`` mode ``"mirror"``).
+
+    Attributes
+    ----------
+    method : str
+        One of ``INTERPOLATIONS``.
+    shape : tuple of int
+        (height, width) of the image.
+    """
+
+    method: str
+    shape: tuple[int, int]
+    _source: np.ndarray = field(repr=False)
+    _scale: float = 1.0
+    _offset: float = 0.0
+
+    @property
+    def x_range(self) -> tuple[float, float]:
+        return (-0.5, self.shape[1] - 0.5)
+
+    @property
+    def y_range(self) -> tuple[float, float]:
+        return (-0.5, self.shape[0] - 0.5)
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the interpolant's arrays."""
+        return int(self._source.nbytes)
+
+    def sample(self, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
+        """Values of the image at positions ``(map_x, map_y)``.
+
+        Parameters
+        ----------
+        map_x, map_y : ndarray, float32, same shape (any; 2-D is fastest)
+            Column and row positions in pixels (pixel centre (0, 0)).
+
+        Returns
+        -------
+        ndarray of float32, the shape of ``map_x``
+        """
+        map_x = np.asarray(map_x, dtype=np.float32)
+        map_y = np.asarray(map_y, dtype=np.float32)
+        if map_x.shape != map_y.shape:
+            msg = f"map_x and map_y must have the same shape, got {map_x.shape} and {map_y.shape}."
+            raise ParameterError(msg)
+        method = self.method
+        if method == "linear":
+            return _remap(self._source, map_x, map_y, cv2.INTER_LINEAR)
+        if method == "cubic":
+            return _remap(self._source, map_x, map_y, cv2.INTER_CUBIC)
+        if method.startswith("bspline5-up"):
+            scale, offset = np.float32(self._scale), np.float32(self._offset)
+            return _remap(self._source, map_x * scale + offset, map_y * scale + offset, cv2.INTER_LINEAR)
+        order = 3 if method == "bspline3" else 5
+        return self._sample_bspline(map_x, map_y, order)
+
+    def _sample_bspline(self, map_x: np.ndarray, map_y: np.ndarray, order: int) -> np.ndarray:
+        # Pairs of neighbouring taps (weights a, b >= 0) are one linear fetch at
+        # k + b / (a + b) with weight a + b; the fetch positions and weights are computed in
+        # float64 so that the float32 maps carry the positions to their last bit.
+        first = _FIRST_TAP[order]
+        fetch_x, weight_x = self._pair_fetches(map_x, order, first)
+        fetch_y, weight_y = self._pair_fetches(map_y, order, first)
+        out = np.zeros(map_x.shape, dtype=np.float64)
+        for fy, wy in zip(fetch_y, weight_y):
+            row = np.zeros(map_x.shape, dtype=np.float64)
+            for fx, wx in zip(fetch_x, weight_x):
+                row += wx * _remap(self._source, fx, fy, cv2.INTER_LINEAR)
+            out += wy * row
+        return out.astype(np.float32)
+
+    @staticmethod
+    def _pair_fetches(positions: np.ndarray, order: int, first: int):
+        base = np.floor(positions.astype(np.float64))
+        frac = positions - base
+        weights = _WEIGHTS[order](frac)
+        fetches, pair_weights = [], []
+        for pair in range(len(weights) // 2):
+            a, b = weights[2 * pair], weights[2 * pair + 1]
+            total = a + b
+            fetches.append((base + (first + 2 * pair) + b / total).astype(np.float32))
+            pair_weights.append(total)
+        return fetches, pair_weights
+
+
+def bspline_coefficients(image: np.ndarray, *, order: int = 5) -> np.ndarray:
+    """B-spline coefficients of an image (mirror boundary), float64.
+
+    Thin wrapper of ``scipy.ndimage.spline_filter`` (Unser 1999, doi:10.1109/79.799930).
+    """
+    return ndimage.spline_filter(np.asarray(image, dtype=np.float64), order=order, mode="mirror")
+
+
+def build_interpolant(image: np.ndarray, method: str = DEFAULT_INTERPOLATION) -> Interpolant:
+    """Prepare a (deformed) image for sub-pixel sampling.
+
+    Parameters
+    ----------
+    image : ndarray, 2-D
+        Grey levels (any real dtype; converted to float32/float64 internally).
+    method : str
+        One of ``INTERPOLATIONS``; default ``DEFAULT_INTERPOLATION``.
+
+    Returns
+    -------
+    Interpolant
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> ramp = np.add.outer(np.arange(40.0), 2 * np.arange(40.0))  # f = y + 2 x
+    >>> interp = build_interpolant(ramp, "bspline3")
+    >>> round(float(interp.sample(np.array([[20.25]]), np.array([[19.5]]))[0, 0]), 3)
+    60.0
+    """
+    if method not in INTERPOLATIONS:
+        msg = f"interpolation must be one of {', '.join(INTERPOLATIONS)}, got {method!r}."
+        raise ParameterError(msg)
+    array = np.asarray(image)
+    if array.ndim != 2 or min(array.shape) < 4:
+        msg = f"the image to interpolate must be 2-D and at least 4 x 4 pixels, got shape {array.shape}."
+        raise ParameterError(msg)
+    if not np.all(np.isfinite(array)):
+        msg = "the image to interpolate contains NaN or infinite values."
+        raise ParameterError(msg)
+    shape = (int(array.shape[0]), int(array.shape[1]))
+    if method in ("linear", "cubic"):
+        return Interpolant(method, shape, np.ascontiguousarray(array, dtype=np.float32))
+    if method in ("bspline3", "bspline5"):
+        order = 3 if method == "bspline3" else 5
+        coefficients = bspline_coefficients(array, order=order).astype(np.float32)
+        return Interpolant(method, shape, coefficients)
+    factor = int(method.removeprefix("bspline5-up"))
+    margin = _UPSAMPLE_MARGIN
+    up_shape = [factor * (n - 1 + 2 * margin) + 1 for n in shape]
+    if max(up_shape) >= _MAP_SIDE_LIMIT:
+        msg = (
+            f"interpolation {method!r} would need a {up_shape[0]} x {up_shape[1]} up-sampled image, "
+            f"beyond OpenCV's 32767 px limit; use 'bspline3' or 'bspline5' for an image of {shape[0]} x {shape[1]}."
+        )
+        raise ParameterError(msg)
+    coefficients = bspline_coefficients(array, order=5)
+    fine = _upsample_axis(_upsample_axis(coefficients, factor, margin, 1), factor, margin, 0)
+    return Interpolant(method, shape, fine.astype(np.float32), float(factor), float(factor * margin))
+
+
+def reference_gradients(image: np.ndarray, *, order: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """Intensity gradients at the pixel centres, from the image's B-spline.
+
+    The derivative of the interpolating B-spline at the knots: for the quintic spline
+    ``df/dx(i) = 5/12 (c[i+1] - c[i-1]) + 1/24 (c[i+2] - c[i-2])`` along each axis, with
+    ``c`` the coefficients (Unser 1999); for the cubic one ``(c[i+1] - c[i-1]) / 2``.
+
+    Parameters
+    ----------
+    image : ndarray, 2-D
+    order : {3, 5}
+
+    Returns
+    -------
+    grad_x, grad_y : ndarray of float32
+        Derivatives along x (columns) and y (rows), grey levels per pixel.
+    """
+    if order not in (3, 5):
+        msg = f"the B-spline order for gradients must be 3 or 5, got {order!r}."
+        raise ParameterError(msg)
+    coefficients = bspline_coefficients(image, order=order)
+    if order == 3:
+        taps = {1: 0.5}
+        interp_taps = {0: 4.0 / 6.0, 1: 1.0 / 6.0}
+    else:
+        taps = {1: 5.0 / 12.0, 2: 1.0 / 24.0}
+        interp_taps = {0: 66.0 / 120.0, 1: 26.0 / 120.0, 2: 1.0 / 120.0}
+    pad = 2
+    ext = np.pad(coefficients, pad, mode="reflect")
+
+    def shifted(dy: int, dx: int) -> np.ndarray:
+        h, w = coefficients.shape
+        return ext[pad + dy : pad + dy + h, pad + dx : pad + dx + w]
+
+    def along(derivative_axis: int) -> np.ndarray:
+        # derivative along one axis, interpolation (sampling the spline) along the other
+        out = np.zeros_like(coefficients)
+        for d_other, w_other in interp_taps.items():
+            for sign_other in ((1,) if d_other == 0 else (1, -1)):
+                for d, w in taps.items():
+                    for sign in (1, -1):
+                        if derivative_axis == 1:
+                            term = shifted(sign_other * d_other, sign * d)
+                        else:
+                            term = shifted(sign * d, sign_other * d_other)
+                        out += sign * w * w_other * term
+        return out
+
+    return along(1).astype(np.float32), along(0).astype(np.float32)
