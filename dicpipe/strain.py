@@ -94,10 +94,19 @@ def default_window(meta: dict) -> int:
 
 
 def _meta_number(meta: dict, key: str) -> float | None:
-    for source in (meta, meta.get("parameters", {}) if isinstance(meta.get("parameters"), dict) else {}):
+    sources = [meta] + [meta[k] for k in ("options", "parameters") if isinstance(meta.get(k), dict)]
+    for source in sources:
         value = source.get(key)
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return float(value)
+    return None
+
+
+def _meta_value(meta: dict, key: str):
+    sources = [meta] + [meta[k] for k in ("options", "parameters") if isinstance(meta.get(k), dict)]
+    for source in sources:
+        if source.get(key) is not None:
+            return source[key]
     return None
 
 
@@ -333,8 +342,8 @@ def compute_strain(field: DisplacementField, *, method: StrainMethod, window: in
         "window": window,
         "definition": DEFINITION,
         "min_valid_fraction": MIN_VALID_FRACTION if window else None,
-        "source": {key: field.meta.get(key) for key in ("method", "subset_size", "step", "interpolation")
-                   if key in field.meta},
+        "source": {key: value for key in ("method", "subset_size", "step", "interpolation")
+                   if (value := _meta_value(field.meta, key)) is not None},
     }
     for key in ("inputs", "reference", "deformed", "image_width", "image_height", "image_shape"):
         if key in field.meta:

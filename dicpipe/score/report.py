@@ -102,13 +102,17 @@ def _cost(result: DisplacementField) -> dict[str, float | None]:
     timings = meta.get("timings") if isinstance(meta.get("timings"), dict) else {}
     merged = {**meta, **timings}
     n_points = int(result.x.size)
-    seconds_per_point = _number_or_none(_meta_value(merged, "seconds_per_point", "time_per_point"))
-    total = _number_or_none(_meta_value(merged, "correlation_seconds", "correlate_seconds", "seconds",
-                                        "total_seconds", "total", "elapsed_seconds", "wall_seconds"))
+    # dicpipe correlate writes timings.total (s, the whole correlation) and timings.per_point
+    # (total / measurable points, i.e. per subset correlated)
+    total = _number_or_none(_meta_value(merged, "total", "correlation_seconds", "total_seconds", "seconds",
+                                        "elapsed_seconds"))
+    seconds_per_subset = _number_or_none(_meta_value(merged, "seconds_per_subset", "per_point", "time_per_point"))
+    seconds_per_point = _number_or_none(_meta_value(merged, "seconds_per_point"))
     if seconds_per_point is None and total is not None and n_points:
         seconds_per_point = total / n_points
-    seconds_per_subset = _number_or_none(_meta_value(merged, "seconds_per_subset", "time_per_subset"))
-    if seconds_per_subset is None and seconds_per_point is not None:
+    if seconds_per_point is None:
+        seconds_per_point = seconds_per_subset
+    if seconds_per_subset is None:
         seconds_per_subset = seconds_per_point
     mean_iterations = _number_or_none(_meta_value(merged, "mean_iterations"))
     valid = np.asarray(result.valid, bool)

@@ -55,7 +55,7 @@ def test_score_field_counts_and_values_with_invalid_and_nan_points():
     v = np.array([[0.25, 0.35, np.nan], [0.15, 9.0, 0.2]])
     valid = np.array([[True, True, False], [True, False, True]])  # (1, 2) is valid but has u = NaN
     status = np.array([[0, 0, Status.NOT_CONVERGED], [0, Status.LOW_CORRELATION, 0]])
-    field = _field(u, v, valid, status, meta={"timings": {"correlation_seconds": 0.6}})
+    field = _field(u, v, valid, status, meta={"timings": {"total": 0.6, "per_point": 0.15}})
     report = score_field(field, affine_truth(u0=0.5, v0=0.25))
     assert report["schema"] == "dicpipe.score/1"
     assert (report["n_points"], report["n_valid"], report["n_scored"], report["n_invalid"],
@@ -70,7 +70,8 @@ def test_score_field_counts_and_values_with_invalid_and_nan_points():
     expected = np.array([0.1, math.hypot(0.1, 0.1), 0.1])
     np.testing.assert_allclose(e2e["mean"], expected.mean(), rtol=0, atol=1e-15)
     np.testing.assert_allclose(e2e["std"], expected.std(), rtol=0, atol=1e-15)
-    np.testing.assert_allclose(report["cost"]["seconds_per_point"], 0.1, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(report["cost"]["seconds_per_point"], 0.1, rtol=0, atol=1e-15)  # 0.6 s / 6 points
+    np.testing.assert_allclose(report["cost"]["seconds_per_subset"], 0.15, rtol=0, atol=0)
     np.testing.assert_allclose(report["cost"]["mean_iterations"], 4.0, rtol=0, atol=0)
 
 

@@ -1,0 +1,40 @@
+"""Plot a metric against a parameter from a score --append table, one line per group.
+
+Example: dicpipe plot runs.csv -o fig.png --x subset_size --y e2e_mean --yerr e2e_std --by image_width
+Needs matplotlib (pip install 'dicpipe[plot]').
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, stderr_console
+
+
+@handle_errors
+def command(
+    table: Annotated[Path, typer.Argument(help="CSV table written by dicpipe score --append.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Figure to write (.png, .pdf, .svg).")],
+    x: Annotated[str, typer.Option("--x", help="Column along the horizontal axis.")] = "subset_size",
+    y: Annotated[str, typer.Option("--y", help="Column along the vertical axis.")] = "e2e_mean",
+    yerr: Annotated[Optional[str], typer.Option("--yerr", help="Column of error bars (e.g. e2e_std).")] = None,
+    by: Annotated[Optional[str], typer.Option("--by", help="One line per value of this column.")] = None,
+    logy: Annotated[bool, typer.Option("--logy", help="Logarithmic vertical axis.")] = False,
+    title: Annotated[Optional[str], typer.Option("--title", help="Figure title.")] = None,
+    overwrite: OverwriteOption = False,
+    quiet: QuietOption = False,
+) -> None:
+    from dicpipe.io.atomic import atomic_outputs, check_outputs
+    from dicpipe.plot import figure_format, group_series, plot_series, read_table
+
+    kind = figure_format(output.suffix)
+    check_outputs([output], overwrite=overwrite)
+    series = group_series(read_table(table), x=x, y=y, yerr=yerr, by=by)
+    figure = plot_series(series, x_label=x, y_label=y, title=title, log_y=logy)
+    with atomic_outputs([output]) as (tmp,):
+        figure.savefig(tmp, format=kind)
+    if not quiet:
+        stderr_console().print(f"wrote {output}: {len(series)} line(s) of {y} against {x}")

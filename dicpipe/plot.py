@@ -1,0 +1,145 @@
+"""Line plots of a metric against a parameter from a ``score --append`` table.
+
+Like the figures of the DISTRESS paper (mean end-to-end error against subset size,
+one line per image size, error bars from the std): one line per value of the
+``by`` column, points sorted along ``x``, optional error bars from a std column.
+matplotlib is an optional dependency (``pip install dicpipe[plot]``).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from dicpipe.errors import InputFileError, ParameterError
+
+
+@dataclass
+class Series:
+    """One line of a plot: its label and the x, y and error values (sorted by x)."""
+
+    label: str
+    x: np.ndarray
+    y: np.ndarray
+    yerr: np.ndarray | None
+
+
+def read_table(path: str | os.PathLike) -> dict[str, list[str]]:
+    """Read a CSV table with a header row into ``{column: [cells]}``."""
+    try:
+        with open(path, newline="", encoding="utf-8") as handle:
+            rows = list(csv.reader(handle))
+    except OSError as exc:
+        msg = f"Table {path} cannot be read ({exc.strerror or exc})."
+        raise InputFileError(msg) from None
+    if len(rows) < 2:
+        msg = f"Table {path} has no data rows (make one with dicpipe score --append)."
+        raise InputFileError(msg)
+    header = rows[0]
+    columns: dict[str, list[str]] = {name: [] for name in header}
+    for row in rows[1:]:
+        if len(row) != len(header):
+            msg = f"Table {path} has a row with {len(row)} cells under a header of {len(header)}."
+            raise InputFileError(msg)
+        for name, cell in zip(header, row):
+            columns[name].append(cell)
+    return columns
+
+
+def _numbers(columns: dict[str, list[str]], name: str, option: str) -> np.ndarray:
+    if name not in columns:
+        msg = f"{option} {name!r} is not a column of the table (it has {', '.join(list(columns)[:12])}, ...)."
+        raise ParameterError(msg)
+    values = []
+    for cell in columns[name]:
+        try:
+            values.append(float(cell) if cell != "" else math.nan)
+        except ValueError:
+            msg = f"{option} {name!r}: the column holds {cell!r}, which is not a number."
+            raise ParameterError(msg) from None
+    return np.array(values)
+
+
+def group_series(columns: dict[str, list[str]], *, x: str, y: str, yerr: str | None = None,
+                 by: str | None = None) -> list[Series]:
+    """Split a table into lines: one per value of ``by``; mean of repeated x values.
+
+    Rows with a missing x or y are left out. Repeated (group, x) rows (repeated
+    runs) are averaged; their error is the mean of their ``yerr``.
+    """
+    xs = _numbers(columns, x, "--x")
+    ys = _numbers(columns, y, "--y")
+    errs = _numbers(columns, yerr, "--yerr") if yerr else None
+    if by is not None and by not in columns:
+        msg = f"--by {by!r} is not a column of the table (it has {', '.join(list(columns)[:12])}, ...)."
+        raise ParameterError(msg)
+    groups = columns[by] if by else [""] * xs.size
+    series = []
+    for label in sorted(set(groups), key=lambda g: (_as_float(g), g)):
+        pick = np.array([g == label for g in groups]) & np.isfinite(xs) & np.isfinite(ys)
+        if not pick.any():
+            continue
+        unique_x = np.unique(xs[pick])
+        mean_y = np.array([ys[pick & (xs == ux)].mean() for ux in unique_x])
+        mean_err = None
+        if errs is not None:
+            mean_err = np.array([np.nanmean(errs[pick & (xs == ux)]) if np.isfinite(errs[pick & (xs == ux)]).any()
+                                 else np.nan for ux in unique_x])
+        name = f"{by} = {label}" if by else y
+        series.append(Series(label=name, x=unique_x, y=mean_y, yerr=mean_err))
+    if not series:
+        msg = f"No row of the table has numbers in both {x!r} and {y!r}."
+        raise ParameterError(msg)
+    return series
+
+
+def _as_float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return math.inf
+
+
+FIGURE_FORMATS = ("png", "pdf", "svg")
+
+
+def figure_format(suffix: str) -> str:
+    """The figure format from an output suffix (png, pdf or svg)."""
+    kind = suffix.lower().lstrip(".")
+    if kind not in FIGURE_FORMATS:
+        msg = f"Cannot write a figure with the suffix {suffix!r}; name the output .png, .pdf or .svg."
+        raise ParameterError(msg)
+    return kind
+
+
+def plot_series(series: list[Series], *, x_label: str, y_label: str, title: str | None = None,
+                log_y: bool = False):
+    """Draw the lines with matplotlib (Agg) and return the figure."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        msg = "dicpipe plot needs matplotlib, which is not installed; install it with: pip install 'dicpipe[plot]'."
+        raise ParameterError(msg) from None
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
+    markers = "osD^v<>ph*"
+    for k, line in enumerate(series):
+        ax.errorbar(line.x, line.y, yerr=line.yerr, marker=markers[k % len(markers)], capsize=3, linewidth=1.4,
+                    markersize=5, label=line.label)
+    ax.set_xlabel(x_label)
+    ax.set_ylabel(y_label)
+    if log_y:
+        ax.set_yscale("log")
+    if title:
+        ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    if len(series) > 1 or series[0].label != y_label:
+        ax.legend(frameon=False)
+    fig.tight_layout()
+    return fig
