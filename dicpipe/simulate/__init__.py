@@ -8,5 +8,8 @@ interpolation), so the ground truth is exactly the analytic field of
 from __future__ import annotations
 
 from dicpipe.simulate.fields import FIELD_KEYS, FieldValues, make_field
+from dicpipe.simulate.pair import SimulatedPair, dense_truth, minimum_subset_size, simulate_pair
+from dicpipe.simulate.presets import PRESETS
 
-__all__ = ["FIELD_KEYS", "FieldValues", "make_field"]
+__all__ = ["FIELD_KEYS", "FieldValues", "PRESETS", "SimulatedPair", "dense_truth", "make_field",
+           "minimum_subset_size", "simulate_pair"]

@@ -1,0 +1,147 @@
+"""The camera model beyond the paper: optics blur, lighting change, shot and read noise, quantisation.
+
+All stages are off by default (the paper's camera is an ideal area sampler with
+rounding to grey levels). In order, for each image:
+
+1. ``intensity = background + (speckle - background) * coverage`` (fractions of
+   full scale; the coverage is the area fraction of :mod:`dicpipe.simulate.render`).
+2. Optics blur (``blur_sigma`` px): :func:`scipy.ndimage.gaussian_filter` with
+   ``truncate = 4`` applied to the coverage rendered over the image *plus a margin of
+   ``ceil(4 sigma) + 1`` px*, with ``mode = "nearest"``, then cropped to the image. The
+   margin is at least the kernel's radius, so the cropped image is exactly the
+   truncated Gaussian convolution of the true (unbounded) coverage: the edge mode
+   never reaches the image. Blur is applied to the coverage before step 1 (they
+   commute, both being linear).
+3. Lighting change of the deformed image only: ``intensity' = brightness + contrast *
+   intensity`` (fractions of full scale).
+4. Shot noise (``full_well`` electrons at full scale; 0 = off): the expected charge
+   ``full_well * intensity`` (clipped at 0) is replaced by a Poisson draw and divided
+   by ``full_well`` again: the noise's variance is ``intensity / full_well``
+   (full-scale units), as for a sensor with gain ``full_scale / full_well`` grey
+   levels per electron.
+5. Read noise: Gaussian, standard deviation ``noise_sigma`` grey levels of the output
+   bit depth, added after scaling to ``0 .. 2^bits - 1``.
+6. Rounding to the nearest integer and clipping to ``0 .. 2^bits - 1``.
+
+The two images draw independent noise from their own generators.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from dicpipe.errors import ParameterError
+
+BLUR_TRUNCATE = 4.0
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Camera and lighting parameters (all recorded in the sidecar).
+
+    Attributes
+    ----------
+    bit_depth : int
+        8 or 16.
+    background, speckle : float
+        Grey levels of the bare surface and of a speckle, fractions of full scale
+        (bright speckles on a dark background by default, as the paper).
+    blur_sigma : float
+        Standard deviation of the Gaussian optics blur (px); 0 = none.
+    noise_sigma : float
+        Standard deviation of the additive Gaussian read noise (grey levels of the
+        output bit depth); 0 = none.
+    full_well : float
+        Electrons at full scale for Poisson shot noise; 0 = no shot noise.
+    brightness, contrast : float
+        Lighting change of the deformed image: ``brightness + contrast * intensity``.
+    """
+
+    bit_depth: int = 16
+    background: float = 0.1
+    speckle: float = 0.9
+    blur_sigma: float = 0.0
+    noise_sigma: float = 0.0
+    full_well: float = 0.0
+    brightness: float = 0.0
+    contrast: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.bit_depth not in (8, 16):
+            msg = f"--bit-depth must be 8 or 16, not {self.bit_depth}."
+            raise ParameterError(msg)
+        for name in ("background", "speckle"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+                msg = f"--{name} must be a fraction of full scale in [0, 1], not {value:g}."
+                raise ParameterError(msg)
+        for name, option in (("blur_sigma", "--blur-sigma"), ("noise_sigma", "--noise-sigma"),
+                             ("full_well", "--shot-noise")):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                msg = f"{option} must be zero or positive, not {value:g}."
+                raise ParameterError(msg)
+        if not math.isfinite(self.brightness):
+            msg = f"--brightness must be a finite fraction of full scale, not {self.brightness:g}."
+            raise ParameterError(msg)
+        if not (math.isfinite(self.contrast) and self.contrast > 0):
+            msg = f"--contrast must be a positive factor, not {self.contrast:g}."
+            raise ParameterError(msg)
+
+    @property
+    def full_scale(self) -> int:
+        """The largest grey level: 255 or 65535."""
+        return (1 << self.bit_depth) - 1
+
+    def blur_margin(self) -> int:
+        """Extra pixels rendered around the image so that the blur sees no edge."""
+        if self.blur_sigma == 0:
+            return 0
+        return int(math.ceil(BLUR_TRUNCATE * self.blur_sigma)) + 1
+
+    def to_dict(self) -> dict:
+        """The parameters, with the derived blur settings, for the sidecar."""
+        record = asdict(self)
+        record["blur_truncate"] = BLUR_TRUNCATE
+        record["blur_margin_px"] = self.blur_margin()
+        record["full_scale"] = self.full_scale
+        return record
+
+
+def expose(coverage: np.ndarray, camera: Camera, *, rng: np.random.Generator, deformed: bool) -> np.ndarray:
+    """Turn a coverage rendering (with the blur margin) into a quantised image.
+
+    Parameters
+    ----------
+    coverage : ndarray of float64
+        Coverage over the image plus ``camera.blur_margin()`` px on every side.
+    camera : Camera
+    rng : numpy.random.Generator
+        Generator of this image's noise.
+    deformed : bool
+        Apply the lighting change (deformed image only).
+
+    Returns
+    -------
+    ndarray of uint8 or uint16
+    """
+    margin = camera.blur_margin()
+    if camera.blur_sigma > 0:
+        from scipy.ndimage import gaussian_filter
+
+        coverage = gaussian_filter(coverage, camera.blur_sigma, mode="nearest", truncate=BLUR_TRUNCATE)
+        coverage = coverage[margin:coverage.shape[0] - margin, margin:coverage.shape[1] - margin]
+    intensity = camera.background + (camera.speckle - camera.background) * coverage
+    if deformed:
+        intensity = camera.brightness + camera.contrast * intensity
+    if camera.full_well > 0:
+        electrons = rng.poisson(np.maximum(intensity, 0.0) * camera.full_well)
+        intensity = electrons / camera.full_well
+    grey = intensity * camera.full_scale
+    if camera.noise_sigma > 0:
+        grey = grey + rng.normal(0.0, camera.noise_sigma, size=grey.shape)
+    dtype = np.uint8 if camera.bit_depth == 8 else np.uint16
+    return np.clip(np.rint(grey), 0, camera.full_scale).astype(dtype)

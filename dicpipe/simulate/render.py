@@ -1,0 +1,377 @@
+"""Area-coverage rendering: the fraction of each pixel covered by the union of speckles.
+
+A pixel with centre ``(x, y)`` is the square ``[x - 0.5, x + 0.5] x [y - 0.5, y + 0.5]``
+(CONVENTIONS.md). Its coverage is the area of the square covered by the *union* of
+the speckles (overlaps counted once). No image is interpolated: both images of a
+pair are rendered from the speckle geometry.
+
+How the coverage is computed, exactly (to rounding, about 1e-13 of a pixel area):
+
+1. Each speckle's pixel bounding box is classified analytically. A pixel whose four
+   corners are inside a speckle is *full* (coverage 1). A pixel whose nearest point is
+   outside a speckle's circumscribed circle does not touch it. The rest are *edge*
+   pixels of that speckle: its boundary may cross them.
+2. A pixel that is not full and is an edge pixel of no speckle has coverage 0.
+3. A pixel that is an edge pixel of exactly one disc (and not full) has the exact
+   disc/square intersection area, by inclusion-exclusion over the four corners of
+   the antiderivative ``F(x, y)`` = area of the disc in ``[0, x] x [0, y]`` (closed
+   form with ``arcsin``).
+4. A pixel cut by several boundaries (or by an ellipse) is integrated exactly along
+   ``y``: the covered length ``l(y)`` of the row segment at height ``y`` is a union of
+   chords. Between breakpoints (the pixel's top and bottom, the speckles' tops and
+   bottoms, where their boundaries cross the pixel's left and right sides, and where
+   two boundaries cross each other) the order of all chord ends is fixed, so
+   ``l(y)`` is a fixed sum of chord ends, each ``m(y) +- kappa sqrt(rho^2 - (y - y_c)^2)``
+   with ``m`` linear, whose integral is closed form. The structure is read at each
+   piece's midpoint. Circle-circle crossings are closed form; ellipse-ellipse
+   crossings are the real roots of a quartic (eigenvalues of its companion matrix).
+
+Only edge pixels get any work beyond step 1; with the paper's pattern they are about
+a fifth of the image, and those cut by several boundaries a few per cent.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+import numpy as np
+
+from dicpipe.simulate.speckle import Speckles
+
+ProgressCallback = Callable[[int, int], None]
+
+_PAIRS_PER_CHUNK = 1_500_000  # (speckle, pixel) pairs classified at once
+_ELEMENTS_PER_CHUNK = 2_000_000  # sub-interval x slot x slot elements integrated at once
+
+
+# --------------------------------------------------------------------------------------
+# One disc and one square
+
+
+def _quadrant_area(x: np.ndarray, y: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Signed area of the disc (centre 0, ``radius``) inside ``[0, x] x [0, y]``."""
+    sign = np.sign(x) * np.sign(y)
+    ax = np.minimum(np.abs(x), radius)
+    ay = np.minimum(np.abs(y), radius)
+    r2 = radius * radius
+    corner_inside = ax * ax + ay * ay <= r2
+    # Where the corner is outside: the boundary meets y = ay at x = xs < ax.
+    xs = np.sqrt(np.maximum(r2 - ay * ay, 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        def primitive(t):
+            return 0.5 * (t * np.sqrt(np.maximum(r2 - t * t, 0.0)) + r2 * np.arcsin(np.clip(t / radius, -1, 1)))
+
+        outside = ay * xs + primitive(ax) - primitive(xs)
+    area = np.where(corner_inside, ax * ay, outside)
+    return sign * np.where(radius > 0, area, 0.0)
+
+
+def disc_square_area(centre_x, centre_y, radius, x0, x1, y0, y1) -> np.ndarray:
+    """Exact area of disc ``(centre, radius)`` inside the rectangle ``[x0, x1] x [y0, y1]``.
+
+    Inclusion-exclusion of the signed quadrant antiderivative over the four corners;
+    exact to rounding (about ``1e-16 * radius^2``). All arguments broadcast.
+    """
+    cx, cy, r = (np.asarray(a, dtype=np.float64) for a in (centre_x, centre_y, radius))
+    X0, X1 = np.asarray(x0, dtype=np.float64) - cx, np.asarray(x1, dtype=np.float64) - cx
+    Y0, Y1 = np.asarray(y0, dtype=np.float64) - cy, np.asarray(y1, dtype=np.float64) - cy
+    return (_quadrant_area(X1, Y1, r) - _quadrant_area(X0, Y1, r)
+            - _quadrant_area(X1, Y0, r) + _quadrant_area(X0, Y0, r))
+
+
+# --------------------------------------------------------------------------------------
+# Chord description of ellipses
+
+
+def _chord_parameters(shape: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For ellipses ``c + A w`` (|w| <= 1): the chord at height y is
+    ``m(y) +- kappa sqrt(rho^2 - (y - c_y)^2)`` with ``m(y) = c_x + slope (y - c_y)``.
+
+    Returns slope, kappa, rho and the quadratic-form matrix ``Q = (A A^T)^-1`` as
+    (a, b, d) stacked in the last axis.
+    """
+    a_at = shape @ np.swapaxes(shape, -1, -2)
+    det_aat = a_at[..., 0, 0] * a_at[..., 1, 1] - a_at[..., 0, 1] ** 2
+    qa = a_at[..., 1, 1] / det_aat
+    qb = -a_at[..., 0, 1] / det_aat
+    qd = a_at[..., 0, 0] / det_aat
+    det_q = qa * qd - qb * qb
+    slope = -qb / qa
+    kappa = np.sqrt(det_q) / qa
+    rho = np.sqrt(qa / det_q)
+    return slope, kappa, rho, np.stack([qa, qb, qd], axis=-1)
+
+
+def _circle_crossings_y(cx1, cy1, r1, cx2, cy2, r2) -> np.ndarray:
+    """The y of the (up to two) crossing points of two circles; NaN where none."""
+    dx, dy = cx2 - cx1, cy2 - cy1
+    dist2 = dx * dx + dy * dy
+    dist = np.sqrt(dist2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        along = (r1 * r1 - r2 * r2 + dist2) / (2 * dist)
+        half = np.sqrt(r1 * r1 - along * along)
+        base_y = cy1 + along * dy / dist
+        offset = half * dx / dist
+    crossing = (dist > 0) & (dist < r1 + r2) & (dist > np.abs(r1 - r2))
+    ys = np.stack([base_y + offset, base_y - offset], axis=-1)
+    return np.where(crossing[..., None], ys, np.nan)
+
+
+def _ellipse_crossings_y(c1, shape1, c2, q2) -> np.ndarray:
+    """The y of the (up to four) crossing points of ellipse 1 (``c1 + A1 w``) with the
+    boundary ``(p - c2)^T Q2 (p - c2) = 1`` of ellipse 2; NaN where none.
+
+    The boundary of ellipse 1 is parametrised by ``w = ((1 - z^2), 2 z) / (1 + z^2)``
+    over each half (z in [-1, 1], and the same with ``-w``); substitution gives a
+    quartic in z whose real roots are found as companion-matrix eigenvalues.
+    """
+    n = c1.shape[0]
+    q2m = np.empty((n, 2, 2))
+    q2m[:, 0, 0], q2m[:, 0, 1], q2m[:, 1, 0], q2m[:, 1, 1] = q2[:, 0], q2[:, 1], q2[:, 1], q2[:, 2]
+    results = []
+    for flip in (1.0, -1.0):
+        a1 = shape1 * flip
+        delta = c1 - c2
+        m = np.swapaxes(a1, 1, 2) @ q2m @ a1
+        g = np.einsum("nji,njk,nk->ni", a1, q2m, delta)
+        h0 = np.einsum("ni,nij,nj->n", delta, q2m, delta) - 1.0
+        m11, m12, m22, g1, g2 = m[:, 0, 0], m[:, 0, 1], m[:, 1, 1], g[:, 0], g[:, 1]
+        coeffs = np.stack([m11 - 2 * g1 + h0, -4 * m12 + 4 * g2, -2 * m11 + 4 * m22 + 2 * h0,
+                           4 * m12 + 4 * g2, m11 + 2 * g1 + h0], axis=1)
+        scale = np.max(np.abs(coeffs), axis=1, keepdims=True)
+        scale = np.where(scale > 0, scale, 1.0)
+        coeffs = coeffs / scale
+        lead = coeffs[:, 0]
+        lead = np.where(np.abs(lead) < 1e-14, 1e-14, lead)
+        companion = np.zeros((n, 4, 4))
+        companion[:, 0, :] = -coeffs[:, 1:] / lead[:, None]
+        companion[:, 1, 0] = companion[:, 2, 1] = companion[:, 3, 2] = 1.0
+        roots = np.linalg.eigvals(companion) if n else np.zeros((0, 4), dtype=complex)
+        z = roots.real
+        real = (np.abs(roots.imag) <= 1e-6 * (1 + np.abs(z))) & (np.abs(z) <= 1.0 + 1e-9)
+        denominator = 1 + z * z
+        wx, wy = (1 - z * z) / denominator, 2 * z / denominator
+        y = c1[:, 1:2] + a1[:, 1, 0:1] * wx + a1[:, 1, 1:2] * wy
+        results.append(np.where(real, y, np.nan))
+    return np.concatenate(results, axis=1)
+
+
+# --------------------------------------------------------------------------------------
+# Union of several speckles inside one pixel, integrated exactly along y
+
+
+def _integral_sqrt(t0, t1, rho):
+    """Integral of sqrt(rho^2 - t^2) from t0 to t1 (both clipped to [-rho, rho])."""
+    def primitive(t):
+        t = np.clip(t, -rho, rho)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return 0.5 * (t * np.sqrt(np.maximum(rho * rho - t * t, 0.0))
+                          + rho * rho * np.arcsin(np.clip(np.where(rho > 0, t / rho, 0.0), -1, 1)))
+
+    return primitive(t1) - primitive(t0)
+
+
+def _union_coverage(cx, cy, slope, kappa, rho, crossings) -> np.ndarray:
+    """Exact area of the union of k chord-described shapes inside ``[-0.5, 0.5]^2``.
+
+    Parameters
+    ----------
+    cx, cy, slope, kappa, rho : ndarray, shape (m, k)
+        Shapes in coordinates relative to the pixel centre.
+    crossings : ndarray, shape (m, p)
+        y of the boundary crossings between the shapes (NaN entries ignored).
+    """
+    m, k = cx.shape
+    x0, x1, y0, y1 = -0.5, 0.5, -0.5, 0.5
+    # Where each boundary crosses the vertical sides x = x0, x1: from
+    # (s^2 + kappa^2) t^2 - 2 s X t + X^2 - kappa^2 rho^2 = 0 with X = side - cx, t = y - cy.
+    side_ys = []
+    for side in (x0, x1):
+        X = side - cx
+        quad_a = slope * slope + kappa * kappa
+        disc = (slope * X) ** 2 - quad_a * (X * X - kappa * kappa * rho * rho)
+        root = np.sqrt(np.where(disc >= 0, disc, np.nan))
+        side_ys.append(cy + (slope * X + root) / quad_a)
+        side_ys.append(cy + (slope * X - root) / quad_a)
+    breaks = np.concatenate([np.full((m, 1), y0), np.full((m, 1), y1), cy - rho, cy + rho, *side_ys, crossings],
+                            axis=1)
+    breaks = np.where(np.isfinite(breaks), breaks, y0)
+    breaks = np.sort(np.clip(breaks, y0, y1), axis=1)
+    # Keep only the pieces of non-zero height (most candidate breakpoints lie outside the pixel).
+    piece_width = breaks[:, 1:] - breaks[:, :-1]
+    owner, column = np.nonzero(piece_width > 0)
+    lower = breaks[owner, column]
+    upper = breaks[owner, column + 1]
+    width_y = upper - lower
+    cx, cy, slope, kappa, rho = (a[owner] for a in (cx, cy, slope, kappa, rho))  # (n, k)
+    mid = 0.5 * (lower + upper)
+    # Chords at the midpoints: (n, k)
+    t_mid = mid[:, None] - cy
+    active = np.abs(t_mid) < rho
+    half = kappa * np.sqrt(np.maximum(rho * rho - t_mid * t_mid, 0.0))
+    centre = cx + slope * t_mid
+    lo, hi = centre - half, centre + half
+    nonempty = active & (np.maximum(lo, x0) < np.minimum(hi, x1))
+    # Union ends: a chord end counts unless another chord covers it (ties go to the lower index).
+    lo_j, hi_j, ne_j = lo[:, None, :], hi[:, None, :], nonempty[:, None, :]
+    lo_i, hi_i = lo[:, :, None], hi[:, :, None]
+    lower_index = np.tril(np.ones((k, k), dtype=bool), -1)  # [i, j] True where j < i
+    not_self = ~np.eye(k, dtype=bool)
+    hi_covered = np.any(ne_j & not_self & (lo_j < hi_i) & ((hi_i < hi_j) | ((hi_i == hi_j) & lower_index)),
+                        axis=2)
+    lo_covered = np.any(ne_j & not_self & (lo_i < hi_j) & ((lo_j < lo_i) | ((lo_j == lo_i) & lower_index)),
+                        axis=2)
+    right_end = nonempty & (hi < x1) & ~hi_covered
+    left_end = nonempty & (lo > x0) & ~lo_covered
+    right_side = np.any(nonempty & (hi >= x1), axis=1)
+    left_side = np.any(nonempty & (lo <= x0), axis=1)
+    # Integrals over each piece of the chord ends m(y) +- kappa sqrt(rho^2 - t^2).
+    t_lo = lower[:, None] - cy
+    t_hi = upper[:, None] - cy
+    integral_centre = cx * width_y[:, None] + slope * 0.5 * (t_hi - t_lo) * (t_hi + t_lo)
+    ends = right_end | left_end
+    integral_half = np.zeros_like(t_lo)
+    integral_half[ends] = kappa[ends] * _integral_sqrt(t_lo[ends], t_hi[ends], rho[ends])
+    total = (np.sum(np.where(right_end, integral_centre + integral_half, 0.0), axis=1)
+             - np.sum(np.where(left_end, integral_centre - integral_half, 0.0), axis=1)
+             + (right_side * x1 - left_side * x0) * width_y)
+    return np.bincount(owner, weights=total, minlength=m)
+
+
+# --------------------------------------------------------------------------------------
+# The image
+
+
+def render_coverage(speckles: Speckles, *, width: int, height: int, x_start: int = 0, y_start: int = 0,
+                    progress: Optional[ProgressCallback] = None) -> np.ndarray:
+    """Fraction of each pixel's area covered by the union of the speckles.
+
+    Parameters
+    ----------
+    speckles : Speckles
+        Discs (``shape`` None) or ellipses, in pixel coordinates.
+    width, height : int
+        Size of the rendered region (px).
+    x_start, y_start : int
+        Coordinates of the centre of the region's top-left pixel (negative to
+        render a margin around an image).
+    progress : callable, optional
+        ``progress(done, total)`` over the speckles classified.
+
+    Returns
+    -------
+    ndarray of float64, shape (height, width)
+        Coverage in [0, 1]; exact to rounding (see the module notes).
+    """
+    is_ellipse = speckles.shape is not None
+    px = speckles.x - x_start
+    py = speckles.y - y_start
+    if is_ellipse:
+        shape = speckles.shape
+        extent_x = np.hypot(shape[:, 0, 0], shape[:, 0, 1])
+        extent_y = np.hypot(shape[:, 1, 0], shape[:, 1, 1])
+        singular = np.linalg.svd(shape, compute_uv=False)
+        outer = singular[:, 0]
+        slope_all, kappa_all, rho_all, quad_all = _chord_parameters(shape)
+    else:
+        extent_x = extent_y = outer = speckles.radius
+    keep = ((px + extent_x > -0.5) & (px - extent_x < width - 0.5) & (py + extent_y > -0.5)
+            & (py - extent_y < height - 0.5) & (outer > 0))
+    index = np.flatnonzero(keep)
+    index = index[np.argsort(np.maximum(extent_x[index], extent_y[index]), kind="stable")]
+    full = np.zeros(width * height, dtype=bool)
+    edge_pixels: list[np.ndarray] = []
+    edge_speckles: list[np.ndarray] = []
+    done = 0
+    start = 0
+    while start < index.size:
+        # A chunk of speckles of similar size, so that the stencil fits them all.
+        biggest = max(extent_x[index[start]], extent_y[index[start]])
+        per = int(np.floor(2 * biggest)) + 2
+        count = max(1, _PAIRS_PER_CHUNK // (per * per))
+        chunk = index[start:start + count]
+        start += count
+        ex, ey = extent_x[chunk], extent_y[chunk]
+        size_x = int(np.floor(2 * ex.max())) + 2
+        size_y = int(np.floor(2 * ey.max())) + 2
+        cxs, cys = px[chunk], py[chunk]
+        col0 = np.floor(cxs - ex + 0.5).astype(np.int64)
+        row0 = np.floor(cys - ey + 0.5).astype(np.int64)
+        cols = col0[:, None] + np.arange(size_x)  # (n, kx)
+        rows = row0[:, None] + np.arange(size_y)  # (n, ky)
+        col_ok = (cols >= 0) & (cols < width) & (cols <= np.floor(cxs + ex + 0.5)[:, None])
+        row_ok = (rows >= 0) & (rows < height) & (rows <= np.floor(cys + ey + 0.5)[:, None])
+        dx0 = (cols - 0.5 - cxs[:, None])[:, None, :]
+        dx1 = dx0 + 1.0
+        dy0 = (rows - 0.5 - cys[:, None])[:, :, None]
+        dy1 = dy0 + 1.0
+        near2 = np.maximum(np.maximum(dx0, -dx1), 0.0) ** 2 + np.maximum(np.maximum(dy0, -dy1), 0.0) ** 2
+        outer_c = outer[chunk][:, None, None]
+        valid = row_ok[:, :, None] & col_ok[:, None, :] & (near2 < outer_c * outer_c)
+        if is_ellipse:
+            qa, qb, qd = (quad_all[chunk, i][:, None, None] for i in range(3))
+            inside = np.ones(valid.shape, dtype=bool)
+            for cdx in (dx0, dx1):
+                for cdy in (dy0, dy1):
+                    inside &= qa * cdx * cdx + 2 * qb * cdx * cdy + qd * cdy * cdy <= 1.0
+        else:
+            far2 = np.maximum(dx0 * dx0, dx1 * dx1) + np.maximum(dy0 * dy0, dy1 * dy1)
+            inside = far2 <= outer_c * outer_c
+        flat = rows[:, :, None] * width + cols[:, None, :]
+        full[flat[valid & inside]] = True
+        edge = valid & ~inside
+        edge_pixels.append(flat[edge])
+        edge_speckles.append(np.broadcast_to(chunk[:, None, None], edge.shape)[edge])
+        done += chunk.size
+        if progress is not None:
+            progress(done, index.size)
+    coverage = full.astype(np.float64)
+    if not edge_pixels:
+        return coverage.reshape(height, width)
+    pixels = np.concatenate(edge_pixels)
+    owners = np.concatenate(edge_speckles)
+    cut = ~full[pixels]
+    pixels, owners = pixels[cut], owners[cut]
+    order = np.lexsort((owners, pixels))
+    pixels, owners = pixels[order], owners[order]
+    unique, first, counts = np.unique(pixels, return_index=True, return_counts=True)
+    pixel_x = (unique % width).astype(np.float64)
+    pixel_y = (unique // width).astype(np.float64)
+    if not is_ellipse:
+        single = counts == 1
+        s = owners[first[single]]
+        coverage[unique[single]] = disc_square_area(px[s], py[s], speckles.radius[s], pixel_x[single] - 0.5,
+                                                    pixel_x[single] + 0.5, pixel_y[single] - 0.5,
+                                                    pixel_y[single] + 0.5)
+        groups = np.unique(counts[~single])
+    else:
+        groups = np.unique(counts)
+    for k in groups:
+        chosen = np.flatnonzero(counts == k)
+        slots = first[chosen][:, None] + np.arange(k)  # (m, k) rows of the pair list
+        members = owners[slots]
+        pieces_estimate = 2 + 6 * k + 2 * k * (k - 1) * (2 if is_ellipse else 1)
+        per_chunk = max(1, _ELEMENTS_PER_CHUNK // (pieces_estimate * k * k))
+        for begin in range(0, chosen.size, per_chunk):
+            sel = slice(begin, begin + per_chunk)
+            mem = members[sel]
+            ox, oy = pixel_x[chosen[sel]][:, None], pixel_y[chosen[sel]][:, None]
+            cx, cy = px[mem] - ox, py[mem] - oy
+            pairs_i, pairs_j = np.triu_indices(k, 1)
+            if is_ellipse:
+                slope, kappa, rho = slope_all[mem], kappa_all[mem], rho_all[mem]
+                crossings = []
+                for i, j in zip(pairs_i, pairs_j):
+                    c_i = np.stack([cx[:, i], cy[:, i]], axis=1)
+                    c_j = np.stack([cx[:, j], cy[:, j]], axis=1)
+                    crossings.append(_ellipse_crossings_y(c_i, speckles.shape[mem[:, i]], c_j, quad_all[mem[:, j]]))
+                crossing_y = np.concatenate(crossings, axis=1) if crossings else np.zeros((cx.shape[0], 0))
+            else:
+                radius = speckles.radius[mem]
+                slope, kappa, rho = np.zeros_like(cx), np.ones_like(cx), radius
+                crossing_y = _circle_crossings_y(cx[:, pairs_i], cy[:, pairs_i], radius[:, pairs_i],
+                                                 cx[:, pairs_j], cy[:, pairs_j], radius[:, pairs_j])
+                crossing_y = crossing_y.reshape(cx.shape[0], -1)
+            coverage[unique[chosen[sel]]] = _union_coverage(cx, cy, slope, kappa, rho, crossing_y)
+    np.clip(coverage, 0.0, 1.0, out=coverage)
+    return coverage.reshape(height, width)
