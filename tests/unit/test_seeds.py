@@ -1,0 +1,107 @@
+"""Initial guesses: seed choice, the global seed search and wave propagation (Pan 2009)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dicpipe.correlate.seeds import choose_seed_candidates, global_seed, propagate
+from dicpipe.fields import Status
+
+
+def blob_image(shape, *, shift=(0.0, 0.0), seed=0, sigma=2.0, density=0.05):
+    """Closed-form Gaussian-blob speckle; ``shift`` moves every blob by (u, v) px (exact)."""
+    rng = np.random.default_rng(seed)
+    height, width = shape
+    count = int(density * (height + 60) * (width + 60))
+    cx = rng.uniform(-30, width + 30, count) + shift[0]
+    cy = rng.uniform(-30, height + 30, count) + shift[1]
+    amplitude = rng.uniform(0.5, 1.0, count)
+    ex = np.exp(-(np.arange(width)[None, :] - cx[:, None]) ** 2 / (2 * sigma ** 2))
+    ey = np.exp(-(np.arange(height)[None, :] - cy[:, None]) ** 2 / (2 * sigma ** 2))
+    return (ey.T @ (amplitude[:, None] * ex)).astype(np.float32)
+
+
+def test_seed_candidates_prefer_a_given_point_then_texture_near_the_centre():
+    y, x = np.mgrid[0:100:10, 0:100:10]
+    candidates = np.ones(x.shape, bool)
+    texture = np.ones(x.shape)
+    texture[5, 5] = 0.1  # the grid point nearest the centre (50, 50) is poorly textured
+    chosen = choose_seed_candidates(x, y, candidates, texture, roi=(0, 0, 100, 100))
+    assert x.ravel()[chosen[0]] != 50 or y.ravel()[chosen[0]] != 50
+    first = chosen[0]
+    assert abs(x.ravel()[first] - 49.5) <= 10 and abs(y.ravel()[first] - 49.5) <= 10
+    given = choose_seed_candidates(x, y, candidates, texture, roi=(0, 0, 100, 100), seed_point=(71, 18))
+    assert (x.ravel()[given[0]], y.ravel()[given[0]]) == (70, 20)
+    candidates[:] = False
+    assert choose_seed_candidates(x, y, candidates, texture, roi=(0, 0, 100, 100)) == []
+
+
+def test_global_seed_finds_a_large_shift():
+    reference = blob_image((200, 220), seed=4)
+    deformed = blob_image((200, 220), shift=(23.4, -17.3), seed=4)
+    seed = global_seed(reference, deformed, 110, 100, subset_size=31, index=7)
+    # integer-peak ZNCC measured 0.982 (the shift is 0.4 px off the integer grid)
+    assert seed.ok and seed.index == 7 and seed.zncc > 0.95
+    # quadratic 3 x 3 fit of the full-image peak: measured errors 0.0054 / 0.0003 px
+    np.testing.assert_allclose([seed.u, seed.v], [23.4, -17.3], rtol=0, atol=0.05)
+
+
+def test_propagation_carries_gradients_and_reaches_every_connected_candidate():
+    # A linear field u = 2 + 0.01 x - 0.02 y, v = -1 + 0.03 x + 0.005 y on a 12 x 15 grid.
+    y, x = np.mgrid[0:120:10, 0:150:10]
+    gradient = np.array([0.01, -0.02, 0.03, 0.005])
+
+    def truth(px, py):
+        return np.stack([2 + 0.01 * px - 0.02 * py, -1 + 0.03 * px + 0.005 * py,
+                         *[np.full(np.shape(px), g) for g in gradient]], axis=-1)
+
+    guesses = {}
+
+    def solve(index, initial):
+        guesses.update({int(i): row.copy() for i, row in zip(index, initial)})
+        return truth(x.ravel()[index], y.ravel()[index]), np.full(index.size, 0.99), \
+            np.zeros(index.size, np.int8), np.ones(index.size)
+
+    candidates = np.ones(x.shape, bool)
+    candidates[:, 7] = False              # a wall of unmeasurable points ...
+    candidates[0, 7] = True               # ... with one gap in it
+    candidates[11, 14] = True
+    solved = np.zeros(x.shape, bool)
+    solved[6, 2] = True
+    params = np.full(x.shape + (6,), np.nan)
+    params[6, 2] = truth(x[6, 2], y[6, 2])
+    zncc = np.full(x.shape, np.nan); zncc[6, 2] = 1.0
+    status = np.full(x.shape, int(Status.NO_INITIAL_GUESS), np.int8); status[6, 2] = Status.OK
+    iterations = np.zeros(x.shape, np.int16)
+    attempted = ~candidates | solved
+    seen = []
+    waves = propagate(x, y, candidates=candidates, solved=solved, attempted=attempted, params=params,
+                      zncc=zncc, status=status, iterations=iterations, solve=solve,
+                      progress=lambda done, total: seen.append((done, total)))
+    assert solved[candidates].all() and not solved[~candidates].any()
+    assert np.all(status[candidates] == Status.OK)
+    assert np.all(status[~candidates] == Status.NO_INITIAL_GUESS)
+    # each guess is the neighbour's solution carried over with its gradients: exact for a linear field
+    for index, guess in guesses.items():
+        np.testing.assert_allclose(guess, truth(x.ravel()[index], y.ravel()[index]), rtol=0, atol=1e-12)
+    assert waves > 10 and seen[-1] == (int(candidates.sum()), int(candidates.sum()))
+
+
+def test_failed_points_do_not_propagate():
+    y, x = np.mgrid[0:50:10, 0:50:10]
+    candidates = np.ones(x.shape, bool)
+
+    def solve(index, initial):
+        # the whole column x = 20 fails: nothing beyond it is reached
+        code = np.where(x.ravel()[index] == 20, int(Status.LOW_CORRELATION), int(Status.OK)).astype(np.int8)
+        return initial, np.full(index.size, 0.9), code, np.zeros(index.size)
+
+    solved = np.zeros(x.shape, bool); solved[2, 0] = True
+    params = np.zeros(x.shape + (2,))
+    zncc = np.full(x.shape, np.nan); zncc[2, 0] = 1.0
+    status = np.full(x.shape, int(Status.NO_INITIAL_GUESS), np.int8); status[2, 0] = Status.OK
+    propagate(x, y, candidates=candidates, solved=solved, attempted=solved.copy(), params=params,
+              zncc=zncc, status=status, iterations=np.zeros(x.shape, np.int16), solve=solve)
+    assert np.all(status[:, :2] == Status.OK)
+    assert np.all(status[:, 2] == Status.LOW_CORRELATION)
+    assert np.all(status[:, 3:] == Status.NO_INITIAL_GUESS)
