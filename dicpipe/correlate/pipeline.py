@@ -402,7 +402,14 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         timings["basic_search"] = time.perf_counter() - tick
         search_method_used = basic.method
         failed = np.isin(basic.status, (Status.PEAK_ON_SEARCH_EDGE, Status.LOW_CORRELATION))
-        failed_fraction = float(np.mean(failed))
+        # Evidence of a too small window counts only where the whole window lies inside the
+        # image: near the border, material that left the image fails the search anyway.
+        reach = half + options.search_radius
+        height, width = reference.shape
+        cx, cy = flat_x[candidate_index], flat_y[candidate_index]
+        window_inside = (cx - reach >= 0) & (cx + reach < width) & (cy - reach >= 0) & (cy + reach < height)
+        judged = failed[window_inside] if window_inside.any() else failed
+        failed_fraction = float(np.mean(judged))
         if strategy == "auto" and failed_fraction > options.fallback_fraction:
             strategy = "seeded"
         else:

@@ -1,0 +1,172 @@
+"""`dicpipe correlate` end to end: files in, result file out; bad input gives one sentence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import tifffile
+from typer.testing import CliRunner
+
+from dicpipe.cli.main import app
+from dicpipe.fields import Status
+from dicpipe.io.fieldfiles import load_result
+from dicpipe.io.images import sha256_file
+
+
+def blob_image(shape, *, shift=(0.0, 0.0), seed=0, sigma=2.0, density=0.05):
+    """Closed-form Gaussian-blob speckle, 16-bit scale; ``shift`` moves every blob (exact)."""
+    rng = np.random.default_rng(seed)
+    height, width = shape
+    count = int(density * (height + 60) * (width + 60))
+    cx = rng.uniform(-30, width + 30, count) + shift[0]
+    cy = rng.uniform(-30, height + 30, count) + shift[1]
+    amplitude = rng.uniform(0.5, 1.0, count)
+    ex = np.exp(-(np.arange(width)[None, :] - cx[:, None]) ** 2 / (2 * sigma ** 2))
+    ey = np.exp(-(np.arange(height)[None, :] - cy[:, None]) ** 2 / (2 * sigma ** 2))
+    image = ey.T @ (amplitude[:, None] * ex)
+    return 2000.0 + 40000.0 * image / image.max()
+
+
+def write16(path, image):
+    tifffile.imwrite(path, np.clip(np.rint(image), 0, 65535).astype(np.uint16))
+    return path
+
+
+@pytest.fixture(scope="module")
+def images(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("pair")
+    reference = write16(folder / "ref.tif", blob_image((120, 130), seed=2))
+    deformed = write16(folder / "def.tif", blob_image((120, 130), shift=(0.4, -0.7), seed=2))
+    far = write16(folder / "far.tif", blob_image((120, 130), shift=(12.2, 9.6), seed=2))
+    return {"reference": reference, "deformed": deformed, "far": far, "folder": folder}
+
+
+def run(*args):
+    result = CliRunner().invoke(app, ["correlate", *map(str, args)])
+    return result
+
+
+def assert_user_error(result, output, *words):
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    message = result.stderr.strip()
+    assert message.startswith("Error:") and message.count("\n") == 0, message
+    for word in words:
+        assert word in message, message
+    assert not output.exists()
+    assert not any(p.name.startswith(f".{output.name}") for p in output.parent.iterdir())
+
+
+@pytest.mark.parametrize("method", ["basic", "extended"])
+def test_correlate_writes_a_result_with_provenance(images, tmp_path, method):
+    output = tmp_path / "result.npz"
+    result = run(images["reference"], images["deformed"], "-o", output, "--method", method,
+                 "--subset-size", "21", "--step", "10", "--quiet")
+    assert result.exit_code == 0, result.output
+    assert result.stdout == ""
+    field = load_result(output)
+    assert field.shape == (12, 13)
+    ok = field.status == Status.OK
+    assert ok.sum() >= 60 and np.all(field.valid == ok)
+    assert np.all(field.status[~field.valid] != Status.OK) and np.isnan(field.u[~field.valid]).all()
+    # exact blob pair, 16-bit. Basic: measured max |error| 0.047 px. Extended: 0.0015 px inside,
+    # 0.020 px in the column x = 10 whose subset touches the image's first column (the
+    # interpolant's boundary), so the interior is checked tightly and the border loosely.
+    interior = ok & (field.x > 10)
+    tolerance = 0.1 if method == "basic" else 0.005
+    np.testing.assert_allclose(field.u[interior], 0.4, rtol=0, atol=tolerance)
+    np.testing.assert_allclose(field.v[interior], -0.7, rtol=0, atol=tolerance)
+    np.testing.assert_allclose(field.u[ok], 0.4, rtol=0, atol=max(tolerance, 0.04))
+    np.testing.assert_allclose(field.v[ok], -0.7, rtol=0, atol=max(tolerance, 0.04))
+    assert (field.gradients is not None) == (method == "extended")
+    meta = field.meta
+    assert meta["inputs"]["reference"]["sha256"] == sha256_file(images["reference"])
+    assert meta["inputs"]["deformed"]["path"] == str(images["deformed"])
+    assert meta["options"]["subset_size"] == 21 and meta["options"]["method"] == method
+    assert set(meta["versions"]) >= {"dicpipe", "numpy", "opencv", "scipy"}
+    assert {"load", "total", "per_point", "basic_search"} <= set(meta["timings"])
+    assert sum(meta["status_counts"].values()) == field.status.size
+    assert meta["status_counts"]["SUBSET_OUTSIDE_IMAGE"] == int((field.status == Status.SUBSET_OUTSIDE_IMAGE).sum())
+
+
+def test_existing_output_needs_overwrite(images, tmp_path):
+    output = tmp_path / "r.npz"
+    args = (images["reference"], images["deformed"], "-o", output, "--method", "basic", "--step", "20", "-q")
+    assert run(*args).exit_code == 0
+    before = output.read_bytes()
+    result = run(*args)
+    assert result.exit_code == 2 and "--overwrite" in result.stderr
+    assert output.read_bytes() == before
+    assert run(*args, "--overwrite").exit_code == 0
+
+
+def test_large_displacement_falls_back_to_seeded_propagation(images, tmp_path):
+    output = tmp_path / "far.npz"
+    result = run(images["reference"], images["far"], "-o", output, "--subset-size", "21", "--step", "10", "-q")
+    assert result.exit_code == 0, result.output
+    field = load_result(output)
+    assert field.meta["initial_guess_strategy"] == "seeded"
+    ok = field.valid
+    assert ok.sum() >= 30
+    # measured max |error| 0.0012 px (extended, exact pair)
+    np.testing.assert_allclose(field.u[ok], 12.2, rtol=0, atol=0.005)
+    np.testing.assert_allclose(field.v[ok], 9.6, rtol=0, atol=0.005)
+
+
+def test_mask_and_roi_restrict_the_points(images, tmp_path):
+    mask = np.zeros((120, 130), np.uint8)
+    mask[:, :65] = 255
+    mask_path = images["folder"] / "mask.png"
+    import cv2
+
+    cv2.imwrite(str(mask_path), mask)
+    output = tmp_path / "masked.npz"
+    result = run(images["reference"], images["deformed"], "-o", output, "--method", "basic",
+                 "--subset-size", "21", "--step", "10", "--mask", mask_path, "--roi", "0,0,130,100", "-q")
+    assert result.exit_code == 0, result.output
+    field = load_result(output)
+    assert field.shape == (10, 13) and field.y.max() == 90
+    # columns 60 and beyond: centre or > 10 % of the subset outside the mask
+    right = field.x >= 60
+    inside_roi = field.status != Status.SUBSET_OUTSIDE_IMAGE
+    assert np.all(field.status[right & inside_roi] == Status.OUTSIDE_MASK)
+    # left part: measured, except the first row and column, whose material (v = -0.7, and the
+    # 3 x 3 peak neighbourhood at x = 10) needs pixels outside the image: PEAK_ON_SEARCH_EDGE
+    interior = ~right & inside_roi & (field.x > 10) & (field.y > 10)
+    assert np.all(field.status[interior] == Status.OK)
+    border = ~right & inside_roi & ~interior
+    assert np.all(field.status[border] == Status.PEAK_ON_SEARCH_EDGE)
+    assert field.meta["initial_guess_strategy"] == "search"
+    assert field.meta["inputs"]["mask"]["sha256"] == sha256_file(mask_path)
+
+
+def test_bad_inputs_give_one_sentence_and_no_file(images, tmp_path):
+    out = tmp_path / "bad.npz"
+    ref, dfm = images["reference"], images["deformed"]
+    small = write16(tmp_path / "small.tif", blob_image((100, 130), seed=2))
+    assert_user_error(run(ref, small, "-o", out), out, "differ in size")
+    assert_user_error(run(ref, dfm, "-o", out, "--subset-size", "20"), out, "--subset-size", "odd")
+    assert_user_error(run(ref, dfm, "-o", out, "--subset-size", "201"), out, "larger than the image")
+    assert_user_error(run(ref, dfm, "-o", out, "--subset-size", "41", "--roi", "0,0,40,40"), out, "larger than the ROI")
+    assert_user_error(run(ref, dfm, "-o", out, "--step", "0"), out, "--step")
+    assert_user_error(run(ref, dfm, "-o", out, "--roi", "100,100,400,400"), out, "--roi")
+    assert_user_error(run(ref, dfm, "-o", out, "--roi", "1,2,3"), out, "--roi")
+    assert_user_error(run(ref, dfm, "-o", out, "--method", "fancy"), out, "--method")
+    assert_user_error(run(ref, dfm, "-o", out, "--tolerance", "tight"), out, "--tolerance")
+    assert_user_error(run(ref, dfm, "-o", out, "--interpolation", "nearest"), out, "--interpolation")
+    empty = tmp_path / "empty.png"
+    import cv2
+
+    cv2.imwrite(str(empty), np.zeros((120, 130), np.uint8))
+    assert_user_error(run(ref, dfm, "-o", out, "--mask", empty), out, "empty")
+    flat = write16(tmp_path / "flat.tif", np.full((120, 130), 1000.0))
+    assert_user_error(run(flat, flat, "-o", out), out, "NO_TEXTURE")
+    nan_image = blob_image((120, 130), seed=2).astype(np.float32)
+    nan_image[5, 7] = np.nan
+    nan_path = tmp_path / "nan.tif"
+    tifffile.imwrite(nan_path, nan_image)
+    assert_user_error(run(nan_path, dfm, "-o", out), out, "NaN")
+    corrupt = tmp_path / "corrupt.tif"
+    corrupt.write_bytes(b"II*\x00 this is not a tiff")
+    assert_user_error(run(corrupt, dfm, "-o", out), out, "corrupt.tif")
+    assert_user_error(run(tmp_path / "missing.tif", dfm, "-o", out), out, "does not exist")
