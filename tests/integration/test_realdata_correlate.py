@@ -1,0 +1,82 @@
+"""correlate_pair on external image sets with known truth (../shared/realdata; skipped if absent).
+
+Coarse grids (step 25 px, 361 points per pair) keep these fast. Measured errors are in the
+comments (this machine, dicpipe defaults: subset 31, search radius 6, interpolation
+bspline5-up4); the bounds leave a margin. See README, section correlate.
+"""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from dicpipe.correlate import CorrelateOptions, correlate_pair
+from dicpipe.fields import GRADIENT_NAMES
+from dicpipe.io.images import read_image
+
+pytestmark = pytest.mark.realdata
+
+
+def correlate(reference, deformed, **options):
+    return correlate_pair(read_image(reference).data, read_image(deformed).data,
+                          CorrelateOptions(step=25, **options))
+
+
+def test_sample3_subpixel_translations(realdata):
+    folder = realdata / "dicchallenge1_sample3_translation"
+    reference = folder / "Sample3 Reference.tif"
+    for k in range(11):
+        (deformed,) = folder.glob(f"Sample3-{k:03d} *.tif")
+        truth = 0.1 * k
+        field = correlate(reference, deformed, method="extended")
+        assert field.valid.sum() == 361
+        # Extended DIC: measured |mean error| <= 0.0030 px over the 11 frames (u and v), std 0.0035-0.0041 px
+        np.testing.assert_allclose([np.nanmean(field.u), np.nanmean(field.v)], truth, rtol=0, atol=0.005)
+        if k in (3, 5, 8):
+            basic = correlate(reference, deformed, method="basic")
+            # Basic DIC: measured |mean error| <= 0.0077 px over the 11 frames, std 0.013-0.018 px
+            np.testing.assert_allclose([np.nanmean(basic.u), np.nanmean(basic.v)], truth, rtol=0, atol=0.015)
+
+
+def test_dice_integer_shifts_are_exact(realdata):
+    folder = realdata / "dice_integer_pixel_shift"
+    for k in (1, 2, 5, 10, 15):
+        field = correlate(folder / "ref.tif", folder / f"def_{k}.tif", method="extended")
+        # 10 and 15 px exceed the search radius (6 px): the seeded propagation takes over
+        assert field.meta["initial_guess_strategy"] == ("seeded" if k >= 10 else "search")
+        assert field.valid.sum() == 361
+        # measured max |error| 1e-5 px at every point
+        np.testing.assert_allclose(field.u[field.valid], k, rtol=0, atol=1e-3)
+        np.testing.assert_allclose(field.v[field.valid], k, rtol=0, atol=1e-3)
+    basic = correlate(folder / "ref.tif", folder / "def_15.tif", method="basic")
+    assert basic.valid.sum() == 361
+    # Basic DIC on whole-pixel shifts: measured max |error| 0.057 (u), 0.065 (v) px (3 x 3 fit bias)
+    np.testing.assert_allclose(basic.u[basic.valid], 15, rtol=0, atol=0.1)
+    np.testing.assert_allclose(basic.v[basic.valid], 15, rtol=0, atol=0.1)
+
+
+@pytest.mark.parametrize("pattern", ["Pattern_1", "Pattern_10"])
+def test_opencorr_translation_tension_shear(realdata, pattern):
+    folder = realdata / "opencorr_speckle_affine"
+    rows = {row["file"]: row for row in csv.DictReader(open(folder / "ground_truth.csv"))}
+    for case in ("Translation", "Tension", "Shear"):
+        row = {k: float(v) for k, v in rows[f"{pattern}_{case}.bmp"].items() if k not in ("file", "role")}
+        field = correlate(folder / f"{pattern}.bmp", folder / f"{pattern}_{case}.bmp", method="extended")
+        dx, dy = field.x - row["x_anchor_px"], field.y - row["y_anchor_px"]
+        true_u = row["u0_px"] + row["dudx"] * dx + row["dudy"] * dy
+        true_v = row["v0_px"] + row["dvdx"] * dx + row["dvdy"] * dy
+        error = np.hypot(field.u - true_u, field.v - true_v)[field.valid]
+        assert field.valid.sum() == 361
+        # measured mean end-to-end error 0.0005-0.0027 px, max 0.0097 px (Pattern_1 tension);
+        # the translation's truth itself is 7.085 +/- 0.001 px (SOURCE.md)
+        assert error.mean() < 0.005 and error.max() < 0.02
+        for name in GRADIENT_NAMES:
+            # measured max |gradient error| 0.0012 (dudx, tension)
+            np.testing.assert_allclose(field.gradients[name][field.valid], row[name], rtol=0, atol=0.003)
+        if case == "Tension":
+            basic = correlate(folder / f"{pattern}.bmp", folder / f"{pattern}_{case}.bmp", method="basic")
+            basic_error = np.hypot(basic.u - true_u, basic.v - true_v)[basic.valid]
+            # Basic DIC: measured mean end-to-end error 0.028 / 0.039 px, 348 / 355 of 361 valid
+            assert basic_error.mean() < 0.06 and basic.valid.sum() > 330
