@@ -12,8 +12,14 @@ what the images allow (1 is the bound; interpolation and shape-function errors
 push it up).
 
 When the camera noise is not known (images from elsewhere), ``sigma`` is estimated
-from the reference image with Immerkaer's Laplacian-difference operator, made
-robust to the speckle texture by taking a median rather than a mean.
+from the two images after registration (:func:`estimate_noise_from_pair`): the
+deformed image is sampled (cubic B-spline) at the measured positions of the
+reference subsets' pixels, and what a grey-level fit ``g = a f + b`` of the two
+leaves over is noise of both images. Measured on DIC Challenge Sample 3 (whose
+zero-shift frame gives the noise directly, 1.08 grey levels): 1.06 at zero shift,
+1.13-1.18 at 0.3-0.5 px (interpolation adds a little). With one image only,
+Immerkaer's Laplacian-difference operator is used (:func:`estimate_noise_sigma`);
+on fine speckle it mistakes texture for noise (2.5 for the same images).
 
 References
 ----------
@@ -55,6 +61,81 @@ def estimate_noise_sigma(image: np.ndarray) -> float:
     data = np.asarray(image, dtype=np.float64)
     response = cv2.filter2D(data, cv2.CV_64F, _IMMERKAER, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
     return float(_MAD_TO_SIGMA * np.median(np.abs(response)) / 6.0)
+
+
+def estimate_noise_from_pair(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: np.ndarray,
+                             u: np.ndarray, v: np.ndarray, *, subset_size: int,
+                             gradients: dict[str, np.ndarray] | None = None, max_points: int = 400) -> float | None:
+    """Estimate the image noise std from the registered pair (grey levels).
+
+    Parameters
+    ----------
+    reference, deformed : ndarray
+        The two images.
+    x, y, u, v : ndarray, 1-D
+        Positions and measured displacements of valid points (px).
+    subset_size : int
+        Side of the square subsets used for the residuals (px).
+    gradients : dict, optional
+        ``dudx, dudy, dvdx, dvdy`` at the same points (first-order warp).
+    max_points : int
+        At most this many points, evenly spread over the list, are used.
+
+    Returns
+    -------
+    float or None
+        ``sqrt(median over subsets of var(g - a f - b) / (1 + a^2))``; None when no
+        subset fits inside both images.
+
+    Notes
+    -----
+    The residual of a subset holds the noise of both images (variance
+    ``sigma^2 (1 + a^2)``), plus what the warp and the interpolation miss, so this
+    is an upper estimate where the correlation is poor; the median over subsets
+    keeps a few bad subsets out.
+    """
+    from scipy import ndimage
+
+    x = np.asarray(x, np.float64).ravel()
+    y = np.asarray(y, np.float64).ravel()
+    u = np.asarray(u, np.float64).ravel()
+    v = np.asarray(v, np.float64).ravel()
+    half = int(subset_size) // 2
+    height, width = reference.shape
+    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(u) & np.isfinite(v)
+    ok &= (np.rint(x) - half >= 0) & (np.rint(x) + half < width) & (np.rint(y) - half >= 0) & (np.rint(y) + half < height)
+    ok &= (x + u - half >= 1) & (x + u + half < width - 2) & (y + v - half >= 1) & (y + v + half < height - 2)
+    index = np.flatnonzero(ok)
+    if index.size == 0:
+        return None
+    index = index[np.unique(np.linspace(0, index.size - 1, min(max_points, index.size)).astype(int))]
+    offset_y, offset_x = np.mgrid[-half:half + 1, -half:half + 1].astype(np.float64)
+    cols = np.rint(x[index])[:, None, None] + offset_x
+    rows = np.rint(y[index])[:, None, None] + offset_y
+    dx = cols - x[index][:, None, None]
+    dy = rows - y[index][:, None, None]
+    cols_def = cols + u[index][:, None, None]
+    rows_def = rows + v[index][:, None, None]
+    if gradients is not None:
+        g = {name: np.nan_to_num(np.asarray(gradients[name], np.float64).ravel()[index])[:, None, None]
+             for name in ("dudx", "dudy", "dvdx", "dvdy")}
+        cols_def = cols_def + g["dudx"] * dx + g["dudy"] * dy
+        rows_def = rows_def + g["dvdx"] * dx + g["dvdy"] * dy
+    coefficients = ndimage.spline_filter(np.asarray(deformed, np.float64), order=3)
+    sampled = ndimage.map_coordinates(coefficients, [rows_def.ravel(), cols_def.ravel()], order=3, prefilter=False,
+                                      mode="nearest").reshape(cols.shape)
+    ref = np.asarray(reference, np.float64)[rows.astype(np.int64), cols.astype(np.int64)]
+    ref_c = ref - ref.mean(axis=(1, 2), keepdims=True)
+    def_c = sampled - sampled.mean(axis=(1, 2), keepdims=True)
+    energy = (ref_c * ref_c).sum(axis=(1, 2))
+    good = energy > 0
+    if not good.any():
+        return None
+    gain = (ref_c * def_c).sum(axis=(1, 2))[good] / energy[good]
+    residual = def_c[good] - gain[:, None, None] * ref_c[good]
+    n = ref[0].size
+    variance = (residual * residual).sum(axis=(1, 2)) / (n - 2) / (1.0 + gain * gain)
+    return float(np.sqrt(np.median(variance)))
 
 
 def _integral(values: np.ndarray) -> np.ndarray:

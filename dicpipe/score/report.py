@@ -26,7 +26,7 @@ from dicpipe.errors import OutputError, SidecarError
 from dicpipe.fields import DisplacementField, StrainField
 from dicpipe.score.metrics import (E2E_STATS, ERROR_STATS, end_to_end_statistics, error_statistics,
                                    status_counts, status_legend)
-from dicpipe.score.noise import estimate_noise_sigma, predicted_displacement_std
+from dicpipe.score.noise import estimate_noise_from_pair, estimate_noise_sigma, predicted_displacement_std
 from dicpipe.score.truth import Truth, _meta_size, truth_summary
 
 SCORE_SCHEMA = "dicpipe.score/1"
@@ -276,12 +276,20 @@ def _noise_report(result, truth, scored, report, reference_image, deformed_image
     elif truth.noise_sigma is not None:
         sigma, source = float(truth.noise_sigma), "sidecar camera noise"
     else:
-        estimates = [estimate_noise_sigma(reference_image)]
-        if deformed_image is not None:
-            estimates.append(estimate_noise_sigma(deformed_image))
-        sigma = float(np.sqrt(np.mean(np.square(estimates))))
-        source = ("estimated from the images (Immerkaer's Laplacian difference, median-based; speckle edges "
-                  "make it an upper estimate)")
+        pair = None
+        if deformed_image is not None and deformed_image.shape == reference_image.shape:
+            pair = estimate_noise_from_pair(reference_image, deformed_image, result.x[scored], result.y[scored],
+                                            result.u[scored], result.v[scored], subset_size=int(subset),
+                                            gradients=None if result.gradients is None else
+                                            {k: g[scored] for k, g in result.gradients.items()})
+        if pair is not None:
+            sigma = pair
+            source = ("estimated from the registered pair (residual of a grey-level fit over the subsets, "
+                      "median; an upper estimate)")
+        else:
+            sigma = estimate_noise_sigma(reference_image)
+            source = ("estimated from the reference image alone (Immerkaer's Laplacian difference, median; "
+                      "fine speckle makes it an upper estimate)")
     entry: dict[str, Any] = {"sigma": sigma, "sigma_source": source, "subset_size": int(subset)}
     if sigma <= 0 or not scored.any():
         entry.update(predicted_std_u=None, predicted_std_v=None, ratio_u=None, ratio_v=None)
