@@ -49,6 +49,8 @@ def resolve_preset(preset: str | None, given: Mapping[str, Any]) -> dict[str, An
     for key, value in given.items():
         if value is not None:
             resolved[key] = value
+    if given.get("width") is not None and given.get("height") is None:
+        resolved["height"] = None  # a width alone means a square image
     if resolved["height"] is None:
         resolved["height"] = resolved["width"]
     return resolved
