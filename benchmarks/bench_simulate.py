@@ -1,0 +1,81 @@
+"""Speed of ``simulate``: the paper's presets, rigid and deform speckles, and where the time goes.
+
+Run: ``python benchmarks/bench_simulate.py [--repeats N]``. Prints a table (stdout) of wall
+times: minimum and median over the repeats. The target is the paper-2000 pair (both images
+rendered, rigid discs) in <= 2 s on a 2-core machine. Timings depend on what else runs on the
+machine; the figures in the README were measured while other jobs shared its two cores, so they
+are pessimistic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+
+from dicpipe.simulate import make_field, simulate_pair
+from dicpipe.simulate.camera import Camera, expose
+from dicpipe.simulate.render import render_coverage
+from dicpipe.simulate.speckle import deformed_speckles, make_speckles
+
+
+def _time(function, repeats):
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return min(times), statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    print(f"# dicpipe simulate benchmark: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"numpy {np.__version__}, repeats {args.repeats}")
+    print(f"{'case':<52} {'min s':>8} {'median s':>9}")
+    cases = [
+        ("paper-500 pair (cantilever, rigid)", dict(preset="paper-500")),
+        ("paper-1000 pair (cantilever, rigid)", dict(preset="paper-1000")),
+        ("paper-2000 pair (cantilever, rigid)  [target <= 2 s]", dict(preset="paper-2000")),
+        ("paper-2000 pair, blur 1 + read + shot noise", dict(preset="paper-2000", blur_sigma=1.0, noise_sigma=2.0,
+                                                              shot_noise=20000.0)),
+        ("paper-2000 pair, deform (ellipses)", dict(preset="paper-2000", speckle_motion="deform")),
+        ("paper-500 pair, deform (ellipses)", dict(preset="paper-500", speckle_motion="deform")),
+    ]
+    for name, options in cases:
+        low, mid = _time(lambda: simulate_pair(**options), args.repeats)
+        print(f"{name:<52} {low:8.3f} {mid:9.3f}")
+    # Where the time goes for paper-2000.
+    width = height = 2000
+    print("# paper-2000 stages")
+    low, mid = _time(lambda: make_field("cantilever", {}, width=width, height=height), args.repeats)
+    print(f"{'  make_field cantilever (max |d| over 4e6 pixels)':<52} {low:8.3f} {mid:9.3f}")
+    field = make_field("cantilever", {}, width=width, height=height)
+    low, mid = _time(lambda: make_speckles(width=width, height=height, speckle_size=0.01, speckle_spacing=0.01,
+                                           margin=60.0, seed=0), args.repeats)
+    print(f"{'  speckle placement (~10^4 discs)':<52} {low:8.3f} {mid:9.3f}")
+    speckles = make_speckles(width=width, height=height, speckle_size=0.01, speckle_spacing=0.01, margin=60.0,
+                             seed=0)
+    low, mid = _time(lambda: render_coverage(speckles, width=width, height=height), args.repeats)
+    print(f"{'  render one image (exact coverage)':<52} {low:8.3f} {mid:9.3f}")
+    moved = deformed_speckles(speckles, field.evaluate(speckles.x, speckles.y), motion="deform")
+    low, mid = _time(lambda: render_coverage(moved, width=width, height=height), max(1, args.repeats // 2))
+    print(f"{'  render one image, ellipses':<52} {low:8.3f} {mid:9.3f}")
+    coverage = render_coverage(speckles, width=width, height=height)
+    low, mid = _time(lambda: expose(coverage, Camera(), rng=np.random.default_rng(0), deformed=False),
+                     args.repeats)
+    print(f"{'  expose (levels, rounding)':<52} {low:8.3f} {mid:9.3f}")
+    # How much of the image needs exact work.
+    edge = (coverage > 0) & (coverage < 1)
+    print(f"# paper-2000: {len(speckles)} discs, {edge.mean():.1%} of pixels partly covered, "
+          f"mean coverage {coverage.mean():.3f}")
+
+
+if __name__ == "__main__":
+    main()
