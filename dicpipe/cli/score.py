@@ -45,9 +45,11 @@ def _print_table(report: dict, console) -> None:
 
     from dicpipe.score.report import report_rows
 
-    table = Table(title=f"score: {report['truth']['description']}", title_justify="left")
-    for column in ("quantity", "bias", "mae", "std", "rms", "max", "p95"):
-        table.add_column(column, justify="left" if column == "quantity" else "right")
+    table = Table(title=f"score: {report['truth']['description']}", title_justify="left",
+                  caption="errors = measured - true; displacement in px, strain in microstrain; "
+                          "e2e: mean in the mae column", caption_justify="left")
+    for column in ("error", "bias", "mae", "std", "rms", "max", "p95"):
+        table.add_column(column, justify="left" if column == "error" else "right", no_wrap=column == "error")
     for row in report_rows(report):
         table.add_row(*row)
     console.print(table)
@@ -133,6 +135,8 @@ def command(
         typer.echo(text, nl=False)
     if not quiet:
         console = stderr_console()
+        if not console.is_terminal:
+            console.width = 120  # a log file: no need to squeeze the table into 80 columns
         _print_table(report, console)
         if written:
             console.print("wrote " + "; ".join(written))

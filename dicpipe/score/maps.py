@@ -203,6 +203,8 @@ def render_map(values: np.ndarray, valid: np.ndarray, x: np.ndarray, y: np.ndarr
         _text(canvas, _nice(value), (bar_x0 + 28, ty + 5), font_scale - 0.12)
     _text(canvas, units, (bar_x0, bar_top - 4 if bar_top > 14 else bar_top + 12), font_scale - 0.12,
           colour=(60, 60, 60))
+    if value_range is None:
+        _text(canvas, "scale: 1-99 %ile", (bar_x0 - 6, bar_bottom + 18), font_scale - 0.17, colour=(90, 90, 90))
     return canvas
 
 

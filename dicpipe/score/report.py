@@ -403,21 +403,28 @@ def append_row(path: str | os.PathLike, row: dict[str, Any]) -> None:
 
 
 def report_rows(report: dict[str, Any]) -> list[tuple[str, ...]]:
-    """Rows ``(quantity, bias, mae, std, rms, max, p95)`` of formatted numbers, for a table on stderr."""
+    """Rows ``(quantity, bias, mae, std, rms, max, p95)`` of formatted numbers, for a table on stderr.
+
+    Displacement rows are in px; strain rows (``exx <method>``...) in microstrain; the
+    end-to-end row gives mean, std, rms and max in the mae, std, rms and max columns.
+    """
 
     def fmt(value, scale=1.0):
-        return "-" if value is None else f"{value * scale:.4g}"
+        if value is None:
+            return "-"
+        value = value * scale
+        return f"{value:.0f}" if 1e3 <= abs(value) < 1e6 else f"{value:.3g}"
 
     rows = []
     for comp in ("u", "v"):
         s = report["displacement"][comp]
-        rows.append((f"{comp} (px)", *(fmt(s[k]) for k in ERROR_STATS)))
+        rows.append((f"{comp} px", *(fmt(s[k]) for k in ERROR_STATS)))
     e = report["displacement"]["e2e"]
-    rows.append(("end-to-end (px)", "-", fmt(e["mean"]), fmt(e["std"]), fmt(e["rms"]), fmt(e["max"]), "-"))
+    rows.append(("e2e px", "-", fmt(e["mean"]), fmt(e["std"]), fmt(e["rms"]), fmt(e["max"]), "-"))
     for method, entry in report.get("strain", {}).items():
         for comp in STRAIN_COMPONENTS:
             s = entry[comp]
-            rows.append((f"{method} {comp} (microstrain)", *(fmt(s[k], 1e6) for k in ERROR_STATS)))
+            rows.append((f"{comp} {method}", *(fmt(s[k], 1e6) for k in ERROR_STATS)))
     return rows
 
 

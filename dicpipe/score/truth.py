@@ -255,7 +255,8 @@ def _read_sidecar_truth(path: Path) -> Truth:
     field_info = sidecar.get("field", {}) if isinstance(sidecar.get("field"), dict) else {}
     name = field_info.get("name", "field")
     params = field_info.get("params", {})
-    description = f"sidecar {path.name}: {name} " + ", ".join(f"{k}={v}" for k, v in params.items())
+    description = f"sidecar {path.name}: {name} " + ", ".join(
+        f"{k}={v:.6g}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items())
     coverage = None
     if width and height:
         coverage = (-0.5, width - 0.5, -0.5, height - 0.5)
