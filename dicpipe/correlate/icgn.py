@@ -65,11 +65,17 @@ PARAM_NAMES = (
 # Convergence: the Euclidean norm of the increment with every term expressed as the
 # displacement it causes at the subset's half-width h (px): du, dv, h*d(du/dx), ...,
 # h^2/2*d(d2u/dx2), h^2*d(d2u/dxdy), ... Chosen with benchmarks/bench_icgn.py (tolerance sweep).
-DEFAULT_TOLERANCE = 1e-4
+DEFAULT_TOLERANCE = 1e-3
 # The DISTRESS paper's criteria: change of the sum of the parameters below 0.5e-8 and change
 # of the correlation coefficient below 1e-8.
 PAPER_PARAMETER_CHANGE = 0.5e-8
 PAPER_CORRELATION_CHANGE = 1e-8
+# Those thresholds lie below what float32 sampling can resolve (increments stop shrinking at
+# about 1e-5 px, measured): in "paper" mode a point whose increment is below
+# PAPER_FLOOR_START px and no longer shrinks (ratio to the previous one above PAPER_STALL_RATIO)
+# has reached the precision floor and counts as converged.
+PAPER_FLOOR_START = 1e-4
+PAPER_STALL_RATIO = 0.5
 DEFAULT_CHUNK_POINTS = 256
 
 # A reference subset whose grey-level standard deviation is below this fraction of the whole
@@ -329,10 +335,11 @@ def refine_points(
     ``MAX_CONDITION``), LEFT_IMAGE (a warped subset sample outside the deformed image's
     pixels), NOT_CONVERGED (no convergence within ``max_iterations``).
 
-    With ``tolerance="paper"``, a point also counts as converged when an iteration leaves
-    the sampled deformed subset bit-for-bit unchanged: the increment is then below the
-    float32 resolution of the sampling positions and no further iteration can change the
-    result (the paper's 0.5e-8 is below that resolution for images wider than about 100 px).
+    With ``tolerance="paper"`` a point converges when the change of the sum of its
+    parameters is below 0.5e-8 and the change of its ZNCC below 1e-8 (the DISTRESS paper's
+    criteria), or when its increment is below ``PAPER_FLOOR_START`` px and has stopped
+    shrinking: float32 sampling (positions and grey levels) cannot resolve increments much
+    below 1e-5 px, so without this rule most points would run to ``max_iterations``.
 
     Examples
     --------
@@ -514,7 +521,7 @@ class _Context:
         # Working copies restricted to the active set; compacted when it shrinks enough.
         work = _Active(active, x, y, fc, f_norm, steepest, constant)
         previous_zncc = np.full(k, np.nan)
-        previous_sum = np.full(k, np.nan)
+        previous_norm = np.full(k, np.inf)
         inv_scales = 1.0 / self.scales
         for iteration in range(1, options.max_iterations + 1):
             if work.size == 0:
@@ -546,17 +553,17 @@ class _Context:
             matrices[idx] = np.matmul(matrices[idx], np.linalg.inv(_warp_matrices(step, quadratic)))
             out_iter[idx] = iteration
             out_zncc[idx] = correlation
+            step_norm = np.sqrt(np.einsum("kp,kp->k", scaled_step, scaled_step))
             if self.paper:
                 step_sum = step.sum(axis=1)
                 done = (np.abs(step_sum) < PAPER_PARAMETER_CHANGE) & (
                     np.abs(correlation - previous_zncc[idx]) < PAPER_CORRELATION_CHANGE
                 )
-                stalled = (correlation == previous_zncc[idx]) & (step_sum == previous_sum[idx])
-                done |= stalled
+                done |= (step_norm < PAPER_FLOOR_START) & (step_norm > PAPER_STALL_RATIO * previous_norm[idx])
                 previous_zncc[idx] = correlation
-                previous_sum[idx] = step_sum
+                previous_norm[idx] = step_norm
             else:
-                done = np.sqrt(np.einsum("kp,kp->k", scaled_step, scaled_step)) < self.tolerance
+                done = step_norm < self.tolerance
             done &= ~flat
             out_status[idx[flat]] = Status.NOT_CONVERGED
             finished = done | flat

@@ -50,8 +50,8 @@ from scipy import ndimage
 
 from dicpipe.errors import ParameterError
 
-INTERPOLATIONS = ("bspline5-up4", "bspline5-up8", "bspline3", "bspline5", "linear", "cubic")
-DEFAULT_INTERPOLATION = "bspline5-up4"
+INTERPOLATIONS = ("bspline5-up4", "bspline5-up6", "bspline5-up8", "bspline3", "bspline5", "linear", "cubic")
+DEFAULT_INTERPOLATION = "bspline5-up6"
 
 # cv2.remap refuses maps with a side of SHRT_MAX (32767) or more; tile below that.
 _MAP_SIDE_LIMIT = 32767
@@ -134,24 +134,32 @@ def _upsample_axis(coefficients: np.ndarray, factor: int, margin: int, axis: int
     """Evaluate a quintic B-spline (given by its coefficients) along one axis every 1/factor px.
 
     The output samples lie at positions ``-margin + q / factor`` for
-    ``q = 0 .. factor * (n - 1 + 2 * margin)``; coefficients are mirror-extended.
+    ``q = 0 .. factor * (n - 1 + 2 * margin)``; coefficients are mirror-extended. The work
+    is done in float32, in blocks along the other axis, so that the peak memory stays near
+    the size of the float32 output.
     """
     data = np.moveaxis(coefficients, axis, 0)
     n = data.shape[0]
     pad = margin + 3
-    extended = np.pad(data, [(pad, pad)] + [(0, 0)] * (data.ndim - 1), mode="reflect")
     n_out = factor * (n - 1 + 2 * margin) + 1
-    out = np.zeros((n_out,) + data.shape[1:], dtype=np.float64)
-    for phase in range(factor):
-        t = np.array(phase / factor)
-        weights = _bspline5_weights(t)
-        # output q = factor * j + phase sits at x = -margin + j + t, taps at -margin + j + d
-        n_phase = len(range(phase, n_out, factor))
-        acc = np.zeros((n_phase,) + data.shape[1:], dtype=np.float64)
-        for d, w in zip(range(-2, 4), weights):
-            first = pad - margin + d
-            acc += float(w) * extended[first : first + n_phase]
-        out[phase::factor] = acc
+    out = np.empty((n_out,) + data.shape[1:], dtype=np.float32)
+    phase_weights = [[np.float32(w) for w in _bspline5_weights(np.array(p / factor))] for p in range(factor)]
+    other = data.shape[1] if data.ndim > 1 else 1
+    block = max(1, (1 << 22) // max(1, n_out))
+    for start in range(0, other, block):
+        stop = min(other, start + block)
+        part = data[:, start:stop] if data.ndim > 1 else data
+        extended = np.pad(part, [(pad, pad)] + [(0, 0)] * (part.ndim - 1), mode="reflect").astype(np.float32)
+        target = out[:, start:stop] if data.ndim > 1 else out
+        for phase in range(factor):
+            # output q = factor * j + phase sits at x = -margin + j + phase / factor, and its
+            # taps at -margin + j + d for d = -2 .. 3
+            n_phase = len(range(phase, n_out, factor))
+            acc = np.zeros((n_phase,) + part.shape[1:], dtype=np.float32)
+            for d, w in zip(range(-2, 4), phase_weights[phase]):
+                first = pad - margin + d
+                acc += w * extended[first : first + n_phase]
+            target[phase::factor] = acc
     return np.moveaxis(out, 0, axis)
 
 
@@ -305,9 +313,11 @@ def build_interpolant(image: np.ndarray, method: str = DEFAULT_INTERPOLATION) ->
             f"beyond OpenCV's 32767 px limit; use 'bspline3' or 'bspline5' for an image of {shape[0]} x {shape[1]}."
         )
         raise ParameterError(msg)
-    coefficients = bspline_coefficients(array, order=5)
-    fine = _upsample_axis(_upsample_axis(coefficients, factor, margin, 1), factor, margin, 0)
-    return Interpolant(method, shape, fine.astype(np.float32), float(factor), float(factor * margin))
+    coefficients = bspline_coefficients(array, order=5).astype(np.float32)
+    rows_fine = _upsample_axis(coefficients, factor, margin, 1)  # (height, fine width)
+    del coefficients
+    fine = np.ascontiguousarray(_upsample_axis(rows_fine, factor, margin, 0))
+    return Interpolant(method, shape, fine, float(factor), float(factor * margin))
 
 
 def reference_gradients(image: np.ndarray, *, order: int = 5) -> tuple[np.ndarray, np.ndarray]:
