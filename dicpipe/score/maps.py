@@ -125,7 +125,10 @@ def render_map(values: np.ndarray, valid: np.ndarray, x: np.ndarray, y: np.ndarr
         height, width = reference_image.shape
         base = np.asarray(reference_image, dtype=np.float64)
         lo, hi = np.percentile(base, [0.5, 99.5])
-        gray = np.clip((base - lo) / max(hi - lo, 1e-12) * 255.0, 0, 255).astype(np.uint8)
+        if hi - lo > 1e-9 * max(abs(hi), 1.0):
+            gray = np.clip((base - lo) / (hi - lo) * 255.0, 0, 255).astype(np.uint8)
+        else:  # a flat image: mid grey
+            gray = np.full(base.shape, 128, np.uint8)
     else:
         width = int(math.ceil(np.nanmax(xs) + (xs[-1] - xs[-2] if xs.size > 1 else 1))) + 1
         height = int(math.ceil(np.nanmax(ys) + (ys[-1] - ys[-2] if ys.size > 1 else 1))) + 1
