@@ -1,0 +1,229 @@
+"""Benchmarks of the correlate pipeline: search paths, accuracy, speed, memory.
+
+Run ``python benchmarks/bench_correlate.py [--section NAME ...]``; each section prints a
+table on stdout. Sections:
+
+- ``search``: box-filter vs per-point matchTemplate integer search (1000 x 1000, subset 31,
+  step 5) for several search radii; the numbers behind ``zncc``'s automatic choice.
+- ``accuracy``: Basic and Extended DIC on noise-free simulator pairs (500 px, blur 0.9 px,
+  subset 31, step 10): sub-pixel translation, 1 % affine strain, 0.5 deg rotation.
+- ``paper``: the paper's own images (``simulate_pair(preset="paper-500")``, no blur,
+  subset 41): mean end-to-end error of Basic and Extended DIC.
+- ``speed``: whole-pipeline points per second, 1000 x 1000 pair, subset 31, step 5.
+- ``memory``: a 2000 x 2000 pair with step 1 (every pixel a point), in a child process,
+  peak RSS from ``resource.getrusage``; ``--memory-method extended`` for IC-GN too (slow).
+- ``realdata``: DIC Challenge Sample 14 (sine sweep) and Stars 1 and 3 (if ../shared/realdata exists).
+
+Timings are wall-clock on whatever machine runs this; on the development machine
+(2 cores, shared with three other engineers' jobs) they are pessimistic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dicpipe.correlate import CorrelateOptions, correlate_pair
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def table(title: str, header: list[str], rows: list[list]) -> None:
+    print(f"\n## {title}\n")
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for row in rows:
+        print("| " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in row) + " |")
+    sys.stdout.flush()
+
+
+def simulated(width: int, field: str, params: dict, *, blur: float = 0.9, seed: int = 1, preset=None):
+    from dicpipe.simulate.pair import simulate_pair
+
+    kwargs = {} if preset else {"width": width, "field": field, "field_params": params}
+    pair = simulate_pair(preset=preset, blur_sigma=blur, seed=seed, **kwargs)
+    return pair.reference.astype(np.float32), pair.deformed.astype(np.float32), pair.field
+
+
+def errors(result, model) -> dict[str, float]:
+    truth = model.evaluate(result.x, result.y)
+    ok = result.valid
+    eu = (result.u - truth.u)[ok]
+    ev = (result.v - truth.v)[ok]
+    e2e = np.hypot(eu, ev)
+    return {"n_valid": int(ok.sum()), "n": int(ok.size), "rms_u": float(np.sqrt(np.mean(eu ** 2))),
+            "rms_v": float(np.sqrt(np.mean(ev ** 2))), "rms_e2e": float(np.sqrt(np.mean(e2e ** 2))),
+            "mean_e2e": float(np.mean(e2e)), "max_e2e": float(np.max(e2e))}
+
+
+def section_search() -> None:
+    from dicpipe.correlate.grid import make_grid
+    from dicpipe.correlate.zncc import estimate_search_cost, zncc_search
+
+    reference, deformed, _ = simulated(1000, "translation", {"u": 0.37, "v": -0.21})
+    grid = make_grid(reference.shape, subset_size=31, step=5)
+    x, y = grid.x[grid.inside], grid.y[grid.inside]
+    rows = []
+    for radius in (2, 4, 6, 8, 10, 15):
+        times = {}
+        for method in ("box", "template"):
+            started = time.perf_counter()
+            zncc_search(reference, deformed, x, y, subset_size=31, search_radius=radius, method=method)
+            times[method] = time.perf_counter() - started
+        model = estimate_search_cost(n_points=x.size, crop_area=1000 * 1000, subset_size=31, search_radius=radius)
+        _, chosen = zncc_search(reference, deformed, x[:1], y[:1], subset_size=31, search_radius=radius)
+        auto = "box" if model["box"] < model["template"] else "template"
+        rows.append([radius, x.size, times["box"], times["template"], x.size / times["box"],
+                     x.size / times["template"], model["box"], model["template"], auto])
+    table("Integer search: box filter vs per-point matchTemplate (1000 x 1000, subset 31, step 5)",
+          ["radius px", "points", "box s", "template s", "box pts/s", "template pts/s",
+           "model box s", "model template s", "auto picks"], rows)
+
+
+def section_accuracy() -> None:
+    cases = [
+        ("translation (0.37, -0.21) px", "translation", {"u": 0.37, "v": -0.21}),
+        ("affine exx 1 %, eyy -0.5 %, gxy 0.5 %", "affine", {"exx": 0.01, "eyy": -0.005, "gxy": 0.005}),
+        ("rotation 0.5 deg", "rotation", {"angle": 0.5}),
+    ]
+    rows = []
+    for label, field, params in cases:
+        reference, deformed, model = simulated(500, field, params, blur=0.9)
+        for method in ("basic", "extended"):
+            result = correlate_pair(reference, deformed, CorrelateOptions(method=method, subset_size=31, step=10))
+            e = errors(result, model)
+            rows.append([label, method, f"{e['n_valid']}/{e['n']}", e["rms_u"], e["rms_v"], e["rms_e2e"],
+                         e["mean_e2e"], e["max_e2e"], result.meta["initial_guess_strategy"]])
+    table("Accuracy on noise-free simulator pairs (500 px, blur 0.9 px, subset 31, step 10; errors px)",
+          ["field", "method", "valid", "RMS u", "RMS v", "RMS e2e", "mean e2e", "max e2e", "guess"], rows)
+
+
+def section_paper() -> None:
+    reference, deformed, model = simulated(500, "", {}, blur=0.0, preset="paper-500")
+    rows = []
+    for method, prefilter in (("basic", 0.0), ("extended", 0.0), ("extended", 1.0)):
+        options = CorrelateOptions(method=method, subset_size=41, step=10, prefilter_sigma=prefilter)
+        result = correlate_pair(reference, deformed, options)
+        e = errors(result, model)
+        rows.append([method, prefilter, f"{e['n_valid']}/{e['n']}", e["mean_e2e"], e["rms_e2e"], e["max_e2e"],
+                     result.meta["initial_guess_strategy"], result.meta["timings"]["total"]])
+    table("The paper's images (preset paper-500, cantilever, no blur, subset 41, step 10; errors px)",
+          ["method", "prefilter sigma", "valid", "mean e2e", "RMS e2e", "max e2e", "guess", "time s"], rows)
+
+
+def section_speed() -> None:
+    reference, deformed, _ = simulated(1000, "translation", {"u": 0.37, "v": -0.21})
+    rows = []
+    for method in ("basic", "extended"):
+        started = time.perf_counter()
+        result = correlate_pair(reference, deformed, CorrelateOptions(method=method))
+        elapsed = time.perf_counter() - started
+        measured = result.meta["n_measurable"]
+        stages = ", ".join(f"{k} {v:.2f}" for k, v in result.meta["timings"].items() if k not in ("total", "per_point"))
+        rows.append([method, measured, elapsed, measured / elapsed, result.meta["mean_iterations"],
+                     result.meta["search_method"], stages])
+    table("Speed, whole pipeline (1000 x 1000, subset 31, step 5, defaults; wall clock)",
+          ["method", "points", "time s", "points/s", "mean iterations", "search", "stages s"], rows)
+
+
+def _memory_child(method: str) -> None:
+    reference, deformed, _ = simulated(2000, "translation", {"u": 0.37, "v": -0.21})
+    started = time.perf_counter()
+    result = correlate_pair(reference, deformed, CorrelateOptions(method=method, step=1))
+    elapsed = time.perf_counter() - started
+    peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(json.dumps({"method": method, "points": int(result.status.size), "valid": int(result.valid.sum()),
+                      "seconds": elapsed, "peak_rss_mib": peak_kib / 1024.0}))
+
+
+def section_memory(methods: list[str]) -> None:
+    rows = []
+    for method in methods:
+        output = subprocess.run([sys.executable, __file__, "--memory-child", method], check=True,
+                                capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+        record = json.loads(output.stdout.strip().splitlines()[-1])
+        rows.append([record["method"], record["points"], record["valid"], record["seconds"],
+                     record["points"] / record["seconds"], record["peak_rss_mib"]])
+    table("Memory: 2000 x 2000 pair, step 1 (every pixel a point), subset 31, child process",
+          ["method", "points", "valid", "time s", "points/s", "peak RSS MiB"], rows)
+
+
+def section_realdata() -> None:
+    import csv
+
+    from dicpipe.io.images import read_image
+
+    folder = REPO.parent / "shared" / "realdata"
+    if not folder.is_dir():
+        print("\n(realdata: ../shared/realdata is absent; skipped)")
+        return
+    rows = []
+    sine = folder / "dicchallenge1_sample14_sine_sweep"
+    if sine.is_dir():
+        with open(sine / "ground_truth_u_vs_x.csv") as handle:
+            table_rows = list(csv.DictReader(handle))
+        reference = read_image(sine / "Sample14 Reference.tif").data
+        for level in ("L1", "L3", "L5"):
+            true_u_by_column = np.array([float(r[f"u_{level}_px"]) for r in table_rows])
+            deformed = read_image(sine / f"Sample14 {level} Amp0.1b.tif").data
+            for method in ("basic", "extended"):
+                result = correlate_pair(reference, deformed, CorrelateOptions(method=method, subset_size=31, step=10))
+                true_u = true_u_by_column[result.x.astype(int)]
+                ok = result.valid
+                error_u = (result.u - true_u)[ok]
+                rows.append([f"sample14 {level}", method, int(ok.sum()), float(np.sqrt(np.mean(error_u ** 2))),
+                             float(np.mean(np.abs(error_u))), "u error, all columns"])
+    for name, key in (("dicchallenge2_star1_disp_nonoise", "star1"), ("dicchallenge2_star3_strain_nonoise", "star3")):
+        star = folder / name
+        if not star.is_dir():
+            continue
+        reference = read_image(next(star.glob("*Reference*.tif"))).data
+        deformed = read_image(next(star.glob("*Deformed*.tif"))).data
+        for method in ("basic", "extended"):
+            result = correlate_pair(reference, deformed, CorrelateOptions(method=method, subset_size=31, step=10))
+            x, y = result.x, result.y
+            period = 10 + 0.07 * x
+            if key == "star1":
+                true_v = 0.5 * np.cos(2 * np.pi * (y - 250) / period)
+            else:
+                true_v = (0.05 * period / (2 * np.pi)) * np.sin(2 * np.pi * (y - 250) / period)
+            # report where the period is long enough for a 31 px subset to follow it (p > 100 px)
+            zone = result.valid & (period > 100)
+            error = (result.v - true_v)[zone]
+            rows.append([key, method, int(zone.sum()), float(np.sqrt(np.mean(error ** 2))),
+                         float(np.mean(np.abs(error))), "v error where p(x) > 100 px"])
+    table("Real sets (DIC Challenge; subset 31, step 10; errors px)",
+          ["set", "method", "points", "RMS error", "mean |error|", "what"], rows)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--section", action="append",
+                        choices=["search", "accuracy", "paper", "speed", "memory", "realdata", "all"])
+    parser.add_argument("--memory-method", action="append", choices=["basic", "extended"])
+    parser.add_argument("--memory-child", choices=["basic", "extended"], help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.memory_child:
+        _memory_child(args.memory_child)
+        return
+    sections = args.section or ["all"]
+    if "all" in sections:
+        sections = ["search", "accuracy", "paper", "speed", "memory", "realdata"]
+    print(f"# bench_correlate ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} CPUs)")
+    for name in sections:
+        if name == "memory":
+            section_memory(args.memory_method or ["basic"])
+        else:
+            globals()[f"section_{name}"]()
+
+
+if __name__ == "__main__":
+    main()
