@@ -23,6 +23,7 @@ from dicpipe.fields import DisplacementField, StrainField
 
 _FONT = 0  # cv2.FONT_HERSHEY_SIMPLEX
 _ALPHA = 0.6  # opacity of the colours over the image
+_UNDER_CONTRAST = 0.5  # contrast of the image left under the colours
 _INVALID_BGR = (150, 150, 150)
 
 
@@ -70,6 +71,8 @@ def _grid_axes(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _nice(value: float) -> str:
     if value == 0 or not math.isfinite(value):
         return "0"
+    if 1e3 <= abs(value) < 1e6:
+        return f"{value:.0f}"
     return f"{value:.3g}"
 
 
@@ -77,6 +80,17 @@ def _text(canvas, text, origin, scale, colour=(20, 20, 20), thickness=1):
     import cv2
 
     cv2.putText(canvas, text, origin, _FONT, scale, colour, thickness, cv2.LINE_AA)
+
+
+def _fit(text: str, width: int, scale: float) -> str:
+    """Shorten ``text`` with an ellipsis so that it fits in ``width`` pixels."""
+    import cv2
+
+    if cv2.getTextSize(text, _FONT, scale, 1)[0][0] <= width:
+        return text
+    while len(text) > 4 and cv2.getTextSize(text + "...", _FONT, scale, 1)[0][0] > width:
+        text = text[:-1]
+    return text + "..."
 
 
 def _hatch(shape: tuple[int, int], spacing: int) -> np.ndarray:
@@ -161,11 +175,13 @@ def render_map(values: np.ndarray, valid: np.ndarray, x: np.ndarray, y: np.ndarr
     colours = _colourise(levels, kind)
     picture = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR).astype(np.float64)
     mask = pixel_ok[..., None]
-    picture = np.where(mask, _ALPHA * colours + (1 - _ALPHA) * picture, picture)
+    # under the colours the image keeps half its contrast: visible, without drowning the colours
+    under = _UNDER_CONTRAST * picture + (1 - _UNDER_CONTRAST) * 128.0
+    picture = np.where(mask, _ALPHA * colours + (1 - _ALPHA) * under, picture)
     # scale the picture so that text is legible and big images stay reasonable
     long_side = max(width, height)
-    if long_side < 640:
-        scale = float(math.ceil(640 / long_side))
+    if long_side < 512:
+        scale = float(math.ceil(512 / long_side))
     elif long_side > 1600:
         scale = 1600.0 / long_side
     else:
@@ -182,9 +198,11 @@ def render_map(values: np.ndarray, valid: np.ndarray, x: np.ndarray, y: np.ndarr
     title_h, bar_w, margin = 64, 150, 10
     canvas = np.full((out_h + title_h + 30, out_w + bar_w + 2 * margin, 3), 255, np.uint8)
     canvas[title_h:title_h + out_h, margin:margin + out_w] = picture
-    _text(canvas, title, (margin, 24), font_scale + 0.05, thickness=1)
+    text_width = canvas.shape[1] - 2 * margin
+    _text(canvas, _fit(title, text_width, font_scale + 0.05), (margin, 24), font_scale + 0.05, thickness=1)
     if subtitle:
-        _text(canvas, subtitle, (margin, 48), font_scale - 0.1, colour=(60, 60, 60))
+        _text(canvas, _fit(subtitle, text_width, font_scale - 0.1), (margin, 48), font_scale - 0.1,
+              colour=(60, 60, 60))
     n_bad = int((~ok).sum())
     legend_y = title_h + out_h + 20
     box = canvas[legend_y - 12:legend_y + 4, margin:margin + 24]
@@ -193,7 +211,7 @@ def render_map(values: np.ndarray, valid: np.ndarray, x: np.ndarray, y: np.ndarr
     _text(canvas, f"invalid point ({n_bad} of {values.size})", (margin + 30, legend_y), font_scale - 0.1)
     # colour bar
     bar_x0 = margin + out_w + 16
-    bar_top, bar_bottom = title_h + 10, title_h + max(out_h - 10, 60)
+    bar_top, bar_bottom = title_h + 22, title_h + max(out_h - 10, 72)
     ramp = np.linspace(255, 0, bar_bottom - bar_top).astype(np.uint8)[:, None]
     ramp_colours = _colourise(np.repeat(ramp, 20, axis=1), kind)
     canvas[bar_top:bar_bottom, bar_x0:bar_x0 + 20] = ramp_colours
@@ -245,9 +263,9 @@ def render_score_maps(result: DisplacementField, truth, *, strains: Iterable[Str
     common = dict(x=result.x, y=result.y, reference_image=reference_image)
     maps = {
         "u": render_map(result.u, valid, title="u: measured displacement along x (px)", units="px",
-                        subtitle=f"{int(valid.sum())} valid points; truth: {truth.description}"[:110], **common),
+                        subtitle=f"{int(valid.sum())} valid points; truth: {truth.description}", **common),
         "v": render_map(result.v, valid, title="v: measured displacement along y, down (px)", units="px",
-                        subtitle=f"{int(valid.sum())} valid points; truth: {truth.description}"[:110], **common),
+                        subtitle=f"{int(valid.sum())} valid points; truth: {truth.description}", **common),
         "error_u": render_map(errors["eu"], errors["scored"], title="error in u: measured - true (px)",
                               units="px", kind="diverging", subtitle=_stats_line(errors["eu"], "px"), **common),
         "error_v": render_map(errors["ev"], errors["scored"], title="error in v: measured - true (px)",
@@ -284,7 +302,7 @@ def write_png(path: str | os.PathLike, picture: np.ndarray) -> None:
     """Write a BGR uint8 picture as PNG (raises OutputError on failure)."""
     import cv2
 
-    ok = cv2.imwrite(os.fspath(path), picture)
+    ok = cv2.imwrite(os.fspath(path), picture, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if not ok:
         msg = f"Cannot write the map {path}."
         raise OutputError(msg)

@@ -8,7 +8,7 @@ import pytest
 
 from dicpipe.errors import OutputError
 from dicpipe.fields import DisplacementField
-from dicpipe.score.maps import _ALPHA, _diverging_lut, render_map, render_score_maps, write_png
+from dicpipe.score.maps import _ALPHA, _UNDER_CONTRAST, _diverging_lut, render_map, render_score_maps, write_png
 from dicpipe.score.truth import affine_truth
 from dicpipe.strain import compute_strain
 
@@ -30,14 +30,14 @@ def test_colours_over_a_flat_reference_follow_the_value():
     reference = np.full((220, 320), 100.0)  # flat: drawn as mid grey 128
     picture = render_map(field.u, field.valid, field.x, field.y, title="u", units="px",
                          reference_image=reference, value_range=(0.0, 0.3))
-    scale = 2  # 320 px wide images are drawn twice as large (long side >= 640)
+    scale = 2  # 320 px wide images are drawn twice as large (long side >= 512)
     assert picture.shape[1] == 320 * scale + 150 + 2 * MARGIN
     # the point at x = 290 (u = 0.29) sits at pixel column 290: colour of level 246 blended over grey 127
     gray = 128.0
     lut = cv2.applyColorMap(np.array([[int(0.29 / 0.3 * 255)]], np.uint8), cv2.COLORMAP_VIRIDIS)[0, 0]
     row = TITLE_H + 100 * scale
     col = MARGIN + 290 * scale
-    expected = _ALPHA * lut + (1 - _ALPHA) * gray
+    expected = _ALPHA * lut + (1 - _ALPHA) * (_UNDER_CONTRAST * gray + (1 - _UNDER_CONTRAST) * 128)
     np.testing.assert_allclose(picture[row, col].astype(float), expected, rtol=0, atol=2.0)
     # outside the measured area (x < 15) the grey image shows unchanged
     assert np.all(np.abs(picture[row, MARGIN + 5 * scale].astype(float) - gray) <= 1.0)
