@@ -80,7 +80,8 @@ DEFAULT_CHUNK_POINTS = 256
 
 # A reference subset whose grey-level standard deviation is below this fraction of the whole
 # image's is NO_TEXTURE; one whose Jacobi-scaled Gauss-Newton Hessian has a condition number
-# above MAX_CONDITION is ILL_CONDITIONED (typical speckle subsets: 2-30 affine, 10-300 quadratic).
+# above MAX_CONDITION is ILL_CONDITIONED (measured on speckle subsets of 11-31 px: at most 124
+# affine, 4500 quadratic; a subset textured along one axis only: above 1e12).
 MIN_RELATIVE_TEXTURE = 1e-4
 MAX_CONDITION = 1e6
 
@@ -468,7 +469,9 @@ class _Context:
         no_texture = (f_norm <= texture_floor) | np.any(diag <= 0.0, axis=1)
         safe_diag = np.where(diag > 0.0, diag, 1.0)
         jacobi = hessian / (safe_diag[:, :, None] * safe_diag[:, None, :])
-        eig = np.linalg.eigvalsh(jacobi)
+        # Condition number of the Hessian in px-scaled parameters (not of its Jacobi-scaled
+        # form, which would hide a direction with tiny gradient energy).
+        eig = np.linalg.eigvalsh(hessian)
         with np.errstate(divide="ignore", invalid="ignore"):
             condition = np.where(eig[:, 0] > 0.0, eig[:, -1] / eig[:, 0], np.inf)
         ill = (~no_texture) & ~(condition <= MAX_CONDITION)
