@@ -135,7 +135,7 @@ FIELD_KEYS: dict[str, dict[str, str]] = {
         "x_direction": "+1: beam x grows with image x; -1: it shrinks, 1, default 1",
         "px_per_mm": "image scale, px/mm, default width/L (the whole length spans the width)",
         "axis_row": "image row of the neutral axis (beam y = 0; beam y up = image y down), px, default (height-1)/2",
-        "max_displacement": "largest |(u, v)| over the reference pixel centres, px, default 0.01*width",
+        "max_displacement": "largest magnitude of (u, v) over the reference pixel centres, px, default 0.01*width",
         "magnification": "displacement magnification (overrides max_displacement), 1, default from max_displacement",
     },
 }

@@ -180,3 +180,21 @@ def test_bad_options_raise_parameter_error(options, match):
     base.update(options)
     with pytest.raises(ParameterError, match=match):
         simulate_pair(**base)
+
+
+def test_sample_data_is_what_its_readme_command_makes():
+    from pathlib import Path
+
+    from dicpipe.io.images import read_image
+
+    folder = Path(__file__).resolve().parents[2] / "sample_data"
+    if not (folder / "truth.json").exists():
+        pytest.skip("sample_data is absent")
+    pair = simulate_pair(width=256, field="cantilever", speckle_size=0.02, speckle_spacing=0.02, blur_sigma=0.8,
+                         seed=1)
+    sidecar = read_sidecar(folder / "truth.json")
+    assert sidecar["field"] == json.loads(json.dumps(pair.sidecar["field"]))
+    for name, image in (("reference.tif", pair.reference), ("deformed.tif", pair.deformed)):
+        stored = read_image(folder / name).data
+        # Identical on the machine that made them; another libm may round a tie differently.
+        assert np.max(np.abs(stored - image)) <= 1
