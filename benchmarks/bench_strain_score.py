@@ -1,0 +1,145 @@
+"""Benchmarks of strain and scoring: the paper's strain comparison, noise estimates, speed.
+
+Run ``python benchmarks/bench_strain_score.py [--section NAME ...]``; each section prints
+a table on stdout. Sections:
+
+- ``strain``: the paper's strain study re-created: the cantilever of
+  ``simulate_pair(preset="paper-500")`` (500 px, the paper's speckles; here with a light
+  optics blur of 0.9 px and read noise of 1 % of full scale), Extended DIC (subset 31,
+  step 5), then every strain method of ``dicpipe.strain`` at its default window and at
+  a few others; mean absolute error and std of exx, eyy, gxy in microstrain against the
+  analytic strain at the points.
+- ``noise``: the image-noise estimates of ``dicpipe.score.noise`` on DIC Challenge
+  Sample 3 (needs ../shared/realdata): the registered-pair estimate and the one-image
+  estimate for each frame, against the noise measured from the zero-shift frame.
+- ``speed``: ``score_field`` and ``compute_strain`` on a 300 x 300-point grid
+  (90 000 points), and the CSV/VTK exports.
+
+Timings are wall-clock; on the development machine (2 cores, shared with three other
+engineers' jobs) they are pessimistic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def table(title: str, header: list[str], rows: list[list]) -> None:
+    print(f"\n## {title}\n")
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for row in rows:
+        print("| " + " | ".join(str(c) for c in row) + " |")
+
+
+def section_strain() -> None:
+    from dicpipe.correlate import CorrelateOptions, correlate_pair
+    from dicpipe.score.report import score_field
+    from dicpipe.score.truth import truth_from_model
+    from dicpipe.simulate import simulate_pair
+    from dicpipe.strain import compute_strain
+
+    pair = simulate_pair(preset="paper-500", blur_sigma=0.9, noise_sigma=655.0, seed=7)
+    tick = time.perf_counter()
+    field = correlate_pair(pair.reference, pair.deformed, CorrelateOptions(subset_size=31, step=5))
+    seconds = time.perf_counter() - tick
+    truth = truth_from_model(pair.field, kind="sidecar", description="paper-500 cantilever")
+    rows = []
+    cases = [("gradients", None), ("gradients-smoothed", None), ("gradients-smoothed", 7),
+             ("differentiate", None), ("smooth-differentiate", None), ("smooth-differentiate", 7),
+             ("window", None), ("window", 7), ("window", 11)]
+    for method, window in cases:
+        strain = compute_strain(field, method=method, window=window)
+        report = score_field(field, truth, strains=[strain])
+        key = [k for k in report["strain"] if k.startswith(method)][-1]
+        entry = report["strain"][key]
+        rows.append([method, strain.meta["window"], entry["n_scored"],
+                     *(f"{entry[c]['mae_microstrain']:.0f} / {entry[c]['std_microstrain']:.0f}"
+                       for c in ("exx", "eyy", "gxy"))])
+    e2e = report["displacement"]["e2e"]["mean"]
+    table(f"strain methods, paper-500 cantilever, Extended DIC subset 31 step 5 "
+          f"(e2e mean {e2e:.4f} px, correlation {seconds:.1f} s); mae / std in microstrain",
+          ["method", "window (points)", "points", "exx", "eyy", "gxy"], rows)
+    values = pair.field.evaluate(field.x[field.valid], field.y[field.valid])
+    print(f"\ntrue strain range at the points (microstrain): exx {1e6 * values.dudx.min():.0f}..{1e6 * values.dudx.max():.0f}, "
+          f"gxy {1e6 * (values.dudy + values.dvdx).min():.0f}..{1e6 * (values.dudy + values.dvdx).max():.0f}")
+
+
+def section_noise() -> None:
+    from dicpipe.correlate import CorrelateOptions, correlate_pair
+    from dicpipe.io.images import read_image
+    from dicpipe.score.noise import estimate_noise_from_pair, estimate_noise_sigma
+
+    folder = REPO.parent / "shared" / "realdata" / "dicchallenge1_sample3_translation"
+    if not folder.is_dir():
+        print("\n## noise\n\n../shared/realdata is absent; skipped")
+        return
+    reference = read_image(folder / "Sample3 Reference.tif").data
+    zero = read_image(folder / "Sample3-000 X0.00 Y0.00 N2 C0 R0.tif").data
+    truth = float(np.std((reference - zero)[20:-20, 20:-20].astype(np.float64)) / np.sqrt(2))
+    rows = []
+    for k in range(0, 11, 2):
+        name = f"Sample3-{k:03d} X{k / 10:.2f} Y{k / 10:.2f} N2 C0 R0.tif"
+        deformed = read_image(folder / name).data
+        field = correlate_pair(reference, deformed, CorrelateOptions(subset_size=21, step=10,
+                                                                     roi=(100, 100, 412, 412)))
+        ok = field.valid
+        pair = estimate_noise_from_pair(reference, deformed, field.x[ok], field.y[ok], field.u[ok], field.v[ok],
+                                        subset_size=21, gradients={n: g[ok] for n, g in field.gradients.items()})
+        rows.append([name, f"{pair:.3f}", f"{estimate_noise_sigma(deformed):.3f}"])
+    table(f"noise sigma estimates, DIC Challenge Sample 3 (zero-shift pair gives {truth:.3f} grey levels)",
+          ["deformed frame", "registered pair", "one image (Immerkaer, median)"], rows)
+
+
+def section_speed() -> None:
+    from dicpipe.export import to_csv_text, to_vtk_text
+    from dicpipe.fields import DisplacementField
+    from dicpipe.score.report import score_field
+    from dicpipe.score.truth import affine_truth
+    from dicpipe.strain import compute_strain
+
+    rng = np.random.default_rng(0)
+    y, x = np.mgrid[0:300, 0:300].astype(float) * 5.0
+    u = 0.01 * x + rng.normal(0, 0.01, x.shape)
+    v = -0.005 * y + rng.normal(0, 0.01, x.shape)
+    grads = {k: rng.normal(0, 1e-3, x.shape) for k in ("dudx", "dudy", "dvdx", "dvdy")}
+    field = DisplacementField(x=x, y=y, u=u, v=v, valid=np.ones(x.shape, bool), status=np.zeros(x.shape, np.int8),
+                              zncc=np.ones(x.shape), iterations=np.full(x.shape, 3, np.int16), gradients=grads,
+                              meta={"options": {"subset_size": 31, "step": 5}})
+    truth = affine_truth(dudx=0.01, dvdy=-0.005)
+    rows = []
+    for name, call in [
+        ("compute_strain differentiate", lambda: compute_strain(field, method="differentiate")),
+        ("compute_strain smooth-differentiate (window 7)",
+         lambda: compute_strain(field, method="smooth-differentiate", window=7)),
+        ("compute_strain window (window 11)", lambda: compute_strain(field, method="window", window=11)),
+        ("score_field (with the result's gradients)", lambda: score_field(field, truth)),
+        ("export CSV text", lambda: to_csv_text(field)),
+        ("export VTK text", lambda: to_vtk_text(field)),
+    ]:
+        tick = time.perf_counter()
+        call()
+        rows.append([name, f"{time.perf_counter() - tick:.3f}"])
+    table("speed on 90 000 points (300 x 300 grid), seconds", ["operation", "s"], rows)
+
+
+SECTIONS = {"strain": section_strain, "noise": section_noise, "speed": section_speed}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--section", action="append", choices=list(SECTIONS),
+                        help="run only these sections (repeatable); default all")
+    args = parser.parse_args()
+    for name in args.section or list(SECTIONS):
+        SECTIONS[name]()
+
+
+if __name__ == "__main__":
+    main()
