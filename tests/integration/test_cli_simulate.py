@@ -104,3 +104,12 @@ def test_output_folder_that_cannot_be_created(tmp_path):
     result = _run("-o", str(blocker / "sub"), *SMALL)
     assert result.exit_code == 2 and result.stderr.startswith("Error: Cannot create output folder")
     assert "Traceback" not in result.output
+
+
+def test_output_folder_reported_not_writable(tmp_path, monkeypatch):
+    # Root may write anywhere; simulate the permission check failing instead.
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda path, mode, **kw: False if mode & os.W_OK else real_access(path, mode))
+    result = _run("-o", str(tmp_path), *SMALL)
+    assert result.exit_code == 2 and "is not writable" in result.stderr
+    assert list(tmp_path.iterdir()) == []

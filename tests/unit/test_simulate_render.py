@@ -155,3 +155,18 @@ def test_progress_is_reported():
     speckles = make_speckles(width=40, height=30, speckle_size=0.1, speckle_spacing=0.1, margin=2, seed=2)
     render_coverage(speckles, width=40, height=30, progress=lambda done, total: calls.append((done, total)))
     assert calls and calls[-1][0] == calls[-1][1]
+
+
+@pytest.mark.parametrize("discs", [
+    [(5.5, 5.5, 0.5)],  # exactly one pixel's inscribed circle
+    [(5.0, 5.0, 0.3)],  # centred on a pixel corner, smaller than a pixel
+    [(5.5, 5.5, 1.0), (7.5, 5.5, 1.0)],  # tangent
+    [(4.5, 4.5, 2.0), (6.5, 4.5, 2.0)],  # crossing points on a pixel side (x = 5.5)
+    [(5.0, 5.0, 3.0), (5.0, 5.0, 2.0)],  # concentric
+    [(5.5, 5.5, 3.0), (8.5, 5.5, 3.0), (5.5, 8.5, 3.0), (8.5, 8.5, 3.0)],  # crossings on pixel corners
+])
+def test_degenerate_configurations(discs):
+    x, y, r = (np.array(v) for v in zip(*discs))
+    coverage = render_coverage(Speckles(x=x, y=y, radius=r), width=14, height=14)
+    reference = _chords_reference([_disc(*d) for d in discs], width=14, height=14)
+    np.testing.assert_allclose(coverage, reference, rtol=0, atol=2e-6)  # measured <= 1.1e-7
