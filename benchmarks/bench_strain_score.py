@@ -12,6 +12,9 @@ a table on stdout. Sections:
 - ``noise``: the image-noise estimates of ``dicpipe.score.noise`` on DIC Challenge
   Sample 3 (needs ../shared/realdata): the registered-pair estimate and the one-image
   estimate for each frame, against the noise measured from the zero-shift frame.
+- ``loops``: the closed loops of ``tests/integration/test_closed_loop.py`` (240 px,
+  speckles 0.03 L, blur 1 px, read noise 200/65535, Extended DIC subset 21 step 8):
+  e2e and strain errors for translation, affine and cantilever.
 - ``speed``: ``score_field`` and ``compute_strain`` on a 300 x 300-point grid
   (90 000 points), and the CSV/VTK exports.
 
@@ -92,9 +95,47 @@ def section_noise() -> None:
         ok = field.valid
         pair = estimate_noise_from_pair(reference, deformed, field.x[ok], field.y[ok], field.u[ok], field.v[ok],
                                         subset_size=21, gradients={n: g[ok] for n, g in field.gradients.items()})
-        rows.append([name, f"{pair:.3f}", f"{estimate_noise_sigma(deformed):.3f}"])
-    table(f"noise sigma estimates, DIC Challenge Sample 3 (zero-shift pair gives {truth:.3f} grey levels)",
-          ["deformed frame", "registered pair", "one image (Immerkaer, median)"], rows)
+        from dicpipe.score.report import score_field
+        from dicpipe.score.truth import affine_truth
+
+        report = score_field(field, affine_truth(u0=k / 10, v0=k / 10), reference_image=reference,
+                             deformed_image=deformed)
+        noise = report["noise"]
+        rows.append([name, f"{pair:.3f}", f"{estimate_noise_sigma(deformed):.3f}",
+                     f"{noise['predicted_std_u']:.4f}", f"{report['displacement']['u']['std']:.4f}",
+                     f"{noise['ratio_u']:.2f} / {noise['ratio_v']:.2f}"])
+    table(f"noise sigma estimates, DIC Challenge Sample 3 (zero-shift pair gives {truth:.3f} grey levels); "
+          f"Extended DIC subset 21 step 10, ROI 100..412",
+          ["deformed frame", "registered pair", "one image (Immerkaer, median)", "predicted std u (px)",
+           "measured std u (px)", "measured / predicted u / v"], rows)
+
+
+def section_loops() -> None:
+    from dicpipe.correlate import CorrelateOptions, correlate_pair
+    from dicpipe.score.report import score_field
+    from dicpipe.score.truth import truth_from_model
+    from dicpipe.simulate import simulate_pair
+    from dicpipe.strain import compute_strain
+
+    rows = []
+    for field_name, params, seed in [("translation", {"u": 0.37, "v": -0.21}, 1),
+                                     ("affine", {"exx": 0.004, "eyy": -0.002, "gxy": 0.003}, 2),
+                                     ("cantilever", {}, 3)]:
+        pair = simulate_pair(width=240, field=field_name, field_params=params, speckle_size=0.03,
+                             speckle_spacing=0.03, blur_sigma=1.0, noise_sigma=200.0, seed=seed)
+        result = correlate_pair(pair.reference, pair.deformed, CorrelateOptions(subset_size=21, step=8))
+        truth = truth_from_model(pair.field, kind="sidecar", description=field_name, noise_sigma=200.0)
+        strains = [compute_strain(result, method=m) for m in ("window", "smooth-differentiate")]
+        report = score_field(result, truth, strains=strains)
+        d = report["displacement"]
+        st = report["strain"]
+        rows.append([field_name, report["n_scored"], f"{d['e2e']['mean']:.4f}", f"{d['u']['bias']:+.4f}",
+                     f"{d['v']['bias']:+.4f}",
+                     *(f"{st[m]['exx']['mae_microstrain']:.0f} / {st[m]['gxy']['mae_microstrain']:.0f}"
+                       for m in ("gradients", "window", "smooth-differentiate"))])
+    table("closed loops, 240 px, subset 21 step 8 (strain: exx / gxy mae in microstrain, default windows)",
+          ["field", "points", "e2e mean px", "u bias px", "v bias px", "gradients", "window",
+           "smooth-differentiate"], rows)
 
 
 def section_speed() -> None:
@@ -129,7 +170,7 @@ def section_speed() -> None:
     table("speed on 90 000 points (300 x 300 grid), seconds", ["operation", "s"], rows)
 
 
-SECTIONS = {"strain": section_strain, "noise": section_noise, "speed": section_speed}
+SECTIONS = {"strain": section_strain, "noise": section_noise, "loops": section_loops, "speed": section_speed}
 
 
 def main() -> None:
