@@ -162,14 +162,19 @@ def make_grid(image_shape: tuple[int, int], *, subset_size: int, step: int,
 
 
 def integral_image(image: np.ndarray) -> np.ndarray:
-    """Summed-area table with a leading row and column of zeros (float64).
+    """Summed-area table with a leading row and column of zeros (float64 sums).
+
+    float32 and float64 images are summed as they are (in float64); others are converted.
 
     ``I[r, c]`` is the sum of ``image[:r, :c]``, so the sum over rows ``r0 <= r < r1`` and
     columns ``c0 <= c < c1`` is ``I[r1, c1] - I[r0, c1] - I[r1, c0] + I[r0, c0]``.
     """
     import cv2
 
-    return cv2.integral(np.ascontiguousarray(image, dtype=np.float64), sdepth=cv2.CV_64F)
+    image = np.asarray(image)
+    if image.dtype not in (np.float32, np.float64):
+        image = image.astype(np.float64)
+    return cv2.integral(np.ascontiguousarray(image), sdepth=cv2.CV_64F)
 
 
 def box_sums(integral: np.ndarray, x: np.ndarray, y: np.ndarray, half: int) -> np.ndarray:

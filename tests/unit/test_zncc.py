@@ -50,9 +50,10 @@ def test_box_scores_equal_matchtemplate_and_the_definition(pair):
     x = np.array([20, 50, 85, 140, 150]); y = np.array([20, 80, 70, 139, 30])
     gx = np.zeros(5, np.int64); gy = np.zeros(5, np.int64)
     template = _scores_template(reference, deformed, x, y, gx, gy, half, radius)
-    ref_n = (reference - reference.mean()).astype(np.float64) / reference.std()
-    def_n = (deformed - deformed.mean()).astype(np.float64) / deformed.std()
-    sum_g, var_g = _deformed_statistics(def_n, half)
+    ref_n = ((reference - reference.mean()) / reference.std()).astype(np.float32)
+    def_n64 = (deformed - deformed.mean()).astype(np.float64) / deformed.std()
+    sum_g, var_g = _deformed_statistics(def_n64, half)
+    def_n = def_n64.astype(np.float32)
     box = _scores_box(ref_n, def_n, sum_g, var_g, x, y, 0, 0, half, radius)
     both = np.isfinite(template) & np.isfinite(box)
     # the point at (150, 30) and (140, 139) have offsets whose subsets leave the image: NaN in both
