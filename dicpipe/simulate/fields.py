@@ -365,7 +365,9 @@ class ExpressionField:
     step ``df/dx = Im f(x + i h, y) / h`` with ``h = 1e-30``, which has no subtractive
     cancellation and is exact to rounding for analytic formulas (Martins et al.,
     2003, doi:10.1145/838250.838251). Functions that are not analytic (``abs``,
-    ``min``, ``max``) are excluded for that reason.
+    ``min``, ``max``) are excluded for that reason. Where a formula has no real value
+    (``sqrt`` or ``log`` of a negative number) the values are NaN; :func:`make_field`
+    rejects a formula that is not real and finite on the image.
     """
 
     name = "expression"
@@ -382,10 +384,18 @@ class ExpressionField:
         results = {}
         with np.errstate(all="ignore"):
             for name, function in (("u", self._u), ("v", self._v)):
-                value = np.real(np.asarray(function(x + 0j, y + 0j), dtype=np.complex128))
+                complex_value = np.asarray(function(x + 0j, y + 0j), dtype=np.complex128)
+                value = np.real(complex_value)
+                # A formula that leaves the reals (sqrt or log of a negative, a fractional power of
+                # a negative) has no real value there: NaN, never the real part of a complex number.
+                not_real = ~(np.abs(np.imag(complex_value)) <= 1e-12 * np.maximum(1.0, np.abs(value)))
                 along_x = np.imag(np.asarray(function(x + step, y + 0j), dtype=np.complex128)) / _COMPLEX_STEP
                 along_y = np.imag(np.asarray(function(x + 0j, y + step), dtype=np.complex128)) / _COMPLEX_STEP
-                results[name] = [np.broadcast_to(a, x.shape).astype(np.float64) for a in (value, along_x, along_y)]
+                arrays = [np.array(np.broadcast_to(a, x.shape), dtype=np.float64) for a in (value, along_x, along_y)]
+                mask = np.broadcast_to(not_real, x.shape)
+                for array in arrays:
+                    array[mask] = np.nan
+                results[name] = arrays
         u, dudx, dudy = results["u"]
         v, dvdx, dvdy = results["v"]
         return FieldValues(u=u, v=v, dudx=dudx, dudy=dudy, dvdx=dvdx, dvdy=dvdy)

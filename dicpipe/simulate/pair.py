@@ -119,7 +119,11 @@ def _place_speckles(field, *, width, height, speckle_size, speckle_spacing, size
         outer = ((reference.x < -0.5 - margin + 1.01 * spacing_px) | (reference.x > width - 0.5 + margin - 1.01 * spacing_px)
                  | (reference.y < -0.5 - margin + 1.01 * spacing_px)
                  | (reference.y > height - 0.5 + margin - 1.01 * spacing_px))
-        reach = 2.0 * radius_max + render_margin + 1.0
+        if deformed.shape is None:
+            extent = float(np.max(deformed.radius, initial=0.0))
+        else:
+            extent = float(np.max(np.linalg.norm(deformed.shape, ord=2, axis=(1, 2)), initial=0.0))
+        reach = extent + render_margin + 1.0
         inside = ((deformed.x[outer] > -0.5 - reach) & (deformed.x[outer] < width - 0.5 + reach)
                   & (deformed.y[outer] > -0.5 - reach) & (deformed.y[outer] < height - 0.5 + reach))
         if not np.any(inside):

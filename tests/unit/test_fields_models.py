@@ -89,9 +89,18 @@ def test_expression_rejects_anything_outside_the_whitelist(formula):
         make_field("expression", {"u": formula}, width=10, height=10)
 
 
-def test_expression_that_is_not_finite_on_the_image_is_rejected():
+@pytest.mark.parametrize("formula", ["log(x - 5)", "sqrt(x - 5)", "(y - 3)**0.5", "log(x - 4.5)", "1/(x-2)"])
+def test_expression_that_is_not_real_and_finite_on_the_image_is_rejected(formula):
     with pytest.raises(ParameterError, match="not finite"):
-        make_field("expression", {"v": "log(x - 5)"}, width=10, height=10)
+        make_field("expression", {"v": formula}, width=10, height=10)
+
+
+def test_expression_is_nan_where_it_has_no_real_value():
+    model = make_field("expression", {"u": "sqrt(x + 1)"}, width=10, height=10)
+    values = model.evaluate(np.array([3.0, -5.0]), np.array([0.0, 0.0]))
+    np.testing.assert_allclose(values.u[0], 2.0, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(values.dudx[0], 0.25, rtol=0, atol=1e-15)
+    assert np.isnan(values.u[1]) and np.isnan(values.dudx[1])
 
 
 def test_expression_complex_step_gradients_are_exact():
