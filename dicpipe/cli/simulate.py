@@ -131,4 +131,4 @@ def command(
             f"{sidecar['image']['width']} x {sidecar['image']['height']} px, {sidecar['image']['bit_depth']}-bit, "
             f"field {sidecar['field']['name']}, {speckle['count']} speckles of {speckle['diameter_px']:.3g} px "
             f"at {speckle['spacing_px']:.3g} px spacing; ss_min = {sidecar['ss_min']:.4g} px "
-            f"(the paper's minimum recommended subset size)")
+            f"(the paper's minimum recommended subset size; smallest odd subset {sidecar['ss_min_odd']} px)")

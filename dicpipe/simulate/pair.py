@@ -75,6 +75,12 @@ def minimum_subset_size(*, width: int, height: int, speckle_size: float, speckle
     return max(width, height) * (2.0 * speckle_spacing - speckle_size)
 
 
+def smallest_odd_subset(size: float) -> int:
+    """The smallest odd subset side (px, at least 3) not below ``size`` (20 px -> 21, as the paper)."""
+    side = max(3, math.ceil(size - 1e-9))
+    return side if side % 2 == 1 else side + 1
+
+
 def dense_truth(field, *, width: int, height: int) -> dict[str, np.ndarray]:
     """The field's ``u, v, dudx, dudy, dvdx, dvdy`` (float64) at every reference pixel centre."""
     columns = np.arange(width, dtype=np.float64)
@@ -307,6 +313,8 @@ def _sidecar(model, camera: Camera, *, width, height, preset, speckle_size, spec
         "ss_min": minimum_subset_size(width=width, height=height, speckle_size=speckle_size,
                                       speckle_spacing=speckle_spacing),
         "ss_min_formula": "max(width, height) * (2 r_a - r_d), r_a = spacing/L, r_d = size/L (the paper)",
+        "ss_min_odd": smallest_odd_subset(minimum_subset_size(width=width, height=height, speckle_size=speckle_size,
+                                                              speckle_spacing=speckle_spacing)),
         "files": {"reference": {"name": REFERENCE_NAME, "sha256": None},
                   "deformed": {"name": DEFORMED_NAME, "sha256": None}},
     }

@@ -74,6 +74,7 @@ def test_sidecar_content_and_round_trip(tmp_path):
     assert sidecar["schema"] == SIDECAR_SCHEMA and sidecar["field"]["name"] == "cantilever"
     assert sidecar["image"] == {"width": 500, "height": 500, "bit_depth": 16}
     np.testing.assert_allclose(sidecar["ss_min"], 5.0, rtol=0, atol=1e-12)
+    assert sidecar["ss_min_odd"] == 5
     paper = sidecar["field"]["paper_strain"]
     np.testing.assert_allclose(paper["paper_over_truth"], 3 * 175 / (2 * 25.0**3), rtol=1e-15, atol=0)
     assert sidecar["camera"]["blur_sigma"] == 0.5 and sidecar["camera"]["blur_margin_px"] == 3
@@ -91,6 +92,9 @@ def test_sidecar_content_and_round_trip(tmp_path):
 
 def test_preset_values_are_overridden_by_explicit_options():
     assert minimum_subset_size(width=2000, height=2000, speckle_size=0.01, speckle_spacing=0.01) == 20.0
+    from dicpipe.simulate.pair import smallest_odd_subset
+
+    assert [smallest_odd_subset(s) for s in (20.0, 21.0, 5.0, 1.0, 10.2)] == [21, 21, 5, 3, 11]
     pair = simulate_pair(preset="paper-500", width=120, speckle_size=0.05, speckle_spacing=0.05)
     assert pair.reference.shape == (120, 120) and pair.sidecar["field"]["name"] == "cantilever"
     with pytest.raises(ParameterError, match="Unknown preset"):
