@@ -474,6 +474,16 @@ class CantileverField:
                            dudx=mag * beam["dudx"], dudy=-mag * sign * beam["dudy"],
                            dvdx=-mag * sign * beam["dvdx"], dvdy=mag * beam["dvdy"])
 
+    def displacement(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Only ``(u, v)`` in px at reference points (the same values as :meth:`evaluate`)."""
+        p = self.params
+        P, E, I, nu, G, c, L = (p[k] for k in ("P", "E", "I", "nu", "G", "c", "L"))
+        xb, yb = self.to_beam(x, y)
+        u_b = P * yb / (6.0 * I) * ((3.0 * (L**2 - xb**2) - nu * yb**2) / E + (yb**2 - 3.0 * c**2) / G)
+        v_b = P / (6.0 * E * I) * (xb * (3.0 * nu * yb**2 + xb**2) + L**2 * (2.0 * L - 3.0 * xb))
+        scale, mag = p["px_per_mm"], p["magnification"]
+        return mag * scale * p["x_direction"] * u_b, -mag * scale * v_b
+
     def paper_strain(self, x, y) -> dict[str, np.ndarray]:
         """The paper's strain formulas, in image axes and magnified like the field.
 
@@ -505,8 +515,8 @@ def _largest_displacement(model: CantileverField, width: int, height: int) -> fl
     rows_per_chunk = max(1, 2_000_000 // max(width, 1))
     for start in range(0, height, rows_per_chunk):
         rows = np.arange(start, min(height, start + rows_per_chunk), dtype=np.float64)
-        values = model.evaluate(columns[None, :], rows[:, None])
-        largest = max(largest, float(np.max(np.hypot(values.u, values.v))))
+        u, v = model.displacement(columns[None, :], rows[:, None])
+        largest = max(largest, float(np.max(np.hypot(u, v))))
     return largest
 
 

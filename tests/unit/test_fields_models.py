@@ -152,6 +152,9 @@ def test_cantilever_displacement_follows_the_paper_formula_through_the_mapping()
     v_b = P / (6 * E * I) * (xb * (3 * nu * yb**2 + xb**2) + L**2 * (2 * L - 3 * xb))
     point = model.evaluate(x, y)
     np.testing.assert_allclose([float(point.u), float(point.v)], [M * k * u_b, -M * k * v_b], rtol=0, atol=1e-12)
+    u_only, v_only = model.displacement(columns, rows)
+    np.testing.assert_array_equal(u_only, values.u)
+    np.testing.assert_array_equal(v_only, values.v)
     # The loaded end (left) moves the most; the fixed end (right) does not move on the axis.
     assert abs(float(model.evaluate(-0.5, 249.5).v)) > 3.5  # 3.93 px; corners reach 5 px with u
     np.testing.assert_allclose(float(model.evaluate(499.5, 249.5).v), 0.0, rtol=0, atol=1e-12)
