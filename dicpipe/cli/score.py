@@ -8,7 +8,6 @@ The report is JSON (-o, or --json on stdout); a table goes to stderr.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -91,7 +90,7 @@ def command(
     from dicpipe.io.atomic import atomic_outputs, check_outputs
     from dicpipe.io.fieldfiles import load_result, load_strain
     from dicpipe.io.images import sha256_file
-    from dicpipe.score.report import append_row, flatten_report, score_field
+    from dicpipe.score.report import append_row, flatten_report, report_to_json, score_field
     from dicpipe.score.truth import read_truth
 
     if output is not None:
@@ -111,7 +110,7 @@ def command(
         "images": ({"source": image_source, "reference": reference.path,
                     "deformed": deformed.path if deformed is not None else None} if reference is not None else None),
     }
-    text = json.dumps(report, indent=2, sort_keys=False) + "\n"
+    text = report_to_json(report)
     written = []
     if maps is not None:
         from dicpipe.score.maps import render_score_maps, write_png

@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import fcntl
 import io
+import json
 import math
 import os
 from pathlib import Path
@@ -178,6 +179,8 @@ def score_field(result: DisplacementField, truth: Truth, *, strains: Iterable[St
     doi:10.1007/s11340-017-0349-0.
     """
     result_size = _meta_size(result.meta)
+    if result_size is None and reference_image is not None:
+        result_size = (int(reference_image.shape[1]), int(reference_image.shape[0]))
     if truth.image_size and result_size and tuple(truth.image_size) != tuple(result_size):
         msg = (f"The result was measured on {result_size[0]} x {result_size[1]} px images but the truth "
                f"({truth.description}) is for {truth.image_size[0]} x {truth.image_size[1]} px images; "
@@ -311,6 +314,23 @@ def _noise_report(result, truth, scored, report, reference_image, deformed_image
     return entry
 
 
+def _finite_or_none(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {key: _finite_or_none(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_none(item) for item in value]
+    if isinstance(value, (np.floating, np.integer)):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def report_to_json(report: dict[str, Any]) -> str:
+    """The report as strict JSON text (a non-finite number becomes null), with a final newline."""
+    return json.dumps(_finite_or_none(report), indent=2, allow_nan=False, default=str) + "\n"
+
+
 # --------------------------------------------------------------------------- tables
 
 
@@ -428,5 +448,6 @@ def report_rows(report: dict[str, Any]) -> list[tuple[str, ...]]:
     return rows
 
 
-__all__ = ["SCORE_SCHEMA", "score_field", "flatten_report", "append_row", "report_rows", "displacement_errors",
+__all__ = ["SCORE_SCHEMA", "score_field", "flatten_report", "append_row", "report_rows", "report_to_json",
+           "displacement_errors",
            "strain_errors", "truth_strain"]

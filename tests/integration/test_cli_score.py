@@ -158,3 +158,39 @@ def test_strain_command_errors(tmp_path):
     assert not (tmp_path / "s.npz").exists()
     assert invoke(["strain", result, "-o", tmp_path / "s.npz", "-q"]).exit_code == 0
     assert_user_error(invoke(["strain", result, "-o", tmp_path / "s.npz"]), "--overwrite")
+
+
+def test_images_option_gives_the_noise_bound_and_maps_over_the_image(tmp_path):
+    from dicpipe.io.images import write_tiff
+
+    rng = np.random.default_rng(3)
+    reference = np.clip(rng.normal(30000, 8000, (120, 160)), 0, 65535).astype(np.uint16)
+    write_tiff(tmp_path / "ref.tif", reference)
+    write_tiff(tmp_path / "def.tif", reference)
+    result = make_result(tmp_path)
+    res = invoke(["score", result, "--truth", "translation:u=0.5,v=0.25", "--images", tmp_path / "ref.tif",
+                  tmp_path / "def.tif", "--noise-sigma", "100", "--maps", tmp_path / "maps", "--json", "-q"])
+    assert res.exit_code == 0, res.output
+    report = json.loads(res.stdout)
+    assert report["noise"]["sigma"] == 100.0 and report["noise"]["sigma_source"] == "given"
+    assert report["noise"]["predicted_std_u"] > 0
+    assert report["inputs"]["images"]["source"] == "--images"
+
+
+def test_a_result_without_valid_points_is_scored_as_null(tmp_path):
+    path = make_result(tmp_path)
+    from dicpipe.io.fieldfiles import load_result
+
+    field = load_result(path)
+    field.valid[:] = False
+    field.u[:] = np.nan
+    field.v[:] = np.nan
+    field.status[:] = 4
+    save_result(tmp_path / "empty.npz", field)
+    res = invoke(["score", tmp_path / "empty.npz", "--truth", "translation:u=0.5,v=0.25", "--json", "-q",
+                  "--maps", tmp_path / "maps"])
+    assert res.exit_code == 0, res.output
+    report = json.loads(res.stdout)
+    assert report["n_scored"] == 0 and report["displacement"]["u"]["mae"] is None
+    assert report["invalid_by_status"] == {"LOW_CORRELATION": 96}
+    assert any("no point could be scored" in note for note in report["notes"])

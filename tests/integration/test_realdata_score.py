@@ -17,6 +17,7 @@ from dicpipe.cli.main import app
 from dicpipe.correlate.pipeline import CorrelateOptions, correlate_pair
 from dicpipe.io.fieldfiles import save_result
 from dicpipe.io.images import read_image
+from dicpipe.errors import SidecarError
 from dicpipe.score import read_truth, score_field
 
 pytestmark = pytest.mark.realdata
@@ -88,3 +89,19 @@ def test_sample14_sine_table_picks_the_load_step_column(realdata):
     field.u = np.where(field.valid, 0.0, np.nan)
     assert score_field(field, truth)["displacement"]["u"]["mae"] > 2 * report["displacement"]["u"]["mae"]
     field.u = zero
+
+
+def test_sample15_lagrangian_v_of_y_table(realdata):
+    folder = realdata / "dicchallenge1_sample15_vertical_steps"
+    field, ref, de = correlate(folder, "Reference.tif", "P200_K200_N2.tif", (960, 60, 1040, 940))
+    lagrangian = read_truth(f"table:{folder / 'ground_truth_v_vs_y_lagrangian.csv'}", result_meta=field.meta)
+    assert lagrangian.info["columns"] == ["v_K200_px"]
+    assert not lagrangian.has_gradients
+    report = score_field(field, lagrangian)
+    assert report["strain"] == {}
+    assert any("gives no gradients" in note for note in report["notes"])
+    # measured: v mae 0.018 px, std 0.027 px (516 points; the steps are sharp), u mae 0.013 px
+    assert report["n_scored"] > 400
+    assert report["displacement"]["v"]["mae"] < 0.035
+    with pytest.raises(SidecarError, match="Eulerian"):
+        read_truth(f"table:{folder / 'ground_truth_v_vs_y_eulerian.csv'}", result_meta=field.meta)
