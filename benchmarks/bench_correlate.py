@@ -12,6 +12,7 @@ table on stdout. Sections:
 - ``speed``: whole-pipeline points per second, 1000 x 1000 pair, subset 31, step 5.
 - ``memory``: a 2000 x 2000 pair with step 1 (every pixel a point), in a child process,
   peak RSS from ``resource.getrusage``; ``--memory-method extended`` for IC-GN too (slow).
+- ``threshold``: peak ZNCC of true and of unrelated pairs (the default ``--zncc-threshold``).
 - ``realdata``: DIC Challenge Sample 14 (sine sweep) and Stars 1 and 3 (if ../shared/realdata exists).
 
 Timings are wall-clock on whatever machine runs this; on the development machine
@@ -204,10 +205,46 @@ def section_realdata() -> None:
           ["set", "method", "points", "RMS error", "mean |error|", "what"], rows)
 
 
+def section_threshold() -> None:
+    """Peak ZNCC of true matches and of unrelated image pairs: the basis of --zncc-threshold."""
+    from dicpipe.correlate.grid import make_grid
+    from dicpipe.correlate.zncc import basic_dic
+    from dicpipe.io.images import read_image
+
+    folder = REPO.parent / "shared" / "realdata"
+    if not folder.is_dir():
+        print("\n(threshold: ../shared/realdata is absent; skipped)")
+        return
+    sample3 = folder / "dicchallenge1_sample3_translation"
+    opencorr = folder / "opencorr_speckle_affine"
+    pairs = {
+        "true: Sample 3 frame 5 (noisy)": (sample3 / "Sample3 Reference.tif", next(sample3.glob("Sample3-005 *.tif"))),
+        "true: OpenCorr Pattern_1 shear": (opencorr / "Pattern_1.bmp", opencorr / "Pattern_1_Shear.bmp"),
+        "unrelated: Sample 3 vs OpenCorr Pattern_10": (sample3 / "Sample3 Reference.tif", opencorr / "Pattern_10.bmp"),
+        "unrelated: DICe ref vs OpenCorr Pattern_1": (folder / "dice_integer_pixel_shift" / "ref.tif",
+                                                      opencorr / "Pattern_1.bmp"),
+    }
+    rows = []
+    for name, (a, b) in pairs.items():
+        first, second = read_image(a).data, read_image(b).data
+        height, width = min(first.shape[0], second.shape[0]), min(first.shape[1], second.shape[1])
+        first, second = first[:height, :width], second[:height, :width]
+        for subset in (21, 31, 41):
+            grid = make_grid(first.shape, subset_size=subset, step=10)
+            x, y = grid.x[grid.inside], grid.y[grid.inside]
+            result = basic_dic(first, second, x, y, subset_size=subset, search_radius=6, zncc_threshold=-1.0)
+            peak = result.zncc[np.isfinite(result.zncc)]
+            p1, p50, p99 = np.percentile(peak, [1, 50, 99])
+            rows.append([name, subset, peak.size, float(p1), float(p50), float(p99), float(peak.max()),
+                         float(np.mean(peak >= 0.7))])
+    table("Peak ZNCC of the integer search (radius 6 px, step 10), true vs unrelated pairs",
+          ["pair", "subset", "points", "1 %", "median", "99 %", "max", "fraction >= 0.7"], rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--section", action="append",
-                        choices=["search", "accuracy", "paper", "speed", "memory", "realdata", "all"])
+                        choices=["search", "accuracy", "paper", "speed", "memory", "realdata", "threshold", "all"])
     parser.add_argument("--memory-method", action="append", choices=["basic", "extended"])
     parser.add_argument("--memory-child", choices=["basic", "extended"], help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -216,7 +253,7 @@ def main() -> None:
         return
     sections = args.section or ["all"]
     if "all" in sections:
-        sections = ["search", "accuracy", "paper", "speed", "memory", "realdata"]
+        sections = ["search", "threshold", "accuracy", "paper", "speed", "memory", "realdata"]
     print(f"# bench_correlate ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} CPUs)")
     for name in sections:
         if name == "memory":
