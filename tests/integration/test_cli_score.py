@@ -194,3 +194,14 @@ def test_a_result_without_valid_points_is_scored_as_null(tmp_path):
     assert report["n_scored"] == 0 and report["displacement"]["u"]["mae"] is None
     assert report["invalid_by_status"] == {"LOW_CORRELATION": 96}
     assert any("no point could be scored" in note for note in report["notes"])
+
+
+def test_plot_without_matplotlib_is_one_sentence(tmp_path, monkeypatch):
+    import sys
+
+    table = tmp_path / "runs.csv"
+    table.write_text("subset_size,e2e_mean\n11,0.01\n21,0.005\n")
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib now raises ImportError
+    res = invoke(["plot", table, "-o", tmp_path / "fig.png"])
+    assert_user_error(res, "pip install 'dicpipe[plot]'")
+    assert not (tmp_path / "fig.png").exists()
