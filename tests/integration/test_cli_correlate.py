@@ -170,3 +170,47 @@ def test_bad_inputs_give_one_sentence_and_no_file(images, tmp_path):
     corrupt.write_bytes(b"II*\x00 this is not a tiff")
     assert_user_error(run(corrupt, dfm, "-o", out), out, "corrupt.tif")
     assert_user_error(run(tmp_path / "missing.tif", dfm, "-o", out), out, "does not exist")
+
+
+def test_options_reach_the_pipeline(images, tmp_path):
+    output = tmp_path / "quadratic.npz"
+    result = run(images["reference"], images["far"], "-o", output, "--subset-size", "21", "--step", "10",
+                 "--shape-function", "quadratic", "--tolerance", "paper", "--prefilter-sigma", "0.8",
+                 "--initial-guess", "seeded", "--seed-point", "64,61", "--interpolation", "bspline3", "-q")
+    assert result.exit_code == 0, result.output
+    field = load_result(output)
+    options = field.meta["options"]
+    assert options["shape_function"] == "quadratic" and options["tolerance"] == "paper"
+    assert options["interpolation"] == "bspline3" and options["prefilter_sigma"] == 0.8
+    assert field.meta["initial_guess_strategy"] == "seeded"
+    assert (field.meta["seed"]["tries"][0]["x"], field.meta["seed"]["tries"][0]["y"]) == (60, 60)
+    ok = field.valid
+    assert ok.sum() >= 30
+    error = np.hypot(field.u - 12.2, field.v - 9.6)
+    # subsets that touch the image border see the prefilter's reflected border, which differs
+    # between the two images: measured max error 0.052 px there, 0.00094 px elsewhere
+    interior = ok & (field.x > 10) & (field.y > 10)
+    assert error[interior].max() < 0.01 and error[ok].max() < 0.1
+    assert np.all(field.iterations[ok] >= 1)
+
+
+def test_library_progress_reaches_the_total():
+    from dicpipe.correlate import CorrelateOptions, correlate_pair
+
+    reference = blob_image((100, 100), seed=5)
+    deformed = blob_image((100, 100), shift=(0.3, 0.2), seed=5)
+    calls = []
+    field = correlate_pair(reference, deformed, CorrelateOptions(subset_size=21, step=8),
+                           progress=lambda done, total: calls.append((done, total)))
+    assert calls and calls[-1][0] == calls[-1][1]
+    assert all(done <= total for done, total in calls)
+    assert [done for done, _ in calls] == sorted(done for done, _ in calls)
+    assert field.meta["n_valid"] > 0
+
+
+def test_progress_bar_goes_to_stderr_only(images, tmp_path):
+    output = tmp_path / "loud.npz"
+    result = run(images["reference"], images["deformed"], "-o", output, "--method", "basic", "--step", "20")
+    assert result.exit_code == 0, result.output
+    assert result.stdout == ""
+    assert "points valid" in result.stderr
