@@ -94,11 +94,9 @@ def default_window(meta: dict) -> int:
 
 
 def _meta_number(meta: dict, key: str) -> float | None:
-    sources = [meta] + [meta[k] for k in ("options", "parameters") if isinstance(meta.get(k), dict)]
-    for source in sources:
-        value = source.get(key)
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
+    value = _meta_value(meta, key)
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
     return None
 
 

@@ -256,7 +256,7 @@ def render_score_maps(result: DisplacementField, truth, *, strains: Iterable[Str
         ``strain_<method>_<exx|eyy|gxy>`` and ``strain_error_<method>_<...>``
         (the error maps only when the truth knows its gradients). BGR uint8.
     """
-    from dicpipe.score.report import STRAIN_COMPONENTS, displacement_errors, strain_errors
+    from dicpipe.score.report import STRAIN_COMPONENTS, displacement_errors, strain_errors, strain_key
 
     errors = displacement_errors(result, truth)
     valid = np.asarray(result.valid, bool)
@@ -277,11 +277,7 @@ def render_score_maps(result: DisplacementField, truth, *, strains: Iterable[Str
     names = {"exx": "exx = du/dx", "eyy": "eyy = dv/dy", "gxy": "gxy = du/dy + dv/dx (engineering)"}
     taken: set[str] = set()
     for strain in strains:
-        key = str(strain.meta.get("method") or "strain")
-        base, index = key, 2
-        while key in taken:
-            key = f"{base}-{index}"
-            index += 1
+        key = strain_key(strain, taken)
         taken.add(key)
         strain_err = strain_errors(strain, truth)
         common_s = dict(x=strain.x, y=strain.y, reference_image=reference_image)

@@ -12,7 +12,6 @@ row of a CSV table for parameter sweeps.
 from __future__ import annotations
 
 import csv
-import fcntl
 import io
 import json
 import math
@@ -123,7 +122,8 @@ def _cost(result: DisplacementField) -> dict[str, float | None]:
             "total_seconds": total, "mean_iterations": mean_iterations}
 
 
-def _strain_key(strain: StrainField, taken: set[str]) -> str:
+def strain_key(strain: StrainField, taken: set[str]) -> str:
+    """The report key of a strain field: its method, made unique among ``taken``."""
     base = str(strain.meta.get("method") or "strain")
     key = base
     if key in taken and strain.meta.get("window"):
@@ -236,7 +236,7 @@ def score_field(result: DisplacementField, truth: Truth, *, strains: Iterable[St
             strain_list.insert(0, compute_strain(result, method="gradients"))
             notes.append("strain.gradients: the result's own Extended DIC gradients, raw")
         for strain in strain_list:
-            key = _strain_key(strain, taken)
+            key = strain_key(strain, taken)
             taken.add(key)
             strain_err = strain_errors(strain, truth)
             entry: dict[str, Any] = {name: _strain_stats(strain_err[name]) for name in STRAIN_COMPONENTS}
@@ -377,8 +377,8 @@ def _format_cell(value: Any) -> str:
 def append_row(path: str | os.PathLike, row: dict[str, Any]) -> None:
     """Append one row to a CSV table, writing the header if the file is new or empty.
 
-    The file is locked (``fcntl.flock``) while it is checked and written, so that
-    runs in a shell loop or in parallel do not interleave or duplicate the header.
+    The file is locked (``fcntl.flock``, POSIX) while it is checked and written, so
+    that runs in a shell loop or in parallel do not interleave or duplicate the header.
 
     Raises
     ------
@@ -395,9 +395,14 @@ def append_row(path: str | os.PathLike, row: dict[str, Any]) -> None:
     csv.writer(header_buffer, lineterminator="\n").writerow(columns)
     header = header_buffer.getvalue()
     try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX: no lock
+        fcntl = None
+    try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with open(path, "a+", newline="", encoding="utf-8") as handle:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
+            if fcntl is not None:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
             try:
                 handle.seek(0)
                 first = handle.readline()
@@ -416,7 +421,8 @@ def append_row(path: str | os.PathLike, row: dict[str, Any]) -> None:
                 handle.write(line)
                 handle.flush()
             finally:
-                fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+                if fcntl is not None:
+                    fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
     except OSError as exc:
         msg = f"Cannot append to table {path}: {exc.strerror or exc}."
         raise OutputError(msg) from None

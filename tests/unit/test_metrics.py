@@ -148,3 +148,23 @@ def test_append_writes_the_header_once_and_refuses_another_header(tmp_path):
 def test_status_counts_names_codes():
     counts = status_counts(np.array([0, 4, 4, 7, 99]))
     assert counts == {"OK": 1, "LOW_CORRELATION": 2, "NOT_CONVERGED": 1, "code_99": 1}
+
+
+def _append_many(args):
+    path, row, count = args
+    for _ in range(count):
+        append_row(path, row)
+
+
+def test_parallel_appends_write_one_header_and_whole_rows(tmp_path):
+    import multiprocessing
+
+    field = _field(np.full((2, 2), 0.1), np.zeros((2, 2)), np.ones((2, 2), bool), meta={"subset_size": 21})
+    row = flatten_report(score_field(field, affine_truth()))
+    table = tmp_path / "runs.csv"
+    with multiprocessing.get_context("fork").Pool(4) as pool:
+        pool.map(_append_many, [(table, row, 25)] * 4)
+    lines = table.read_text().splitlines()
+    assert len(lines) == 101
+    assert sum(line.startswith("image_width,") for line in lines) == 1
+    assert len(set(lines[1:])) == 1  # every row whole and identical
