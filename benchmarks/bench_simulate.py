@@ -1,7 +1,9 @@
 """Speed of ``simulate``: the paper's presets, rigid and deform speckles, and where the time goes.
 
-Run: ``python benchmarks/bench_simulate.py [--repeats N]``. Prints a table (stdout) of wall
-times: minimum and median over the repeats. The target is the paper-2000 pair (both images
+Run: ``python benchmarks/bench_simulate.py [--repeats N] [--accuracy]``. Prints a table (stdout)
+of wall times: minimum and median over the repeats; ``--accuracy`` adds the coverage's accuracy
+(union areas against the two-disc lens formula, and the disc and ellipse code paths against each
+other on the paper-500 pattern). The target is the paper-2000 pair (both images
 rendered, rigid discs) in <= 2 s on a 2-core machine. Timings depend on what else runs on the
 machine; the figures in the README were measured while other jobs shared its two cores, so they
 are pessimistic.
@@ -35,7 +37,10 @@ def _time(function, repeats):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--accuracy", action="store_true", help="Also measure the coverage's accuracy.")
     args = parser.parse_args()
+    if args.accuracy:
+        accuracy()
     print(f"# dicpipe simulate benchmark: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"numpy {np.__version__}, repeats {args.repeats}")
     print(f"{'case':<52} {'min s':>8} {'median s':>9}")
@@ -75,6 +80,37 @@ def main() -> None:
     edge = (coverage > 0) & (coverage < 1)
     print(f"# paper-2000: {len(speckles)} discs, {edge.mean():.1%} of pixels partly covered, "
           f"mean coverage {coverage.mean():.3f}")
+
+
+def accuracy() -> None:
+    """Coverage accuracy: exact identities and two independent code paths."""
+    from dicpipe.simulate.speckle import Speckles
+
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(2000):
+        r1, r2 = rng.uniform(0.3, 12.0, 2)
+        distance = rng.uniform(abs(r1 - r2), r1 + r2)
+        angle = rng.uniform(0, 2 * np.pi)
+        c1 = rng.uniform(14.0, 15.0, 2)
+        c2 = c1 + distance * np.array([np.cos(angle), np.sin(angle)])
+        coverage = render_coverage(Speckles(x=np.array([c1[0], c2[0]]), y=np.array([c1[1], c2[1]]),
+                                            radius=np.array([r1, r2])), width=100, height=100, x_start=-43, y_start=-43)
+        d = distance
+        lens = (r1**2 * np.arccos(np.clip((d * d + r1 * r1 - r2 * r2) / (2 * d * r1), -1, 1))
+                + r2**2 * np.arccos(np.clip((d * d + r2 * r2 - r1 * r1) / (2 * d * r2), -1, 1))
+                - 0.5 * np.sqrt(max((-d + r1 + r2) * (d + r1 - r2) * (d - r1 + r2) * (d + r1 + r2), 0.0)))
+        worst = max(worst, abs(coverage.sum() - (np.pi * (r1 * r1 + r2 * r2) - lens)))
+    print(f"# accuracy: 2000 random overlapping disc pairs (r 0.3..12 px): largest |union area - lens formula| "
+          f"= {worst:.1e} px^2")
+    speckles = make_speckles(width=500, height=500, speckle_size=0.01, speckle_spacing=0.01, margin=10.0, seed=0)
+    shapes = np.zeros((len(speckles), 2, 2))
+    shapes[:, 0, 0] = shapes[:, 1, 1] = speckles.radius
+    discs = render_coverage(speckles, width=500, height=500)
+    ellipses = render_coverage(Speckles(x=speckles.x, y=speckles.y, radius=speckles.radius, shape=shapes),
+                               width=500, height=500)
+    print(f"# accuracy: paper-500 pattern, disc path vs ellipse path (independent crossings and areas): "
+          f"largest per-pixel difference {np.max(np.abs(discs - ellipses)):.1e} of a pixel area")
 
 
 if __name__ == "__main__":

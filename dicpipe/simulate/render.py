@@ -5,7 +5,8 @@ A pixel with centre ``(x, y)`` is the square ``[x - 0.5, x + 0.5] x [y - 0.5, y 
 the speckles (overlaps counted once). No image is interpolated: both images of a
 pair are rendered from the speckle geometry.
 
-How the coverage is computed, exactly (to rounding, about 1e-13 of a pixel area):
+How the coverage is computed, exactly up to floating-point rounding (measured within 1e-10 of a
+pixel area; ``benchmarks/bench_simulate.py --accuracy``):
 
 1. Each speckle's pixel bounding box is classified analytically. A pixel whose four
    corners are inside a speckle is *full* (coverage 1). A pixel whose nearest point is
@@ -261,7 +262,7 @@ def render_coverage(speckles: Speckles, *, width: int, height: int, x_start: int
     Returns
     -------
     ndarray of float64, shape (height, width)
-        Coverage in [0, 1]; exact to rounding (see the module notes).
+        Coverage in [0, 1]; exact up to floating-point rounding (see the module notes).
     """
     is_ellipse = speckles.shape is not None
     px = speckles.x - x_start
