@@ -134,20 +134,41 @@ def _box_sum(values: np.ndarray, half: int) -> np.ndarray:
             + cumulative[:rows, :cols])
 
 
+#: Rows of the grid processed at a time (with a halo of n rows), to bound memory.
+_BLOCK_POINTS = 1 << 18
+
+
 def _local_plane(values: np.ndarray, use: np.ndarray, x: np.ndarray, y: np.ndarray,
                  half: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Least-squares plane through the valid points of each (2 half + 1)^2 window.
 
     Returns the plane's value at the window's centre point, its slopes along x and
     y, and the mask of points where the fit is defined (centre valid, at least
-    :data:`MIN_VALID_FRACTION` of the window valid, points not collinear).
+    :data:`MIN_VALID_FRACTION` of the window valid, points not collinear). The grid
+    is processed in blocks of rows (with a halo of ``half`` rows) to bound memory.
     """
+    n_rows, n_cols = values.shape
+    # centred coordinates for conditioning (the slopes do not depend on the origin)
+    finite = use & np.isfinite(x) & np.isfinite(y)
+    x_origin = float(np.mean(x[finite])) if finite.any() else 0.0
+    y_origin = float(np.mean(y[finite])) if finite.any() else 0.0
+    outputs = [np.full(values.shape, np.nan), np.full(values.shape, np.nan), np.full(values.shape, np.nan),
+               np.zeros(values.shape, bool)]
+    rows_per_block = max(1, _BLOCK_POINTS // max(n_cols, 1))
+    for start in range(0, n_rows, rows_per_block):
+        stop = min(n_rows, start + rows_per_block)
+        lo, hi = max(0, start - half), min(n_rows, stop + half)
+        block = _local_plane_block(values[lo:hi], use[lo:hi], x[lo:hi] - x_origin, y[lo:hi] - y_origin, half)
+        for out, part in zip(outputs, block):
+            out[start:stop] = part[start - lo:stop - lo]
+    return outputs[0], outputs[1], outputs[2], outputs[3]
+
+
+def _local_plane_block(values, use, xc, yc, half):
     size = 2 * half + 1
     weight = use.astype(np.float64)
-    x0 = np.where(use, x - np.nanmean(x), 0.0)  # centred for conditioning; slopes do not depend on it
-    y0 = np.where(use, y - np.nanmean(y), 0.0)
-    xc = x - np.nanmean(x)
-    yc = y - np.nanmean(y)
+    x0 = np.where(use, xc, 0.0)
+    y0 = np.where(use, yc, 0.0)
     f = np.where(use, values, 0.0)
     n = _box_sum(weight, half)
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -148,3 +148,19 @@ def test_default_window_keeps_half_the_subset_in_pixels():
     assert default_window({}) == 5
     field = make_field(**AFFINE, meta={"subset_size": 41, "step": 2.0})
     assert compute_strain(field, method="window").meta["window"] == 11
+
+
+@pytest.mark.parametrize("method", ["window", "smooth-differentiate"])
+def test_blocks_of_rows_give_the_same_strain(monkeypatch, method):
+    import dicpipe.strain as strain_module
+
+    rng = np.random.default_rng(2)
+    field = make_field(lambda x, y: 1e-4 * x * y, lambda x, y: 0.003 * x, shape=(37, 23), invalid=[(10, 4), (11, 4)])
+    field.u = field.u + rng.normal(0, 0.01, field.u.shape)
+    whole = compute_strain(field, method=method, window=5)
+    monkeypatch.setattr(strain_module, "_BLOCK_POINTS", 23 * 3)  # 3 rows per block, halo of 2 rows
+    blocked = compute_strain(field, method=method, window=5)
+    np.testing.assert_array_equal(whole.valid, blocked.valid)
+    # measured: differences up to 5e-14 (only the summation order changes)
+    np.testing.assert_allclose(blocked.exx, whole.exx, rtol=0, atol=1e-12, equal_nan=True)
+    np.testing.assert_allclose(blocked.gxy, whole.gxy, rtol=0, atol=1e-12, equal_nan=True)
