@@ -53,6 +53,9 @@ DEFAULT_TEXTURE_THRESHOLD = 0.01
 DEFAULT_MIN_MASK_FRACTION = 0.9
 DEFAULT_FALLBACK_FRACTION = 0.1
 DEFAULT_LOCAL_SEARCH_RADIUS = 3
+# Extended DIC searches every 3rd point in x and y for its initial guesses (benchmarks/bench_correlate.py).
+DEFAULT_EXTENDED_SEARCH_STRIDE = 3
+_MIN_SPARSE_POINTS = 50
 _SEED_TRIES = 5
 
 
@@ -112,6 +115,10 @@ class CorrelateOptions:
         See ``initial_guess``.
     local_search_radius : int
         Search radius (px) around a neighbour's displacement during propagation (Basic DIC).
+    search_stride : int or None
+        Extended DIC: the integer search runs at every ``search_stride``-th grid point in x
+        and y; the other points start IC-GN from the nearest searched point's displacement.
+        None: 3 (1 when fewer than 50 points would be searched). Basic DIC searches every point.
     """
 
     method: Literal["basic", "extended"] = "extended"
@@ -132,6 +139,7 @@ class CorrelateOptions:
     min_mask_fraction: float = DEFAULT_MIN_MASK_FRACTION
     fallback_fraction: float = DEFAULT_FALLBACK_FRACTION
     local_search_radius: int = DEFAULT_LOCAL_SEARCH_RADIUS
+    search_stride: int | None = None
 
     def __post_init__(self) -> None:
         def choice(name: str, value, allowed) -> None:
@@ -163,6 +171,8 @@ class CorrelateOptions:
         whole("search_radius", self.search_radius, 1)
         whole("max_iterations", self.max_iterations, 1)
         whole("local_search_radius", self.local_search_radius, 1)
+        if self.search_stride is not None:
+            whole("search_stride", self.search_stride, 1)
         number("prefilter_sigma", self.prefilter_sigma, 0.0, 100.0)
         number("zncc_threshold", self.zncc_threshold, -1.0, 1.0)
         number("texture_threshold", self.texture_threshold, 0.0, 1.0)
@@ -386,6 +396,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     search_method_used = None
     failed_fraction = None
     seed_info = None
+    stride = 1
     flat_status = status.ravel()
     flat_params = params.reshape(-1, n_params)
     flat_zncc = zncc.ravel()
@@ -395,7 +406,15 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     attempted = ~candidates
     if strategy in ("auto", "search"):
         tick = time.perf_counter()
-        basic = basic_dic(reference, deformed, flat_x[candidate_index], flat_y[candidate_index],
+        # Extended DIC needs the integer search only for a guess: it searches every
+        # ``stride``-th point in each direction and starts the others from the nearest one.
+        stride = 1 if not extended else (options.search_stride or DEFAULT_EXTENDED_SEARCH_STRIDE)
+        grid_rows, grid_cols = np.divmod(candidate_index, n_cols)
+        sparse = (grid_rows % stride == stride // 2) & (grid_cols % stride == stride // 2)
+        if stride > 1 and np.count_nonzero(sparse) < _MIN_SPARSE_POINTS:
+            stride, sparse = 1, np.ones(candidate_index.size, bool)
+        searched = candidate_index[sparse]
+        basic = basic_dic(reference, deformed, flat_x[searched], flat_y[searched],
                           subset_size=options.subset_size, search_radius=options.search_radius,
                           zncc_threshold=options.zncc_threshold, method=options.search_method,
                           progress=tracker.stage(0))
@@ -406,7 +425,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         # image: near the border, material that left the image fails the search anyway.
         reach = half + options.search_radius
         height, width = reference.shape
-        cx, cy = flat_x[candidate_index], flat_y[candidate_index]
+        cx, cy = flat_x[searched], flat_y[searched]
         window_inside = (cx - reach >= 0) & (cx + reach < width) & (cy - reach >= 0) & (cy + reach < height)
         judged = failed[window_inside] if window_inside.any() else failed
         failed_fraction = float(np.mean(judged))
@@ -414,22 +433,36 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
             strategy = "seeded"
         else:
             strategy = "search"
-            flat_status[candidate_index] = basic.status
-            flat_zncc[candidate_index] = basic.zncc
-            flat_params[candidate_index, 0] = basic.u
-            flat_params[candidate_index, 1] = basic.v
+            flat_status[candidate_index] = Status.NO_INITIAL_GUESS
+            flat_status[searched] = basic.status
+            flat_zncc[searched] = basic.zncc
+            flat_params[searched, 0] = basic.u
+            flat_params[searched, 1] = basic.v
             if n_params > 2:
-                flat_params[candidate_index, 2:] = 0.0
-            ok = basic.status == Status.OK
+                flat_params[searched, 2:] = 0.0
             if extended:
                 tick = time.perf_counter()
-                good = candidate_index[ok]
-                if good.size:
-                    initial = np.zeros((good.size, n_params))
-                    initial[:, :2] = flat_params[good, :2]
-                    p, z, s, it = solve(good, initial, tracker.stage(1))
-                    flat_params[good], flat_zncc[good], flat_status[good] = p, z, s
-                    iterations.ravel()[good] = it
+                if stride == 1:
+                    targets = searched[basic.status == Status.OK]
+                    sources = targets
+                else:
+                    from scipy.ndimage import distance_transform_edt
+
+                    found = np.zeros(grid.shape, bool)
+                    found.ravel()[searched[basic.status == Status.OK]] = True
+                    if found.any():
+                        distance, (near_row, near_col) = distance_transform_edt(~found, return_indices=True)
+                        reach_grid = candidates & (distance <= stride)
+                        targets = np.flatnonzero(reach_grid.ravel())
+                        sources = (near_row.ravel() * n_cols + near_col.ravel())[targets]
+                    else:
+                        targets = sources = np.zeros(0, np.int64)
+                if targets.size:
+                    initial = np.zeros((targets.size, n_params))
+                    initial[:, :2] = flat_params[sources, :2]
+                    p, z, s, it = solve(targets, initial, tracker.stage(1))
+                    flat_params[targets], flat_zncc[targets], flat_status[targets] = p, z, s
+                    iterations.ravel()[targets] = it
                 timings["refinement"] = time.perf_counter() - tick
             solved = status == Status.OK
             # Points whose own search or refinement failed get one more try from a neighbour.
@@ -503,6 +536,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         "initial_guess_strategy": strategy,
         "basic_failed_fraction": failed_fraction,
         "search_method": search_method_used,
+        "search_stride": stride if failed_fraction is not None else None,
         "seed": seed_info,
         "propagation_waves": waves,
         "mean_iterations": float(np.mean(iterations[valid])) if extended and valid.any() else 0.0,

@@ -214,3 +214,23 @@ def test_progress_bar_goes_to_stderr_only(images, tmp_path):
     assert result.exit_code == 0, result.output
     assert result.stdout == ""
     assert "points valid" in result.stderr
+
+
+def test_sparse_search_for_extended_guesses_gives_the_same_field():
+    from dicpipe.correlate import CorrelateOptions, correlate_pair
+
+    reference = blob_image((160, 160), seed=6)
+    deformed = blob_image((160, 160), shift=(2.6, -1.45), seed=6)
+    fields = {stride: correlate_pair(reference, deformed,
+                                     CorrelateOptions(subset_size=21, step=4, search_stride=stride))
+              for stride in (1, 3)}
+    assert fields[3].meta["search_stride"] == 3 and fields[1].meta["search_stride"] == 1
+    np.testing.assert_array_equal(fields[1].status, fields[3].status)
+    ok = fields[1].valid
+    assert ok.sum() > 1000
+    # same optimum from different starting points, up to where IC-GN stops (tolerance 1e-4):
+    # measured max difference 3.6e-4 px; mean error to the truth 0.00044 px for both
+    np.testing.assert_allclose(fields[3].u[ok], fields[1].u[ok], rtol=0, atol=1e-3)
+    np.testing.assert_allclose(fields[3].v[ok], fields[1].v[ok], rtol=0, atol=1e-3)
+    for field in fields.values():
+        assert np.mean(np.hypot(field.u - 2.6, field.v + 1.45)[ok]) < 0.001
