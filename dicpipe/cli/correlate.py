@@ -80,8 +80,9 @@ def command(
     zncc_threshold: Annotated[float, typer.Option(
         help="Points with a lower ZNCC are flagged LOW_CORRELATION.")] = DEFAULT_ZNCC_THRESHOLD,
     initial_guess: Annotated[str, typer.Option(
-        help=f"{', '.join(INITIAL_GUESSES)}: search around zero, global seed + propagation, or "
-             "search with automatic fallback to seeded.")] = "auto",
+        help=f"One of {', '.join(INITIAL_GUESSES)}. auto: search around zero, falling back to "
+             "seeded when the search fails at more than 10 % of the points; search: only the "
+             "search; seeded: a global seed search and reliability-guided propagation.")] = "auto",
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
