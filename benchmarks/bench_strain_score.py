@@ -168,6 +168,19 @@ def section_speed() -> None:
         call()
         rows.append([name, f"{time.perf_counter() - tick:.3f}"])
     table("speed on 90 000 points (300 x 300 grid), seconds", ["operation", "s"], rows)
+    import resource
+
+    y, x = np.mgrid[0:2000, 0:2000].astype(float)
+    big = DisplacementField(x=x, y=y, u=0.01 * x + rng.normal(0, 0.01, x.shape), v=np.zeros(x.shape),
+                            valid=np.ones(x.shape, bool), status=np.zeros(x.shape, np.int8), zncc=np.ones(x.shape),
+                            iterations=np.zeros(x.shape, np.int16))
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    tick = time.perf_counter()
+    compute_strain(big, method="window", window=15)
+    seconds = time.perf_counter() - tick
+    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"\ncompute_strain window 15 on 4 000 000 points (2000 x 2000, step 1): {seconds:.1f} s, "
+          f"peak RSS {before:.0f} -> {after:.0f} MB (inputs included; blocks of 2^18 points)")
 
 
 SECTIONS = {"strain": section_strain, "noise": section_noise, "loops": section_loops, "speed": section_speed}

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import io
 import json
-from typing import Literal
+from typing import Literal, TextIO
 
 import numpy as np
 
@@ -82,25 +82,34 @@ def _status_name(code: int) -> str:
         return f"code_{int(code)}"
 
 
-def to_csv_text(result: DisplacementField, strain: StrainField | None = None) -> str:
-    """The CSV text (header row, one row per point; status as its name)."""
+_CHUNK_ROWS = 20000
+
+
+def write_csv(handle: TextIO, result: DisplacementField, strain: StrainField | None = None) -> None:
+    """Write the CSV (header row, one row per point; status as its name) to a text handle, in chunks."""
     columns = export_columns(result, strain)
     names = list(columns)
     flat = {name: np.asarray(columns[name]).ravel() for name in names}
-    out = io.StringIO()
-    out.write(",".join(names) + "\n")
+    handle.write(",".join(names) + "\n")
     n = flat["x"].size
-    status_names = [_status_name(c) for c in flat["status"]]
-    for i in range(n):
+    for start in range(0, n, _CHUNK_ROWS):
+        stop = min(n, start + _CHUNK_ROWS)
         cells = []
         for name in names:
+            chunk = flat[name][start:stop]
             if name == "status":
-                cells.append(status_names[i])
+                cells.append([_status_name(c) for c in chunk])
             elif name in ("iterations", "valid"):
-                cells.append(str(int(flat[name][i])))
+                cells.append([str(int(c)) for c in chunk])
             else:
-                cells.append(repr(float(flat[name][i])))
-        out.write(",".join(cells) + "\n")
+                cells.append([repr(float(c)) for c in chunk])
+        handle.write("".join(",".join(row) + "\n" for row in zip(*cells)))
+
+
+def to_csv_text(result: DisplacementField, strain: StrainField | None = None) -> str:
+    """The CSV text of :func:`write_csv`."""
+    out = io.StringIO()
+    write_csv(out, result, strain)
     return out.getvalue()
 
 
@@ -140,35 +149,44 @@ def _vtk_number(value: float) -> str:
     return repr(float(value))
 
 
-def to_vtk_text(result: DisplacementField, strain: StrainField | None = None, *, title: str = "dicpipe result") -> str:
-    """Legacy ASCII VTK STRUCTURED_POINTS text (see the module docstring)."""
+def write_vtk(handle: TextIO, result: DisplacementField, strain: StrainField | None = None, *,
+              title: str = "dicpipe result") -> None:
+    """Write legacy ASCII VTK STRUCTURED_POINTS (see the module docstring) to a text handle."""
     (x0, y0), (sx, sy) = _grid_geometry(result)
     columns = export_columns(result, strain)
     n_rows, n_cols = result.x.shape
     n = n_rows * n_cols
-    out = io.StringIO()
-    out.write("# vtk DataFile Version 3.0\n")
-    out.write(title.replace("\n", " ")[:255] + "\n")
-    out.write("ASCII\nDATASET STRUCTURED_POINTS\n")
-    out.write(f"DIMENSIONS {n_cols} {n_rows} 1\n")
-    out.write(f"ORIGIN {x0!r} {y0!r} 0.0\n")
-    out.write(f"SPACING {sx!r} {sy!r} 1.0\n")
-    out.write(f"POINT_DATA {n}\n")
+    handle.write("# vtk DataFile Version 3.0\n")
+    handle.write(title.replace("\n", " ").encode("ascii", "replace").decode("ascii")[:255] + "\n")
+    handle.write("ASCII\nDATASET STRUCTURED_POINTS\n")
+    handle.write(f"DIMENSIONS {n_cols} {n_rows} 1\n")
+    handle.write(f"ORIGIN {x0!r} {y0!r} 0.0\n")
+    handle.write(f"SPACING {sx!r} {sy!r} 1.0\n")
+    handle.write(f"POINT_DATA {n}\n")
     u = columns["u"].ravel()
     v = columns["v"].ravel()
-    out.write("VECTORS displacement double\n")
-    for a, b in zip(u, v):
-        out.write(f"{_vtk_number(a)} {_vtk_number(b)} 0.0\n")
+    handle.write("VECTORS displacement double\n")
+    for start in range(0, n, _CHUNK_ROWS):
+        stop = min(n, start + _CHUNK_ROWS)
+        handle.write("".join(f"{_vtk_number(a)} {_vtk_number(b)} 0.0\n" for a, b in zip(u[start:stop], v[start:stop])))
     for name, array in columns.items():
         if name in ("x", "y"):
             continue
         kind = "int" if name in ("valid", "status", "iterations") else "double"
-        out.write(f"SCALARS {name} {kind} 1\nLOOKUP_TABLE default\n")
+        handle.write(f"SCALARS {name} {kind} 1\nLOOKUP_TABLE default\n")
         flat = np.asarray(array).ravel()
-        if kind == "int":
-            out.write("\n".join(str(int(value)) for value in flat) + "\n")
-        else:
-            out.write("\n".join(_vtk_number(value) for value in flat) + "\n")
+        for start in range(0, n, _CHUNK_ROWS):
+            chunk = flat[start:start + _CHUNK_ROWS]
+            if kind == "int":
+                handle.write("".join(f"{int(value)}\n" for value in chunk))
+            else:
+                handle.write("".join(_vtk_number(value) + "\n" for value in chunk))
+
+
+def to_vtk_text(result: DisplacementField, strain: StrainField | None = None, *, title: str = "dicpipe result") -> str:
+    """The text of :func:`write_vtk`."""
+    out = io.StringIO()
+    write_vtk(out, result, strain, title=title)
     return out.getvalue()
 
 

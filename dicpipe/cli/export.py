@@ -25,7 +25,7 @@ def command(
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
-    from dicpipe.export import infer_format, to_csv_text, to_mat_dict, to_vtk_text
+    from dicpipe.export import infer_format, to_mat_dict, write_csv, write_vtk
     from dicpipe.io.atomic import atomic_outputs, check_outputs
     from dicpipe.io.fieldfiles import load_result, load_strain
 
@@ -35,9 +35,11 @@ def command(
     strain_field = load_strain(strain) if strain is not None else None
     with atomic_outputs([output]) as (tmp,):
         if kind == "csv":
-            tmp.write_text(to_csv_text(field, strain_field), encoding="utf-8")
+            with open(tmp, "w", encoding="utf-8", newline="") as handle:
+                write_csv(handle, field, strain_field)
         elif kind == "vtk":
-            tmp.write_text(to_vtk_text(field, strain_field, title=f"dicpipe result {result.name}"), encoding="ascii")
+            with open(tmp, "w", encoding="ascii", newline="") as handle:
+                write_vtk(handle, field, strain_field, title=f"dicpipe result {result.name}")
         else:
             import scipy.io
 

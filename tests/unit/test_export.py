@@ -134,3 +134,15 @@ def test_export_command(tmp_path):
     assert res.exit_code == 2
     assert "Error: Cannot tell the format" in res.output and "Traceback" not in res.output
     assert not (tmp_path / "out.txt").exists()
+
+
+def test_chunked_writing_gives_the_same_text(monkeypatch):
+    import dicpipe.export as export_module
+
+    result = make_result()
+    whole_csv, whole_vtk = to_csv_text(result), to_vtk_text(result, title="r\u00e9sultat")
+    monkeypatch.setattr(export_module, "_CHUNK_ROWS", 5)  # 12 points: chunks of 5, 5, 2
+    assert to_csv_text(result) == whole_csv
+    chunked_vtk = to_vtk_text(result, title="r\u00e9sultat")
+    assert chunked_vtk == whole_vtk
+    assert chunked_vtk.splitlines()[1] == "r?sultat"  # the header line stays ASCII
