@@ -245,7 +245,9 @@ class _Progress:
 
         def report(done: int, total: int) -> None:
             fraction = done / total if total else 1.0
-            self.callback(min(base + int(round(fraction * self.n_points)), self.total), self.total)
+            # never move backwards (a later stage may restart its own count)
+            self.offset = max(self.offset, min(base + int(round(fraction * self.n_points)), self.total))
+            self.callback(self.offset, self.total)
 
         return report
 
@@ -363,7 +365,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         icgn_options = IcgnOptions(subset_size=options.subset_size, shape_function=options.shape_function,
                                    max_iterations=options.max_iterations, tolerance=resolved["tolerance"])
         n_params = icgn_options.n_params
-    tracker = _Progress(progress, n_candidates, 2 if extended else 1)
+    tracker = _Progress(progress, n_candidates, 2)
 
     flat_x = grid.x.ravel()
     flat_y = grid.y.ravel()
@@ -505,7 +507,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     tick = time.perf_counter()
     waves = 0
     if solved.any():
-        stage = tracker.stage(1 if extended else 0)
+        stage = tracker.stage(1)
         waves = propagate(grid.x, grid.y, candidates=candidates, solved=solved, attempted=attempted,
                           params=params, zncc=zncc, status=status, iterations=iterations,
                           solve=solve, progress=stage)

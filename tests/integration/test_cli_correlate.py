@@ -198,14 +198,16 @@ def test_library_progress_reaches_the_total():
     from dicpipe.correlate import CorrelateOptions, correlate_pair
 
     reference = blob_image((100, 100), seed=5)
-    deformed = blob_image((100, 100), shift=(0.3, 0.2), seed=5)
-    calls = []
-    field = correlate_pair(reference, deformed, CorrelateOptions(subset_size=21, step=8),
-                           progress=lambda done, total: calls.append((done, total)))
-    assert calls and calls[-1][0] == calls[-1][1]
-    assert all(done <= total for done, total in calls)
-    assert [done for done, _ in calls] == sorted(done for done, _ in calls)
-    assert field.meta["n_valid"] > 0
+    for method, shift, strategy in (("extended", (0.3, 0.2), "search"), ("basic", (9.3, -8.2), "seeded")):
+        deformed = blob_image((100, 100), shift=shift, seed=5)
+        calls = []
+        field = correlate_pair(reference, deformed, CorrelateOptions(method=method, subset_size=21, step=8),
+                               progress=lambda done, total: calls.append((done, total)))
+        assert field.meta["initial_guess_strategy"] == strategy
+        assert calls and calls[-1][0] == calls[-1][1]
+        assert all(done <= total for done, total in calls)
+        assert [done for done, _ in calls] == sorted(done for done, _ in calls)
+        assert field.meta["n_valid"] > 0
 
 
 def test_progress_bar_goes_to_stderr_only(images, tmp_path):
