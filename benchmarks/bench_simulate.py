@@ -109,6 +109,11 @@ def accuracy() -> None:
     discs = render_coverage(speckles, width=500, height=500)
     ellipses = render_coverage(Speckles(x=speckles.x, y=speckles.y, radius=speckles.radius, shape=shapes),
                                width=500, height=500)
+    for ratio in (1.0, 1.5, 2.0):
+        pattern = make_speckles(width=400, height=400, speckle_size=0.01 * ratio, speckle_spacing=0.01, margin=12.0,
+                                seed=0)
+        covered = render_coverage(pattern, width=400, height=400).mean()
+        print(f"# pattern: diameter / spacing {ratio:.1f}: {covered:.2%} of the surface covered (400 px, seed 0)")
     print(f"# accuracy: paper-500 pattern, disc path vs ellipse path (independent crossings and areas): "
           f"largest per-pixel difference {np.max(np.abs(discs - ellipses)):.1e} of a pixel area")
 

@@ -71,7 +71,7 @@ def command(
         "--speckle-size", help="Speckle diameter, fraction of L (default 0.01).")] = None,
     speckle_spacing: Annotated[Optional[float], typer.Option(
         "--speckle-spacing", help="Mean speckle centre spacing = cell side, fraction of L (default 0.01); "
-                                  "at least size/(2 sqrt 2) and 1 px.")] = None,
+                                  "at least size/2 and 1 px.")] = None,
     speckle_size_jitter: Annotated[float, typer.Option(
         "--speckle-size-jitter", help="Relative standard deviation of the diameters.")] = 0.0,
     speckle_motion: Annotated[str, typer.Option(

@@ -22,9 +22,10 @@ import numpy as np
 
 from dicpipe.errors import ParameterError
 
-# Largest diameter/spacing ratio accepted: at 2*sqrt(2) a disc covers its whole cell
-# wherever its centre falls, so the image would be uniformly covered (no pattern).
-MAX_SIZE_TO_SPACING = 2.0 * math.sqrt(2.0)
+# Largest diameter/spacing ratio accepted. With one disc per cell, a diameter of 2 spacings
+# already covers 99.95 % of the surface (benchmarks/bench_simulate.py --accuracy), and from
+# 2 sqrt(2) on every cell is covered by its own disc wherever it falls: no pattern is left.
+MAX_SIZE_TO_SPACING = 2.0
 # Smallest spacing in pixels (bounds the number of speckles, and so memory and time).
 MIN_SPACING_PX = 1.0
 
@@ -56,9 +57,9 @@ class Speckles:
 def check_pattern(*, width: int, speckle_size: float, speckle_spacing: float, size_jitter: float) -> None:
     """Reject a speckle pattern that cannot be drawn; one sentence naming the option.
 
-    Rules: size and spacing positive; spacing at least 1 px; diameter at most
-    ``2 sqrt(2)`` spacings (beyond it every cell is covered by its own speckle
-    wherever the speckle falls); jitter in [0, 1).
+    Rules: size and spacing positive; spacing at least 1 px; diameter at most 2
+    spacings (at 2 the discs cover 99.95 % of the surface, and from ``2 sqrt(2)`` on all
+    of it); jitter in [0, 1).
     """
     if not (math.isfinite(speckle_size) and speckle_size > 0):
         msg = f"--speckle-size must be a positive fraction of the specimen length, not {speckle_size:g}."
@@ -71,9 +72,9 @@ def check_pattern(*, width: int, speckle_size: float, speckle_spacing: float, si
                f"at least {MIN_SPACING_PX:g} px ({MIN_SPACING_PX / width:.3g}) is needed.")
         raise ParameterError(msg)
     if speckle_size > MAX_SIZE_TO_SPACING * speckle_spacing:
-        msg = (f"--speckle-size {speckle_size:g} is more than 2*sqrt(2) = {MAX_SIZE_TO_SPACING:.4f} times "
-               f"--speckle-spacing {speckle_spacing:g}: every cell would be covered by its own speckle; use a "
-               f"spacing of at least {speckle_size / MAX_SIZE_TO_SPACING:.4g}.")
+        msg = (f"--speckle-size {speckle_size:g} is more than {MAX_SIZE_TO_SPACING:g} times --speckle-spacing "
+               f"{speckle_spacing:g}, so the speckles would cover (almost) the whole surface; use a spacing of at "
+               f"least {speckle_size / MAX_SIZE_TO_SPACING:.4g}.")
         raise ParameterError(msg)
     if not (math.isfinite(size_jitter) and 0 <= size_jitter < 1):
         msg = f"--speckle-size-jitter must be in [0, 1) (a relative standard deviation), not {size_jitter:g}."

@@ -57,7 +57,7 @@ def test_help_lists_every_field_key():
     (["--size", "0"], "--size must be W or WxH"),
     (["--size", "-5"], "--size must be W or WxH"),
     (["--size", "64x0"], "--size must be W or WxH"),
-    (["--size", "256", "--speckle-size", "0.2", "--speckle-spacing", "0.05"], "2*sqrt(2)"),
+    (["--size", "256", "--speckle-size", "0.2", "--speckle-spacing", "0.05"], "more than 2 times"),
     (["--size", "256", "--field", "twist"], "Unknown field 'twist'"),
     (["--size", "256", "--param", "w=1"], "Unknown key 'w' for field 'translation'"),
     (["--size", "256", "--param", "u"], "--param must be KEY=VALUE"),

@@ -174,7 +174,7 @@ def test_deform_motion_turns_discs_into_the_ellipses_of_the_local_map():
 
 @pytest.mark.parametrize(("options", "match"), [
     ({"width": 0}, "width"), ({"width": -5}, "width"), ({"seed": -1}, "seed"),
-    ({"speckle_size": 0.2, "speckle_spacing": 0.05}, "2\\*sqrt\\(2\\)"), ({"speckle_spacing": 0.001}, "1 px"),
+    ({"speckle_size": 0.2, "speckle_spacing": 0.05}, "more than 2 times"), ({"speckle_spacing": 0.001}, "1 px"),
     ({"speckle_motion": "melt"}, "speckle-motion"), ({"bit_depth": 12}, "bit-depth"),
     ({"background": 1.5}, "background"), ({"contrast": 0}, "contrast"), ({"noise_sigma": -1}, "noise"),
     ({"field": "cantilever", "field_params": {"nu": "x"}}, "number"),
