@@ -16,13 +16,25 @@ import typer
 from dicpipe.cli._common import JsonOption, OverwriteOption, QuietOption, handle_errors, stderr_console
 
 
+def _recorded_sha256(meta: dict, role: str) -> str | None:
+    inputs = meta.get("inputs")
+    if isinstance(inputs, dict) and isinstance(inputs.get(role), dict):
+        value = inputs[role].get("sha256")
+        return value if isinstance(value, str) else None
+    return None
+
+
 def _find_images(result_path: Path, meta: dict, images: Optional[tuple[Path, Path]]):
-    """The reference and deformed images: --images, else the meta's paths if they exist."""
+    """The reference and deformed images: --images, else the meta's paths if they exist.
+
+    Returns ``(reference, deformed, source, notes)``; images found through the meta whose
+    checksum differs from the one recorded at correlation time are not used.
+    """
     from dicpipe.io.images import read_image
     from dicpipe.score.truth import image_paths
 
     if images:
-        return read_image(images[0]), read_image(images[1]), "--images"
+        return read_image(images[0]), read_image(images[1]), "--images", []
     found = []
     for recorded in image_paths(meta):
         path = None
@@ -33,10 +45,19 @@ def _find_images(result_path: Path, meta: dict, images: Optional[tuple[Path, Pat
                     break
         found.append(path)
     if found[0] is None:
-        return None, None, None
-    reference = read_image(found[0])
-    deformed = read_image(found[1]) if found[1] is not None else None
-    return reference, deformed, "the result's meta"
+        return None, None, None, []
+    loaded = []
+    notes = []
+    for role, path in zip(("reference", "deformed"), found):
+        image = read_image(path) if path is not None else None
+        expected = _recorded_sha256(meta, role)
+        if image is not None and expected and image.sha256 != expected:
+            notes.append(f"the {role} image {path} is not the one that was correlated (sha256 differs): not used")
+            image = None
+        loaded.append(image)
+    if loaded[0] is None:
+        return None, None, None, notes
+    return loaded[0], loaded[1], "the result's meta", notes
 
 
 def _print_table(report: dict, console) -> None:
@@ -97,13 +118,14 @@ def command(
         check_outputs([output], overwrite=overwrite)
     field = load_result(result)
     strains = [load_strain(path) for path in strain or []]
-    reference, deformed, image_source = _find_images(result, field.meta, images)
+    reference, deformed, image_source, image_notes = _find_images(result, field.meta, images)
     image_size = (reference.shape[1], reference.shape[0]) if reference is not None else None
     truth_model = read_truth(truth, result_meta=field.meta, image_size=image_size)
     report = score_field(field, truth_model, strains=strains,
                          reference_image=reference.data if reference is not None else None,
                          deformed_image=deformed.data if deformed is not None else None,
                          noise_sigma=noise_sigma)
+    report["notes"].extend(image_notes)
     report["inputs"] = {
         "result": {"path": str(result), "sha256": sha256_file(result)},
         "strain": [{"path": str(p), "sha256": sha256_file(p)} for p in strain or []],

@@ -205,3 +205,24 @@ def test_plot_without_matplotlib_is_one_sentence(tmp_path, monkeypatch):
     res = invoke(["plot", table, "-o", tmp_path / "fig.png"])
     assert_user_error(res, "pip install 'dicpipe[plot]'")
     assert not (tmp_path / "fig.png").exists()
+
+
+def test_images_in_the_meta_are_used_only_if_their_checksum_matches(tmp_path):
+    from dicpipe.io.fieldfiles import load_result
+    from dicpipe.io.images import sha256_file, write_tiff
+
+    rng = np.random.default_rng(4)
+    image = np.clip(rng.normal(30000, 8000, (120, 160)), 0, 65535).astype(np.uint16)
+    write_tiff(tmp_path / "ref.tif", image)
+    write_tiff(tmp_path / "def_005.tif", image)
+    path = make_result(tmp_path)
+    field = load_result(path)
+    field.meta["inputs"] = {"reference": {"path": "ref.tif", "sha256": sha256_file(tmp_path / "ref.tif")},
+                            "deformed": {"path": "def_005.tif", "sha256": "0" * 64}}
+    save_result(path, field)
+    report = json.loads(invoke(["score", path, "--truth", "translation:u=0.5,v=0.25", "--json", "-q"]).stdout)
+    # found next to the result file; the deformed one has another checksum, so only the reference is used
+    assert report["inputs"]["images"]["source"] == "the result's meta"
+    assert report["inputs"]["images"]["deformed"] is None
+    assert any("deformed image" in note and "not used" in note for note in report["notes"])
+    assert report["noise"]["predicted_std_u"] is not None
