@@ -1,0 +1,82 @@
+"""Run the whole pipeline once on a small pair: simulate, correlate, strain, score.
+
+With no arguments a 256 x 256 px cantilever pair is simulated into a new temporary
+folder; ``--input DIR`` uses a pair that exists already (``reference.tif``,
+``deformed.tif`` and ``truth.json``, e.g. the repository's ``sample_data``).
+Each step is the same code as the command of the same name; every file is written
+into the output folder and the result is summarised at the end.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sys
+import tempfile
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from dicpipe.cli import correlate as correlate_cli
+from dicpipe.cli import score as score_cli
+from dicpipe.cli import simulate as simulate_cli
+from dicpipe.cli import strain as strain_cli
+from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, stderr_console
+from dicpipe.errors import InputFileError
+
+PAIR_FILES = ("reference.tif", "deformed.tif", "truth.json")
+
+
+@handle_errors
+def command(
+    input_folder: Annotated[Optional[Path], typer.Option(
+        "--input", "-i", help="Folder holding reference.tif, deformed.tif and truth.json "
+                              "(default: simulate a new pair).")] = None,
+    output: Annotated[Optional[Path], typer.Option(
+        "--output", "-o", help="Folder for every file the demo writes (default: a new temporary folder).")] = None,
+    subset_size: Annotated[int, typer.Option(help="Subset side, odd, px.")] = 31,
+    step: Annotated[int, typer.Option(help="Distance between points of interest, px.")] = 4,
+    overwrite: OverwriteOption = False,
+    quiet: QuietOption = False,
+) -> None:
+    with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the closing summary
+        report, folder = _run(input_folder, output, subset_size, step, overwrite=overwrite, quiet=quiet)
+    e2e = report["displacement"]["e2e"]
+    typer.echo(f"demo done: {report['n_valid']} of {report['n_points']} points measured; "
+               f"mean end-to-end error {e2e['mean']:.2g} px (std {e2e['std']:.2g} px); files in {folder}")
+
+
+def _run(input_folder, output, subset_size, step, *, overwrite, quiet):
+    console = stderr_console()
+    say = (lambda text: None) if quiet else console.print
+    folder = Path(output) if output is not None else Path(tempfile.mkdtemp(prefix="dicpipe-demo-"))
+    if input_folder is not None:
+        if not Path(input_folder).is_dir():
+            msg = f"Input folder {input_folder} does not exist."
+            raise InputFileError(msg)
+        missing = [name for name in PAIR_FILES if not (Path(input_folder) / name).is_file()]
+        if missing:
+            msg = f"Folder {input_folder} lacks {', '.join(missing)}; it needs {', '.join(PAIR_FILES)}."
+            raise InputFileError(msg)
+        pair_folder = Path(input_folder)
+        say(f"1/4 using the pair in {pair_folder}")
+    else:
+        pair_folder = folder
+        say(f"1/4 simulate: a 256 x 256 px cantilever pair into {folder}")
+        simulate_cli.command(output=folder, size="256", field="cantilever", speckle_size=0.02,
+                             speckle_spacing=0.02, blur_sigma=0.8, seed=1, overwrite=overwrite, quiet=True)
+    reference, deformed, truth = (pair_folder / name for name in PAIR_FILES)
+    result = folder / "result.npz"
+    say(f"2/4 correlate: Extended DIC, subset {subset_size} px, step {step} px -> {result}")
+    correlate_cli.command(reference=reference, deformed=deformed, output=result, subset_size=subset_size,
+                          step=step, overwrite=overwrite, quiet=True)
+    strain = folder / "strain.npz"
+    say(f"3/4 strain: from the Extended DIC gradients -> {strain}")
+    strain_cli.command(result=result, output=strain, method="gradients", overwrite=overwrite, quiet=True)
+    report_path = folder / "report.json"
+    maps = folder / "maps"
+    say(f"4/4 score against {truth} -> {report_path}, maps in {maps}")
+    score_cli.command(result=result, truth=str(truth), output=report_path, strain=[strain], maps=maps,
+                      images=(reference, deformed), overwrite=overwrite, quiet=quiet)
+    return json.loads(report_path.read_text(encoding="utf-8")), folder
