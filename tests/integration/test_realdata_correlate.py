@@ -1,4 +1,8 @@
-"""correlate_pair on external image sets with known truth (../shared/realdata; skipped if absent).
+"""correlate_pair on external image sets (../shared/realdata; skipped if absent).
+
+Sets with a known truth (Sample 3, DICe, OpenCorr) are checked against it; two real
+experiments (muDIC dog-bone, Challenge Sample 12 with its mask) against the published
+orientation values and the mask rules.
 
 Coarse grids (step 25 px, 361 points per pair) keep these fast. Measured errors are in the
 comments (this machine, dicpipe defaults: subset 31, search radius 6, interpolation
@@ -80,3 +84,34 @@ def test_opencorr_translation_tension_shear(realdata, pattern):
             basic_error = np.hypot(basic.u - true_u, basic.v - true_v)[basic.valid]
             # Basic DIC: measured mean end-to-end error 0.028 / 0.039 px, 348 / 355 of 361 valid
             assert basic_error.mean() < 0.06 and basic.valid.sum() > 330
+
+
+def test_mudic_dogbone_large_rigid_motion_and_strain(realdata):
+    folder = realdata / "mudic_tensile_dogbone"
+    # the gauge section given in SOURCE.md, (316, 209) to (523, 1055) px
+    field = correlate(folder / "ut_151.tif", folder / "ut_190.tif", method="extended", roi=(316, 209, 524, 1056))
+    # v ~ -52 px is far beyond the search radius: found by the global seed and propagation
+    assert field.meta["initial_guess_strategy"] == "seeded"
+    assert field.valid.sum() == field.meta["n_measurable"]
+    # SOURCE.md (muDIC's own results, for orientation): v about -53 px, eyy about +2.9 %,
+    # exx about -1.5 %. Measured here (step 25, 231 points): median v -51.7 px, eyy 0.0295, exx -0.0155.
+    assert -56 < np.nanmedian(field.v) < -48
+    assert 0.026 < np.nanmedian(field.gradients["dvdy"]) < 0.032
+    assert -0.018 < np.nanmedian(field.gradients["dudx"]) < -0.012
+
+
+def test_sample12_open_hole_with_mask(realdata):
+    folder = realdata / "dicchallenge1_sample12_openhole_cfrp"
+    mask = read_image(folder / "roi_mask_from_ncorr.png").data
+    reference = read_image(folder / "oht_cfrp_00.tiff").data
+    deformed = read_image(folder / "oht_cfrp_11.tiff").data
+    field = correlate_pair(reference, deformed, CorrelateOptions(step=25), mask=mask)
+    measurable = field.meta["n_measurable"]
+    # every measurable point inside the mask is measured; the hole and the outside are flagged
+    assert measurable > 200 and field.valid.sum() == measurable
+    centre_in_mask = mask[field.y.astype(int), field.x.astype(int)] != 0
+    assert not np.any(field.valid & ~centre_in_mask)
+    assert np.count_nonzero(field.status == 1) > 100  # OUTSIDE_MASK
+    # tension along y: measured (step 25; 387 measurable, 213 OUTSIDE_MASK) v from -11.9 to -5.0 px
+    # (1-99 %), median eyy 0.0066
+    assert 0.004 < np.nanmedian(field.gradients["dvdy"]) < 0.009
