@@ -89,7 +89,7 @@ def group_series(columns: dict[str, list[str]], *, x: str, y: str, yerr: str | N
         if errs is not None:
             mean_err = np.array([np.nanmean(errs[pick & (xs == ux)]) if np.isfinite(errs[pick & (xs == ux)]).any()
                                  else np.nan for ux in unique_x])
-        name = f"{by} = {label}" if by else y
+        name = f"{axis_label(by).split(' (')[0]} = {label}" if by else y
         series.append(Series(label=name, x=unique_x, y=mean_y, yerr=mean_err))
     if not series:
         msg = f"No row of the table has numbers in both {x!r} and {y!r}."
@@ -105,6 +105,32 @@ def _as_float(text: str) -> float:
 
 
 FIGURE_FORMATS = ("png", "pdf", "svg")
+
+#: Axis labels for the usual columns of a score table (others are shown by name).
+LABELS = {
+    "subset_size": "subset size (px)",
+    "step": "step (px)",
+    "image_width": "image width (px)",
+    "image_height": "image height (px)",
+    "noise_sigma": "image noise sigma (grey levels)",
+    "e2e_mean": "mean end-to-end error (px)",
+    "e2e_std": "std of the end-to-end error (px)",
+    "cost.seconds_per_point": "time per point (s)",
+    "cost.seconds_per_subset": "time per subset (s)",
+    "cost.mean_iterations": "mean iterations",
+}
+
+
+def axis_label(column: str) -> str:
+    """A readable axis label for a table column (units where known)."""
+    if column in LABELS:
+        return LABELS[column]
+    parts = column.split(".")
+    if column.startswith("displacement.") and len(parts) == 3:
+        return f"{parts[2]} of the error in {parts[1]} (px)"
+    if column.startswith("strain.") and len(parts) == 4:
+        return f"{parts[3]} of the error in {parts[2]}, {parts[1]} (strain)"
+    return column
 
 
 def figure_format(suffix: str) -> str:
@@ -139,7 +165,7 @@ def plot_series(series: list[Series], *, x_label: str, y_label: str, title: str 
     if title:
         ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    if len(series) > 1 or series[0].label != y_label:
+    if len(series) > 1 or " = " in series[0].label:
         ax.legend(frameon=False)
     fig.tight_layout()
     return fig

@@ -1,6 +1,7 @@
 """Plot a metric against a parameter from a score --append table, one line per group.
 
-Example: dicpipe plot runs.csv -o fig.png --x subset_size --y e2e_mean --yerr e2e_std --by image_width
+Example: dicpipe plot runs.csv -o fig.png --x subset_size --y e2e_mean --yerr e2e_std --by image_width.
+
 Needs matplotlib (pip install 'dicpipe[plot]').
 """
 
@@ -28,12 +29,12 @@ def command(
     quiet: QuietOption = False,
 ) -> None:
     from dicpipe.io.atomic import atomic_outputs, check_outputs
-    from dicpipe.plot import figure_format, group_series, plot_series, read_table
+    from dicpipe.plot import axis_label, figure_format, group_series, plot_series, read_table
 
     kind = figure_format(output.suffix)
     check_outputs([output], overwrite=overwrite)
     series = group_series(read_table(table), x=x, y=y, yerr=yerr, by=by)
-    figure = plot_series(series, x_label=x, y_label=y, title=title, log_y=logy)
+    figure = plot_series(series, x_label=axis_label(x), y_label=axis_label(y), title=title, log_y=logy)
     with atomic_outputs([output]) as (tmp,):
         figure.savefig(tmp, format=kind)
     if not quiet:

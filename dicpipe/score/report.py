@@ -343,7 +343,6 @@ def flatten_report(report: dict[str, Any]) -> dict[str, Any]:
     row: dict[str, Any] = {}
     for key in RUN_PARAMETERS:
         row[key] = report.get("run", {}).get(key)
-    row["truth"] = report.get("truth", {}).get("description")
     for key in ("n_points", "n_valid", "n_scored", "n_invalid", "n_excluded"):
         row[key] = report.get(key)
     for comp in ("u", "v"):
@@ -363,6 +362,7 @@ def flatten_report(report: dict[str, Any]) -> dict[str, Any]:
     noise = report.get("noise") or {}
     for key in ("sigma", "predicted_std_u", "predicted_std_v", "ratio_u", "ratio_v"):
         row[f"noise.{key}"] = noise.get(key)
+    row["truth"] = report.get("truth", {}).get("description")
     return row
 
 
