@@ -105,3 +105,21 @@ def test_sample15_lagrangian_v_of_y_table(realdata):
     assert report["displacement"]["v"]["mae"] < 0.035
     with pytest.raises(SidecarError, match="Eulerian"):
         read_truth(f"table:{folder / 'ground_truth_v_vs_y_eulerian.csv'}", result_meta=field.meta)
+
+
+def test_star3_strain_with_an_expression_truth(realdata):
+    folder = realdata / "dicchallenge2_star3_strain_nonoise"
+    field, ref, de = correlate(folder, "DIC_Challenge_Wave_Reference_Strain.tif",
+                               "DIC_Challenge_Wave_Deformed_Strain.tif", (1700, 100, 1990, 400))
+    # the Star's truth (SOURCE.md), evaluated analytically with its exact dv/dy
+    truth = read_truth("expression:u=0,v=(0.05*(10+0.07*x)/(2*pi))*sin(2*pi*(y-250)/(10+0.07*x))",
+                       image_size=(2000, 501))
+    report = score_field(field, truth)
+    # measured (756 points, periods 129-149 px, amplitude about 1.1 px): v mae 0.025 px; raw Extended DIC
+    # gradients eyy mae 943 microstrain against a peak of 50 000 (subset attenuation)
+    assert report["n_scored"] > 600
+    assert report["displacement"]["v"]["mae"] < 0.05
+    assert report["strain"]["gradients"]["eyy"]["mae_microstrain"] < 2000
+    field.v = np.where(field.valid, 0.0, np.nan)
+    # measured: 0.70 px for a measurement of zero
+    assert score_field(field, truth)["displacement"]["v"]["mae"] > 0.5
