@@ -130,7 +130,7 @@ def section_speed() -> None:
         measured = result.meta["n_measurable"]
         stages = ", ".join(f"{k} {v:.2f}" for k, v in result.meta["timings"].items() if k not in ("total", "per_point"))
         rows.append([method, measured, elapsed, measured / elapsed, result.meta["mean_iterations"],
-                     result.meta["search_method"], stages])
+                     result.meta["search"]["method"], stages])
     table("Speed, whole pipeline (1000 x 1000, subset 31, step 5, defaults; wall clock)",
           ["method", "points", "time s", "points/s", "mean iterations", "search", "stages s"], rows)
 

@@ -395,18 +395,20 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
             return np.stack([basic.u, basic.v], axis=1), basic.zncc, basic.status, np.zeros(index.size)
 
     strategy = options.initial_guess
-    search_method_used = None
-    failed_fraction = None
+    search_info: dict = {"method": None, "stride": None, "failed_fraction": [], "centre": []}
     seed_info = None
-    stride = 1
     flat_status = status.ravel()
     flat_params = params.reshape(-1, n_params)
     flat_zncc = zncc.ravel()
+    timings["basic_search"] = 0.0
+    timings["refinement"] = 0.0
+    height, width = reference.shape
 
-    # Stage: Basic DIC search around zero.
-    solved = np.zeros(grid.shape, bool)
-    attempted = ~candidates
-    if strategy in ("auto", "search"):
+    def search_stage(shift_x: int, shift_y: int, *, force: bool) -> bool:
+        """Integer search around one uniform guess; keep it (and refine) unless it failed.
+
+        The arrays are written only when the search is kept.
+        """
         tick = time.perf_counter()
         # Extended DIC needs the integer search only for a guess: it searches every
         # ``stride``-th point in each direction and starts the others from the nearest one.
@@ -416,56 +418,66 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         if stride > 1 and np.count_nonzero(sparse) < _MIN_SPARSE_POINTS:
             stride, sparse = 1, np.ones(candidate_index.size, bool)
         searched = candidate_index[sparse]
+        guess_x = np.full(searched.size, shift_x, np.int64)
+        guess_y = np.full(searched.size, shift_y, np.int64)
         basic = basic_dic(reference, deformed, flat_x[searched], flat_y[searched],
                           subset_size=options.subset_size, search_radius=options.search_radius,
-                          zncc_threshold=options.zncc_threshold, method=options.search_method,
-                          progress=tracker.stage(0))
-        timings["basic_search"] = time.perf_counter() - tick
-        search_method_used = basic.method
+                          zncc_threshold=options.zncc_threshold, guess_x=guess_x, guess_y=guess_y,
+                          method=options.search_method, progress=tracker.stage(0))
+        timings["basic_search"] += time.perf_counter() - tick
         failed = np.isin(basic.status, (Status.PEAK_ON_SEARCH_EDGE, Status.LOW_CORRELATION))
         # Evidence of a too small window counts only where the whole window lies inside the
         # image: near the border, material that left the image fails the search anyway.
         reach = half + options.search_radius
-        height, width = reference.shape
-        cx, cy = flat_x[searched], flat_y[searched]
+        cx, cy = flat_x[searched] + shift_x, flat_y[searched] + shift_y
         window_inside = (cx - reach >= 0) & (cx + reach < width) & (cy - reach >= 0) & (cy + reach < height)
         judged = failed[window_inside] if window_inside.any() else failed
         failed_fraction = float(np.mean(judged))
-        if strategy == "auto" and failed_fraction > options.fallback_fraction:
-            strategy = "seeded"
-        else:
-            strategy = "search"
-            flat_status[candidate_index] = Status.NO_INITIAL_GUESS
-            flat_status[searched] = basic.status
-            flat_zncc[searched] = basic.zncc
-            flat_params[searched, 0] = basic.u
-            flat_params[searched, 1] = basic.v
-            if n_params > 2:
-                flat_params[searched, 2:] = 0.0
-            if extended:
-                tick = time.perf_counter()
-                if stride == 1:
-                    targets = searched[basic.status == Status.OK]
-                    sources = targets
-                else:
-                    from scipy.ndimage import distance_transform_edt
+        search_info["method"] = basic.method
+        search_info["stride"] = stride
+        search_info["failed_fraction"].append(failed_fraction)
+        search_info["centre"].append([int(shift_x), int(shift_y)])
+        if not force and failed_fraction > options.fallback_fraction:
+            return False
+        flat_status[candidate_index] = Status.NO_INITIAL_GUESS
+        flat_zncc[candidate_index] = np.nan
+        flat_params[candidate_index] = np.nan
+        flat_status[searched] = basic.status
+        flat_zncc[searched] = basic.zncc
+        flat_params[searched, 0] = basic.u
+        flat_params[searched, 1] = basic.v
+        if n_params > 2:
+            flat_params[searched, 2:] = 0.0
+        if extended:
+            tick = time.perf_counter()
+            found = searched[basic.status == Status.OK]
+            if stride == 1:
+                targets = sources = found
+            elif found.size:
+                from scipy.ndimage import distance_transform_edt
 
-                    found = np.zeros(grid.shape, bool)
-                    found.ravel()[searched[basic.status == Status.OK]] = True
-                    if found.any():
-                        distance, (near_row, near_col) = distance_transform_edt(~found, return_indices=True)
-                        reach_grid = candidates & (distance <= stride)
-                        targets = np.flatnonzero(reach_grid.ravel())
-                        sources = (near_row.ravel() * n_cols + near_col.ravel())[targets]
-                    else:
-                        targets = sources = np.zeros(0, np.int64)
-                if targets.size:
-                    initial = np.zeros((targets.size, n_params))
-                    initial[:, :2] = flat_params[sources, :2]
-                    p, z, s, it = solve(targets, initial, tracker.stage(1))
-                    flat_params[targets], flat_zncc[targets], flat_status[targets] = p, z, s
-                    iterations.ravel()[targets] = it
-                timings["refinement"] = time.perf_counter() - tick
+                found_grid = np.zeros(grid.shape, bool)
+                found_grid.ravel()[found] = True
+                distance, (near_row, near_col) = distance_transform_edt(~found_grid, return_indices=True)
+                targets = np.flatnonzero((candidates & (distance <= stride)).ravel())
+                sources = (near_row.ravel() * n_cols + near_col.ravel())[targets]
+            else:
+                targets = sources = np.zeros(0, np.int64)
+            if targets.size:
+                initial = np.zeros((targets.size, n_params))
+                initial[:, :2] = flat_params[sources, :2]
+                p, z, s, it = solve(targets, initial, tracker.stage(1))
+                flat_params[targets], flat_zncc[targets], flat_status[targets] = p, z, s
+                iterations.ravel()[targets] = it
+            timings["refinement"] += time.perf_counter() - tick
+        return True
+
+    # Stage: Basic DIC search around zero.
+    solved = np.zeros(grid.shape, bool)
+    attempted = ~candidates
+    if strategy in ("auto", "search"):
+        strategy = "search" if search_stage(0, 0, force=strategy == "search") else "seeded"
+        if strategy == "search":
             solved = status == Status.OK
             # Points whose own search or refinement failed get one more try from a neighbour.
             attempted = ~candidates | solved
@@ -478,6 +490,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         seeds = choose_seed_candidates(grid.x, grid.y, candidates, texture, roi=grid.roi,
                                        seed_point=options.seed_point, count=_SEED_TRIES)
         tries = []
+        found_seed = None
         for index in seeds:
             seed = global_seed(reference, deformed, int(flat_x[index]), int(flat_y[index]),
                                subset_size=options.subset_size, index=index)
@@ -496,12 +509,20 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
             flat_params[idx], flat_zncc[idx], flat_status[idx] = p, z, s
             iterations.ravel()[idx] = it
             if s[0] == Status.OK:
+                found_seed = (int(np.rint(p[0, 0])), int(np.rint(p[0, 1])))
                 break
-        seed_info = {"tries": tries}
-        solved = status == Status.OK
-        attempted = ~candidates | solved
-        attempted.ravel()[seeds[:len(tries)]] = True
+        seed_info = {"tries": tries, "centred_search": False}
         timings["seed"] = time.perf_counter() - tick
+        # A field close to uniform (a large rigid motion) is found fastest by one search
+        # centred on the seed's displacement; otherwise the solution grows from the seed.
+        if found_seed is not None and search_stage(*found_seed, force=False):
+            seed_info["centred_search"] = True
+            solved = status == Status.OK
+            attempted = ~candidates | solved
+        else:
+            solved = status == Status.OK
+            attempted = ~candidates | solved
+            attempted.ravel()[seeds[:len(tries)]] = True
 
     # Stage: reliability-guided propagation into the points still unsolved.
     tick = time.perf_counter()
@@ -536,9 +557,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         "n_valid": int(np.count_nonzero(valid)),
         "status_counts": counts,
         "initial_guess_strategy": strategy,
-        "basic_failed_fraction": failed_fraction,
-        "search_method": search_method_used,
-        "search_stride": stride if failed_fraction is not None else None,
+        "search": search_info,
         "seed": seed_info,
         "propagation_waves": waves,
         "mean_iterations": float(np.mean(iterations[valid])) if extended and valid.any() else 0.0,

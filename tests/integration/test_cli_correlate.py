@@ -226,7 +226,7 @@ def test_sparse_search_for_extended_guesses_gives_the_same_field():
     fields = {stride: correlate_pair(reference, deformed,
                                      CorrelateOptions(subset_size=21, step=4, search_stride=stride))
               for stride in (1, 3)}
-    assert fields[3].meta["search_stride"] == 3 and fields[1].meta["search_stride"] == 1
+    assert fields[3].meta["search"]["stride"] == 3 and fields[1].meta["search"]["stride"] == 1
     np.testing.assert_array_equal(fields[1].status, fields[3].status)
     ok = fields[1].valid
     assert ok.sum() > 1000

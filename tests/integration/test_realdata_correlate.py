@@ -5,8 +5,8 @@ experiments (muDIC dog-bone, Challenge Sample 12 with its mask) against the publ
 orientation values and the mask rules.
 
 Coarse grids (step 25 px, 361 points per pair) keep these fast. Measured errors are in the
-comments (this machine, dicpipe defaults: subset 31, search radius 6, interpolation
-bspline5-up4); the bounds leave a margin. See README, section correlate.
+comments (this machine, dicpipe defaults: subset 31, search radius 6, the default
+interpolation of dicpipe.correlate.interp); the bounds leave a margin. See README, section correlate.
 """
 
 from __future__ import annotations
