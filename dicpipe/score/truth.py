@@ -408,6 +408,9 @@ def _is_number(text: str) -> bool:
 
 def _read_table(text: str, result_meta: dict) -> Truth:
     path_text, _, options_text = text.partition(",")
+    if not path_text.strip():
+        msg = "--truth table: needs a CSV file after the colon, e.g. table:ground_truth.csv."
+        raise SidecarError(msg)
     path = Path(path_text.strip())
     options = split_params(options_text) if options_text else {}
     header, rows = _read_csv(path)

@@ -97,6 +97,7 @@ def test_eulerian_table_is_refused(tmp_path):
     ("x_px,w\n0,1\n1,2\n", "needs a u or v column"),
     ("x_px,u_px\n0,1\n0,2\n", "repeats a value"),
     ("x_px,u_px\n0,abc\n", "not a number"),
+    ("x_px,u_L1_px,u_L3_px\n0,1,2\n1,1,2\n", "several u columns"),
 ])
 def test_tables_with_the_wrong_columns_are_errors(tmp_path, text, match):
     table = _write(tmp_path / "bad.csv", text)
@@ -121,3 +122,8 @@ def test_per_file_table_shift_and_affine(tmp_path):
         read_truth(f"table:{affine}", result_meta={"deformed": "other.bmp"})
     with pytest.raises(SidecarError, match="does not name its deformed image"):
         read_truth(f"table:{affine}", result_meta={})
+
+
+def test_table_without_a_file_name_is_an_error():
+    with pytest.raises(SidecarError, match="needs a CSV file"):
+        read_truth("table:")
