@@ -226,3 +226,14 @@ def test_images_in_the_meta_are_used_only_if_their_checksum_matches(tmp_path):
     assert report["inputs"]["images"]["deformed"] is None
     assert any("deformed image" in note and "not used" in note for note in report["notes"])
     assert report["noise"]["predicted_std_u"] is not None
+
+
+def test_sidecar_with_a_missing_key(tmp_path):
+    from dicpipe.io.sidecar import SIDECAR_SCHEMA
+
+    result = make_result(tmp_path)
+    path = tmp_path / "truth.json"
+    path.write_text(json.dumps({"schema": SIDECAR_SCHEMA, "image": {"width": 160, "height": 120}}))
+    res = invoke(["score", result, "--truth", path, "-o", tmp_path / "rep.json"])
+    assert_user_error(res, "truth.json")
+    assert not (tmp_path / "rep.json").exists()
