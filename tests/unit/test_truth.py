@@ -127,3 +127,24 @@ def test_per_file_table_shift_and_affine(tmp_path):
 def test_table_without_a_file_name_is_an_error():
     with pytest.raises(SidecarError, match="needs a CSV file"):
         read_truth("table:")
+
+
+def test_sidecar_truth_is_the_simulators_field_at_exact_points(tmp_path):
+    from dicpipe.io.sidecar import write_simulation
+    from dicpipe.simulate import simulate_pair
+
+    pair = simulate_pair(width=64, field="cantilever", speckle_size=0.08, speckle_spacing=0.08, noise_sigma=3.0,
+                         seed=2)
+    write_simulation(tmp_path, pair)
+    truth = read_truth(str(tmp_path / "truth.json"))
+    assert truth.kind == "sidecar" and truth.image_size == (64, 64) and truth.noise_sigma == 3.0
+    x = np.array([10.37, 40.5, 63.2])
+    y = np.array([0.25, 31.75, 50.1])
+    got = truth.evaluate(x, y)
+    expected = pair.field.evaluate(x, y)
+    np.testing.assert_allclose(got.u, expected.u, rtol=0, atol=0)
+    np.testing.assert_allclose(got.v, expected.v, rtol=0, atol=0)
+    np.testing.assert_allclose(got.gradients["dudy"], expected.dudy, rtol=0, atol=0)
+    # the sidecar's image covers x, y in [-0.5, 63.5]
+    with pytest.raises(SidecarError, match="does not cover the points"):
+        truth.evaluate(np.array([70.0]), np.array([3.0]))
