@@ -401,6 +401,24 @@ def refine_points(
     return IcgnResult(params, zncc, iterations, status)
 
 
+# OpenBLAS runs a matrix product above about 1e6 multiply-adds on several threads; on a
+# loaded 2-core machine that made the (points x terms) @ (terms x samples) product of the
+# warp 100 times slower (measured: 32 ms instead of 0.04 ms for 256 x 6 @ 6 x 961). Products
+# are therefore split into row blocks below that size, which stay single-threaded.
+_BLAS_BLOCK = 600_000
+
+
+def _product_in_blocks(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """``left @ right`` computed in row blocks small enough to stay single-threaded."""
+    rows = max(1, _BLAS_BLOCK // max(1, right.shape[0] * right.shape[1]))
+    if left.shape[0] <= rows:
+        return left @ right
+    out = np.empty((left.shape[0], right.shape[1]), dtype=np.result_type(left, right))
+    for start in range(0, left.shape[0], rows):
+        np.matmul(left[start : start + rows], right, out=out[start : start + rows])
+    return out
+
+
 class _Context:
     """What every chunk shares: the subset geometry, the images, the options."""
 
@@ -439,7 +457,6 @@ class _Context:
 
     def _precompute(self, x, y):
         """Reference subsets, ZNSSD normalisation, H^-1 J^T per point (Pan 2013)."""
-        size = self.options.subset_size
         rows = (y - self.row0 - self.half).astype(np.int64)
         cols = (x - self.col0 - self.half).astype(np.int64)
         k = x.size
@@ -447,28 +464,30 @@ class _Context:
         f = self.windows[rows, cols].reshape(k, -1)
         gx = self.windows_gx[rows, cols].reshape(k, -1)
         gy = self.windows_gy[rows, cols].reshape(k, -1)
-        del size
         f_mean = f.mean(axis=1, dtype=np.float64)
         fc = (f - f_mean[:, None].astype(np.float32)).astype(np.float32)
         f_norm = np.sqrt(np.einsum("kn,kn->k", fc, fc, dtype=np.float64))
-        # Scaled steepest-descent images: [gx * poly..., gy * poly...] per the parameter order.
+        # Scaled steepest-descent images J, one row per parameter (the order of PARAM_NAMES),
+        # each the derivative of the warped subset with respect to the parameter scaled to
+        # px at the half-width: [gx, gy, gx xn, gx yn, gy xn, gy yn(, gx xn^2, gx xn yn,
+        # gx yn^2, gy xn^2, gy xn yn, gy yn^2)] with xn, yn the offsets / half-width.
         poly = self.sd_poly  # rows: 1, xn, yn[, xn^2, xn yn, yn^2]
+        n_params = self.options.n_params
+        jac = np.empty((k, n_params, self.n_samples), dtype=np.float32)
+        jac[:, 0], jac[:, 1] = gx, gy
+        np.multiply(gx, poly[1], out=jac[:, 2])
+        np.multiply(gx, poly[2], out=jac[:, 3])
+        np.multiply(gy, poly[1], out=jac[:, 4])
+        np.multiply(gy, poly[2], out=jac[:, 5])
         if self.quadratic:
-            # order: u, v, ux, uy, vx, vy, uxx, uxy, uyy, vxx, vxy, vyy
-            # scaled columns: u, v, h ux, h uy, h vx, h vy, h^2/2 uxx, h^2 uxy, h^2/2 uyy, ...
-            jac = np.stack(
-                [gx, gy, gx * poly[1], gx * poly[2], gy * poly[1], gy * poly[2],
-                 gx * poly[3], gx * poly[4], gx * poly[5], gy * poly[3], gy * poly[4], gy * poly[5]], axis=1,
-            )  # fmt: skip
-        else:
-            jac = np.stack([gx, gy, gx * poly[1], gx * poly[2], gy * poly[1], gy * poly[2]], axis=1)
-        # jac: (k, n_params, n) float32
+            for i, term in enumerate((3, 4, 5)):
+                np.multiply(gx, poly[term], out=jac[:, 6 + i])
+                np.multiply(gy, poly[term], out=jac[:, 9 + i])
         hessian = np.matmul(jac, jac.transpose(0, 2, 1)).astype(np.float64)
         diag = np.sqrt(np.clip(np.einsum("kii->ki", hessian), 0.0, None))
         texture_floor = MIN_RELATIVE_TEXTURE * self.global_std * np.sqrt(self.n_samples)
         no_texture = (f_norm <= texture_floor) | np.any(diag <= 0.0, axis=1)
         safe_diag = np.where(diag > 0.0, diag, 1.0)
-        jacobi = hessian / (safe_diag[:, :, None] * safe_diag[:, None, :])
         # Condition number of the Hessian in px-scaled parameters (not of its Jacobi-scaled
         # form, which would hide a direction with tiny gradient energy).
         eig = np.linalg.eigvalsh(hessian)
@@ -476,24 +495,24 @@ class _Context:
             condition = np.where(eig[:, 0] > 0.0, eig[:, -1] / eig[:, 0], np.inf)
         ill = (~no_texture) & ~(condition <= MAX_CONDITION)
         usable = ~(no_texture | ill)
-        # H^-1 J^T for the usable points (the Jacobi scaling keeps the inverse well posed).
-        steepest = np.zeros_like(jac)
-        if np.any(usable):
-            inv_jacobi = np.linalg.inv(jacobi[usable])
-            d = safe_diag[usable]
-            inverse = (inv_jacobi / (d[:, :, None] * d[:, None, :])).astype(np.float32)
-            steepest[usable] = np.matmul(inverse, jac[usable])
+        if not np.all(usable):
+            jac, hessian, safe_diag = jac[usable], hessian[usable], safe_diag[usable]
+            fc, f_norm = fc[usable], f_norm[usable]
+        # H^-1 J^T, inverted in Jacobi-scaled form (well posed), for the usable points only.
+        jacobi = hessian / (safe_diag[:, :, None] * safe_diag[:, None, :])
+        inverse = np.linalg.inv(jacobi) / (safe_diag[:, :, None] * safe_diag[:, None, :])
+        steepest = np.matmul(inverse.astype(np.float32), jac)
         # The constant part of the increment, -H^-1 J^T (f - f_mean), is computed once.
         constant = np.matmul(steepest, fc[:, :, None])[:, :, 0].astype(np.float64)
-        return fc, f_norm, steepest, constant, no_texture, ill
+        return fc, f_norm, steepest, constant, no_texture, ill, usable
 
     def _maps(self, x, y, matrices):
         """Sample positions of the warped subset grid, one row per point (float32)."""
         rows = 3 if self.quadratic else 0
         coef_x = matrices[:, rows + 0, :].astype(np.float32)
         coef_y = matrices[:, rows + 1, :].astype(np.float32)
-        map_x = coef_x @ self.basis
-        map_y = coef_y @ self.basis
+        map_x = _product_in_blocks(coef_x, self.basis)
+        map_y = _product_in_blocks(coef_y, self.basis)
         map_x += x.astype(np.float32)[:, None]
         map_y += y.astype(np.float32)[:, None]
         return map_x, map_y
@@ -516,11 +535,11 @@ class _Context:
         out_status = np.full(k, int(Status.OK), dtype=np.int8)
         out_iter = np.zeros(k, dtype=np.int64)
         out_zncc = np.full(k, np.nan)
-        fc, f_norm, steepest, constant, no_texture, ill = self._precompute(x, y)
+        fc, f_norm, steepest, constant, no_texture, ill, usable = self._precompute(x, y)
         out_status[no_texture] = Status.NO_TEXTURE
         out_status[ill] = Status.ILL_CONDITIONED
         matrices = _warp_matrices(init, quadratic)
-        active = np.flatnonzero(~(no_texture | ill))
+        active = np.flatnonzero(usable)
         # Working copies restricted to the active set; compacted when it shrinks enough.
         work = _Active(active, x, y, fc, f_norm, steepest, constant)
         previous_zncc = np.full(k, np.nan)
@@ -583,10 +602,11 @@ class _Active:
     """The still-iterating points of a chunk; their arrays are compacted whenever points finish."""
 
     def __init__(self, index, x, y, fc, f_norm, steepest, constant):
+        # x, y are the chunk's; the other arrays hold the rows of the points in ``index``.
         self.index = index
         self.x, self.y = x[index], y[index]
-        self.fc, self.f_norm = fc[index], f_norm[index]
-        self.steepest, self.constant = steepest[index], constant[index]
+        self.fc, self.f_norm = fc, f_norm
+        self.steepest, self.constant = steepest, constant
 
     @property
     def size(self) -> int:

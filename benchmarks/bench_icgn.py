@@ -1,0 +1,291 @@
+"""Extended DIC (IC-GN) benchmarks: accuracy, noise bound, tolerance, speed, memory.
+
+Sections (``--section``, default all):
+
+``accuracy``
+    Noise-free 500 px pairs, subset 31, points every 10 px, initial guess = truth rounded
+    to whole pixels + zero gradients (isolates the refinement). Fields: translation
+    (0.37, -0.21) px, 1 % affine strain (exx 0.01, eyy -0.005, shear 0.002), 0.5 degree
+    rotation, and a quadratic field (affine and quadratic shape functions). Two patterns:
+    ``blobs`` (Gaussian blobs of sigma 1.6 px in closed form, tests/unit/_blobs.py) and
+    ``simulator`` (dicpipe.simulate: discs of 5 px by area coverage, Gaussian blur 1 px,
+    16-bit).
+``noise``
+    The blob pair with Gaussian noise added to both images; the error's standard deviation
+    against the noise bound ``sqrt(2) sigma / sqrt(sum over the subset of (df/dx)^2)``
+    (per component, from the noise-free reference gradients).
+``tolerance``
+    Error and iterations against the convergence tolerance (and ``"paper"``).
+``speed``
+    1000 x 1000 blob pair, subset 31, step 5 (37,636 points), refinement only (the
+    interpolant is built beforehand and timed separately): points/s and mean iterations,
+    for several interpolations, chunk sizes and both shape functions.
+``memory``
+    Peak of NumPy allocations (tracemalloc) during the 1000 x 1000 refinement, and the
+    interpolant's size for 2000 x 2000 images.
+
+Timings were taken on a 2-core machine shared with other work: they are pessimistic.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_icgn.py [--section speed] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "unit"))
+
+from _blobs import affine_field, pair  # noqa: E402
+
+from dicpipe.correlate.icgn import DEFAULT_TOLERANCE, IcgnOptions, refine_points  # noqa: E402
+from dicpipe.correlate.interp import DEFAULT_INTERPOLATION, build_interpolant, reference_gradients  # noqa: E402
+from dicpipe.fields import Status  # noqa: E402
+
+SUBSET = 31
+
+
+def fields_for(size: int):
+    centre = ((size - 1) / 2.0, (size - 1) / 2.0)
+    angle = np.radians(0.5)
+    c, s = np.cos(angle), np.sin(angle)
+
+    def quadratic(X, Y):
+        dx, dy = (X - centre[0]) / centre[0], (Y - centre[1]) / centre[1]
+        return 0.3 + 1.5 * dx**2 + 0.5 * dx * dy, -0.2 + 1.0 * dy**2 - 0.8 * dx * dy
+
+    return {
+        "translation": affine_field(0.37, -0.21, 0, 0, 0, 0, centre),
+        "affine 1%": affine_field(0.0, 0.0, 0.01, 0.002, 0.0, -0.005, centre),
+        "rotation 0.5deg": affine_field(0.0, 0.0, c - 1, -s, s, c - 1, centre),
+        "quadratic": quadratic,
+    }
+
+
+def simulator_pair(name: str, size: int):
+    """The same fields rendered by dicpipe.simulate (discs, blur 1 px, 16-bit)."""
+    from dicpipe.simulate import simulate_pair
+
+    centre = (size - 1) / 2.0
+    if name == "translation":
+        kwargs = {"field": "translation", "field_params": {"u": 0.37, "v": -0.21}}
+    elif name == "affine 1%":
+        kwargs = {"field": "affine", "field_params": {"exx": 0.01, "eyy": -0.005, "gxy": 0.002}}
+    elif name == "rotation 0.5deg":
+        kwargs = {"field": "rotation", "field_params": {"angle": 0.5}}
+    else:
+        expression_u = f"0.3 + 1.5*((x-{centre})/{centre})**2 + 0.5*((x-{centre})/{centre})*((y-{centre})/{centre})"
+        expression_v = f"-0.2 + 1.0*((y-{centre})/{centre})**2 - 0.8*((x-{centre})/{centre})*((y-{centre})/{centre})"
+        kwargs = {"field": "expression", "field_params": {"u": expression_u, "v": expression_v}}
+    sim = simulate_pair(width=size, blur_sigma=1.0, speckle_motion="deform", seed=1, **kwargs)
+
+    def truth(X, Y):
+        values = sim.field.evaluate(X, Y)
+        return values.u, values.v
+
+    return sim.reference.astype(np.float32), sim.deformed.astype(np.float32), truth
+
+
+def grid(size: int, step: int):
+    g = np.arange(SUBSET // 2 + 5, size - SUBSET // 2 - 5, step, dtype=np.float64)
+    X, Y = np.meshgrid(g, g)
+    return X.ravel(), Y.ravel()
+
+
+def run(reference, interpolant, field, X, Y, **options):
+    u, v = field(X, Y)
+    initial = np.zeros((X.size, 6))
+    initial[:, 0], initial[:, 1] = np.round(u), np.round(v)
+    start = time.perf_counter()
+    out = refine_points(reference, interpolant, X, Y, initial, IcgnOptions(subset_size=SUBSET, **options))
+    elapsed = time.perf_counter() - start
+    ok = out.status == Status.OK
+    eu, ev = out.params[ok, 0] - u[ok], out.params[ok, 1] - v[ok]
+    return out, eu, ev, elapsed
+
+
+def section_accuracy(args):
+    size = 500
+    X, Y = grid(size, 10)
+    methods = [DEFAULT_INTERPOLATION, "bspline5-up4", "bspline5-up8", "bspline5", "bspline3", "linear"]
+    print(f"## Accuracy: noise-free {size} px pairs, subset {SUBSET}, {X.size} points, tolerance {DEFAULT_TOLERANCE} px")
+    print()
+    print("RMS error of u and v (px) at the points; initial guess = truth rounded + zero gradients.")
+    print()
+    print("| pattern | field | shape function | " + " | ".join(methods) + " |")
+    print("|---|---|---|" + "---:|" * len(methods))
+    for pattern in ("blobs", "simulator"):
+        for name, field in fields_for(size).items():
+            if pattern == "blobs":
+                reference, deformed = (a.astype(np.float32) for a in pair((size, size), field, seed=1))
+            else:
+                reference, deformed, field = simulator_pair(name, size)
+            shape_functions = ("affine", "quadratic") if name == "quadratic" else ("affine",)
+            interpolants = {m: build_interpolant(deformed, m) for m in methods}
+            for shape_function in shape_functions:
+                cells = []
+                for m in methods:
+                    out, eu, ev, _ = run(reference, interpolants[m], field, X, Y, shape_function=shape_function)
+                    bad = int(np.sum(out.status != Status.OK))
+                    cell = f"{np.sqrt(np.mean(eu**2)):.1e} / {np.sqrt(np.mean(ev**2)):.1e}"
+                    cells.append(cell + (f" ({bad} bad)" if bad else ""))
+                print(f"| {pattern} | {name} | {shape_function} | " + " | ".join(cells) + " |")
+    print()
+
+
+def section_noise(args):
+    size = 500
+    X, Y = grid(size, 10)
+    field = fields_for(size)["translation"]
+    clean_ref, clean_def = pair((size, size), field, seed=1)
+    gx, gy = reference_gradients(clean_ref)
+    half = SUBSET // 2
+    rows = Y.astype(int)[:, None, None] + np.arange(-half, half + 1)[None, :, None]
+    cols = X.astype(int)[:, None, None] + np.arange(-half, half + 1)[None, None, :]
+    energy_x = np.sum(gx[rows, cols].astype(np.float64) ** 2, axis=(1, 2))
+    energy_y = np.sum(gy[rows, cols].astype(np.float64) ** 2, axis=(1, 2))
+    print(f"## Noise: translation (0.37, -0.21) px, {size} px blob pair (grey std {clean_ref.std():.3f}), "
+          f"subset {SUBSET}, {X.size} points, Gaussian noise on both images, {DEFAULT_INTERPOLATION}")
+    print()
+    print("| noise sigma | std(u error) | bound u | ratio | std(v error) | bound v | ratio | mean iterations |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    rng = np.random.default_rng(12345)
+    for sigma in (0.002, 0.005, 0.01, 0.02, 0.05):
+        std_u, std_v, iters = [], [], []
+        for _ in range(args.noise_repeats):
+            ref = (clean_ref + rng.normal(0, sigma, clean_ref.shape)).astype(np.float32)
+            de = (clean_def + rng.normal(0, sigma, clean_def.shape)).astype(np.float32)
+            out, eu, ev, _ = run(ref, build_interpolant(de), field, X, Y)
+            std_u.append(np.std(eu))
+            std_v.append(np.std(ev))
+            iters.append(out.iterations.mean())
+        bound_u = np.sqrt(2) * sigma / np.sqrt(energy_x)
+        bound_v = np.sqrt(2) * sigma / np.sqrt(energy_y)
+        bu = float(np.sqrt(np.mean(bound_u**2)))
+        bv = float(np.sqrt(np.mean(bound_v**2)))
+        su = float(np.sqrt(np.mean(np.square(std_u))))
+        sv = float(np.sqrt(np.mean(np.square(std_v))))
+        print(f"| {sigma} | {su:.2e} | {bu:.2e} | {su / bu:.3f} | {sv:.2e} | {bv:.2e} | {sv / bv:.3f} | "
+              f"{np.mean(iters):.2f} |")
+    print()
+    print(f"(bound: sqrt(2) sigma / sqrt(sum (df/dx)^2), RMS over the points; {args.noise_repeats} noise draws per row)")
+    print()
+
+
+def section_tolerance(args):
+    size = 500
+    X, Y = grid(size, 10)
+    field = fields_for(size)["affine 1%"]
+    reference, deformed = (a.astype(np.float32) for a in pair((size, size), field, seed=1))
+    interpolant = build_interpolant(deformed)
+    print(f"## Tolerance: 1 % affine strain, {size} px blob pair, subset {SUBSET}, {X.size} points, {DEFAULT_INTERPOLATION}")
+    print()
+    print("| shape function | tolerance | RMS error u | RMS error v | mean iterations | max iterations | not converged |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for shape_function in ("affine", "quadratic"):
+        for tolerance in (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, "paper"):
+            out, eu, ev, _ = run(reference, interpolant, field, X, Y, tolerance=tolerance, shape_function=shape_function)
+            failed = int(np.sum(out.status == Status.NOT_CONVERGED))
+            print(f"| {shape_function} | {tolerance} | {np.sqrt(np.mean(eu**2)):.3e} | {np.sqrt(np.mean(ev**2)):.3e} | "
+                  f"{out.iterations.mean():.2f} | {out.iterations.max()} | {failed} |")
+    print()
+
+
+def speed_pair():
+    size = 1000
+    field = affine_field(0.37, -0.21, 0.002, 0.0, 0.0, -0.001, ((size - 1) / 2, (size - 1) / 2))
+    reference, deformed = (a.astype(np.float32) for a in pair((size, size), field, seed=2))
+    g = np.arange(15, size - 15, 5, dtype=np.float64)
+    X, Y = (a.ravel() for a in np.meshgrid(g, g))
+    return reference, deformed, field, X, Y
+
+
+def section_speed(args):
+    reference, deformed, field, X, Y = speed_pair()
+    print(f"## Speed: 1000 x 1000 blob pair, subset {SUBSET}, step 5, {X.size} points, refinement only "
+          f"(best of {args.repeat}; 2 shared cores: pessimistic)")
+    print()
+    print("| interpolation | shape function | chunk points | build s | refine s | points/s | mean iterations | RMS error px |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    cases = [(DEFAULT_INTERPOLATION, "affine", c) for c in (64, 128, 256, 512)]
+    cases += [("bspline5-up4", "affine", 256), ("bspline5-up8", "affine", 256), ("linear", "affine", 256),
+              ("bspline3", "affine", 256), ("bspline5", "affine", 256), (DEFAULT_INTERPOLATION, "quadratic", 256)]
+    built = {}
+    for method, shape_function, chunk in cases:
+        if method not in built:
+            start = time.perf_counter()
+            built[method] = (build_interpolant(deformed, method), time.perf_counter() - start)
+        interpolant, build_time = built[method]
+        best = np.inf
+        for _ in range(args.repeat if method.startswith("bspline5-up") or method == "linear" else 1):
+            out, eu, ev, elapsed = run(reference, interpolant, field, X, Y, shape_function=shape_function,
+                                       chunk_points=chunk)
+            best = min(best, elapsed)
+        rms = np.sqrt(np.mean(eu**2 + ev**2))
+        print(f"| {method} | {shape_function} | {chunk} | {build_time:.2f} | {best:.2f} | {X.size / best:,.0f} | "
+              f"{out.iterations.mean():.2f} | {rms:.1e} |")
+    print()
+
+
+def section_memory(args):
+    reference, deformed, field, X, Y = speed_pair()
+    interpolant = build_interpolant(deformed)
+    u, v = field(X, Y)
+    initial = np.zeros((X.size, 6))
+    initial[:, 0], initial[:, 1] = np.round(u), np.round(v)
+    print("## Memory")
+    print()
+    print("| case | peak NumPy allocations MB |")
+    print("|---|---:|")
+    for shape_function in ("affine", "quadratic"):
+        for chunk in (256, 1024):
+            tracemalloc.start()
+            base, _ = tracemalloc.get_traced_memory()
+            refine_points(reference, interpolant, X, Y, initial,
+                          IcgnOptions(subset_size=SUBSET, shape_function=shape_function, chunk_points=chunk))
+            _, peak = tracemalloc.get_traced_memory()
+            tracemalloc.stop()
+            print(f"| refine {X.size} points, 1000 px, {shape_function}, chunk {chunk} | {(peak - base) / 1e6:.0f} |")
+    print()
+    print("| interpolation | bytes per pixel | 1000 x 1000 MB | 2000 x 2000 MB | largest image side px |")
+    print("|---|---:|---:|---:|---:|")
+    for method, factor in (("bspline5-up4", 4), ("bspline5-up6", 6), ("bspline5-up8", 8), ("bspline5", 1)):
+        sizes = []
+        for n in (1000, 2000):
+            side = factor * (n - 1 + 4) + 1 if factor > 1 else n
+            sizes.append(side * side * 4 / 1e6)
+        largest = (32766 - 1) // factor - 3 if factor > 1 else 32766
+        print(f"| {method} | {4 * factor * factor} | {sizes[0]:.0f} | {sizes[1]:.0f} | {largest} |")
+    print()
+    print(f"(the 1000 x 1000 {DEFAULT_INTERPOLATION} interpolant measured: {interpolant.nbytes / 1e6:.0f} MB)")
+    print()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--section", choices=["accuracy", "noise", "tolerance", "speed", "memory", "all"], default="all")
+    parser.add_argument("--repeat", type=int, default=3, help="repetitions of each speed case (best is kept)")
+    parser.add_argument("--noise-repeats", type=int, default=3, help="noise draws per noise level")
+    args = parser.parse_args()
+    print("# Extended DIC (IC-GN) benchmark")
+    print()
+    sections = {"accuracy": section_accuracy, "noise": section_noise, "tolerance": section_tolerance,
+                "speed": section_speed, "memory": section_memory}
+    for name, function in sections.items():
+        if args.section in (name, "all"):
+            start = time.perf_counter()
+            function(args)
+            print(f"(section {name}: {time.perf_counter() - start:.0f} s)")
+            print()
+            sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
