@@ -10,6 +10,7 @@ table on stdout. Sections:
 - ``paper``: the paper's own images (``simulate_pair(preset="paper-500")``, no blur,
   subset 41): mean end-to-end error of Basic and Extended DIC.
 - ``speed``: whole-pipeline points per second, 1000 x 1000 pair, subset 31, step 5.
+- ``seeded``: displacements beyond the search radius (translation 12 px, rotation 3 deg).
 - ``memory``: a 2000 x 2000 pair with step 1 (every pixel a point), in a child process,
   peak RSS from ``resource.getrusage``; ``--memory-method extended`` for IC-GN too (slow).
 - ``threshold``: peak ZNCC of true and of unrelated pairs (the default ``--zncc-threshold``).
@@ -60,6 +61,10 @@ def errors(result, model) -> dict[str, float]:
     eu = (result.u - truth.u)[ok]
     ev = (result.v - truth.v)[ok]
     e2e = np.hypot(eu, ev)
+    if e2e.size == 0:
+        nan = float("nan")
+        return {"n_valid": 0, "n": int(ok.size), "rms_u": nan, "rms_v": nan, "rms_e2e": nan,
+                "mean_e2e": nan, "max_e2e": nan}
     return {"n_valid": int(ok.sum()), "n": int(ok.size), "rms_u": float(np.sqrt(np.mean(eu ** 2))),
             "rms_v": float(np.sqrt(np.mean(ev ** 2))), "rms_e2e": float(np.sqrt(np.mean(e2e ** 2))),
             "mean_e2e": float(np.mean(e2e)), "max_e2e": float(np.max(e2e))}
@@ -241,10 +246,31 @@ def section_threshold() -> None:
           ["pair", "subset", "points", "1 %", "median", "99 %", "max", "fraction >= 0.7"], rows)
 
 
+def section_seeded() -> None:
+    """Large displacements: the seeded path (seed-centred search, or propagation)."""
+    cases = [("translation (12.3, -8.6) px", "translation", {"u": 12.3, "v": -8.6}),
+             ("rotation 3 deg about the centre", "rotation", {"angle": 3.0})]
+    rows = []
+    for label, field, params in cases:
+        reference, deformed, model = simulated(600, field, params, blur=0.9)
+        for method in ("basic", "extended"):
+            started = time.perf_counter()
+            result = correlate_pair(reference, deformed, CorrelateOptions(method=method, step=5))
+            elapsed = time.perf_counter() - started
+            e = errors(result, model)
+            seed = result.meta["seed"] or {}
+            rows.append([label, method, f"{e['n_valid']}/{result.meta['n_measurable']}", e["mean_e2e"],
+                         e["max_e2e"], result.meta["initial_guess_strategy"], seed.get("centred_search"),
+                         result.meta["propagation_waves"], elapsed, result.meta["n_measurable"] / elapsed])
+    table("Large displacements (600 x 600, blur 0.9 px, subset 31, step 5; errors px)",
+          ["field", "method", "valid/measurable", "mean e2e", "max e2e", "guess", "seed-centred search",
+           "waves", "time s", "points/s"], rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--section", action="append",
-                        choices=["search", "accuracy", "paper", "speed", "memory", "realdata", "threshold", "all"])
+                        choices=["search", "accuracy", "paper", "speed", "seeded", "memory", "realdata", "threshold", "all"])
     parser.add_argument("--memory-method", action="append", choices=["basic", "extended"])
     parser.add_argument("--memory-child", choices=["basic", "extended"], help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -253,7 +279,7 @@ def main() -> None:
         return
     sections = args.section or ["all"]
     if "all" in sections:
-        sections = ["search", "threshold", "accuracy", "paper", "speed", "memory", "realdata"]
+        sections = ["search", "threshold", "accuracy", "paper", "speed", "seeded", "memory", "realdata"]
     print(f"# bench_correlate ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} CPUs)")
     for name in sections:
         if name == "memory":

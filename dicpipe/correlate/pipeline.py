@@ -119,6 +119,9 @@ class CorrelateOptions:
         Extended DIC: the integer search runs at every ``search_stride``-th grid point in x
         and y; the other points start IC-GN from the nearest searched point's displacement.
         None: 3 (1 when fewer than 50 points would be searched). Basic DIC searches every point.
+    propagation_layers : int or None
+        Rings of grid points solved per propagation wave (:func:`seeds.propagate`); None: 3
+        for Extended DIC (guesses carried with the gradients), 1 for Basic DIC.
     """
 
     method: Literal["basic", "extended"] = "extended"
@@ -140,6 +143,7 @@ class CorrelateOptions:
     fallback_fraction: float = DEFAULT_FALLBACK_FRACTION
     local_search_radius: int = DEFAULT_LOCAL_SEARCH_RADIUS
     search_stride: int | None = None
+    propagation_layers: int | None = None
 
     def __post_init__(self) -> None:
         def choice(name: str, value, allowed) -> None:
@@ -173,6 +177,8 @@ class CorrelateOptions:
         whole("local_search_radius", self.local_search_radius, 1)
         if self.search_stride is not None:
             whole("search_stride", self.search_stride, 1)
+        if self.propagation_layers is not None:
+            whole("propagation_layers", self.propagation_layers, 1)
         number("prefilter_sigma", self.prefilter_sigma, 0.0, 100.0)
         number("zncc_threshold", self.zncc_threshold, -1.0, 1.0)
         number("texture_threshold", self.texture_threshold, 0.0, 1.0)
@@ -531,7 +537,8 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         stage = tracker.stage(1)
         waves = propagate(grid.x, grid.y, candidates=candidates, solved=solved, attempted=attempted,
                           params=params, zncc=zncc, status=status, iterations=iterations,
-                          solve=solve, progress=stage)
+                          solve=solve, layers=options.propagation_layers or (3 if extended else 1),
+                          progress=stage)
     timings["propagation"] = time.perf_counter() - tick
     tracker.finish()
 

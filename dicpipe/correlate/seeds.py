@@ -149,7 +149,7 @@ def _propagated_guess(params: np.ndarray, x: np.ndarray, y: np.ndarray, target: 
 
 def propagate(x: np.ndarray, y: np.ndarray, *, candidates: np.ndarray, solved: np.ndarray,
               attempted: np.ndarray, params: np.ndarray, zncc: np.ndarray, status: np.ndarray,
-              iterations: np.ndarray, solve: Solver,
+              iterations: np.ndarray, solve: Solver, layers: int = 1,
               progress: Callable[[int, int], None] | None = None) -> int:
     """Grow a solution from its solved points to their neighbours, in waves (Pan 2009).
 
@@ -173,6 +173,11 @@ def propagate(x: np.ndarray, y: np.ndarray, *, candidates: np.ndarray, solved: n
         Updated for every attempted point.
     solve : callable
         ``solve(flat_indices, initial) -> (params, zncc, status, iterations)``.
+    layers : int
+        Rings of points solved per wave: 1 is Pan's neighbour-by-neighbour growth; more
+        layers carry the guess over several grid steps (with the source's gradients) and
+        need fewer, larger solver calls. A point that fails with a guess carried over more
+        than one step may be tried once more from a closer solved neighbour.
     progress : callable, optional
         ``progress(done, total)``: points attempted out of the candidates.
 
@@ -186,28 +191,48 @@ def propagate(x: np.ndarray, y: np.ndarray, *, candidates: np.ndarray, solved: n
     flat_params = params.reshape(n_rows * n_cols, -1)
     total = int(np.count_nonzero(candidates))
     waves = 0
+    tries = np.zeros(x.shape, np.int8)
+    neighbour_offsets = np.array(_NEIGHBOURS)
     while True:
-        quality = np.where(solved, np.nan_to_num(zncc, nan=-1.0), -np.inf)
-        padded = np.pad(quality, 1, constant_values=-np.inf)
-        neighbour_quality = np.stack([padded[1 + dr:1 + dr + n_rows, 1 + dc:1 + dc + n_cols]
-                                      for dr, dc in _NEIGHBOURS])
-        best = np.argmax(neighbour_quality, axis=0)
-        reachable = np.take_along_axis(neighbour_quality, best[None], axis=0)[0] > -np.inf
-        frontier = candidates & ~attempted & reachable
+        # Layer 1: unsolved candidates next to a solved point take its parameters (the solved
+        # neighbour of highest ZNCC). Layers 2..``layers``: the next ring takes the source of
+        # its best already-assigned neighbour, extrapolated with the source's gradients.
+        source_of = np.where(solved, np.arange(x.size).reshape(x.shape), -1)
+        source_quality = np.where(solved, np.nan_to_num(zncc, nan=-1.0), -np.inf)
+        layer_of = np.zeros(x.shape, np.int16)
+        open_points = candidates & ~attempted
+        for layer in range(1, layers + 1):
+            padded = np.pad(source_quality, 1, constant_values=-np.inf)
+            neighbour_quality = np.stack([padded[1 + dr:1 + dr + n_rows, 1 + dc:1 + dc + n_cols]
+                                          for dr, dc in _NEIGHBOURS])
+            best = np.argmax(neighbour_quality, axis=0)
+            best_quality = np.take_along_axis(neighbour_quality, best[None], axis=0)[0]
+            new = open_points & (source_of < 0) & (best_quality > -np.inf)
+            if not new.any():
+                break
+            rows, cols = np.nonzero(new)
+            offsets = neighbour_offsets[best[rows, cols]]
+            source_of[rows, cols] = source_of[rows + offsets[:, 0], cols + offsets[:, 1]]
+            source_quality[rows, cols] = best_quality[rows, cols]
+            layer_of[rows, cols] = layer
+        frontier = layer_of > 0
         if not frontier.any():
             break
-        rows, cols = np.nonzero(frontier)
-        offsets = np.array(_NEIGHBOURS)[best[rows, cols]]
-        target = rows * n_cols + cols
-        source = (rows + offsets[:, 0]) * n_cols + (cols + offsets[:, 1])
+        target = np.flatnonzero(frontier.ravel())
+        source = source_of.ravel()[target]
         initial = _propagated_guess(flat_params, flat_x, flat_y, target, source)
         new_params, new_zncc, new_status, new_iterations = solve(target, initial)
+        ok = np.asarray(new_status) == Status.OK
         flat_params[target] = new_params
         zncc.ravel()[target] = new_zncc
         status.ravel()[target] = new_status
         iterations.ravel()[target] = new_iterations
-        attempted.ravel()[target] = True
-        solved.ravel()[target] = np.asarray(new_status) == Status.OK
+        tries.ravel()[target] += 1
+        # A failure next to a solved point is final; further out (a guess carried over more
+        # than one step) the point may be tried once more from a closer solved neighbour.
+        final = ok | (layer_of.ravel()[target] == 1) | (tries.ravel()[target] >= 2)
+        attempted.ravel()[target[final]] = True
+        solved.ravel()[target] = ok
         waves += 1
         if progress is not None:
             progress(int(np.count_nonzero(attempted & candidates)), total)

@@ -105,3 +105,62 @@ def test_failed_points_do_not_propagate():
     assert np.all(status[:, :2] == Status.OK)
     assert np.all(status[:, 2] == Status.LOW_CORRELATION)
     assert np.all(status[:, 3:] == Status.NO_INITIAL_GUESS)
+
+
+def test_layered_waves_carry_exact_guesses_for_a_linear_field_in_fewer_waves():
+    y, x = np.mgrid[0:200:10, 0:200:10]
+
+    def truth(px, py):
+        px, py = np.asarray(px, float), np.asarray(py, float)
+        return np.stack([1 + 0.02 * px - 0.01 * py, 2 - 0.03 * px + 0.015 * py,
+                         *[np.full(px.shape, g) for g in (0.02, -0.01, -0.03, 0.015)]], axis=-1)
+
+    def run(layers):
+        guesses = {}
+
+        def solve(index, initial):
+            guesses.update({int(i): row.copy() for i, row in zip(index, initial)})
+            return truth(x.ravel()[index], y.ravel()[index]), np.full(index.size, 0.99), \
+                np.zeros(index.size, np.int8), np.ones(index.size)
+
+        solved = np.zeros(x.shape, bool); solved[10, 10] = True
+        params = np.full(x.shape + (6,), np.nan); params[10, 10] = truth(x[10, 10], y[10, 10])
+        zncc = np.full(x.shape, np.nan); zncc[10, 10] = 1.0
+        status = np.full(x.shape, int(Status.NO_INITIAL_GUESS), np.int8); status[10, 10] = Status.OK
+        waves = propagate(x, y, candidates=np.ones(x.shape, bool), solved=solved, attempted=solved.copy(),
+                          params=params, zncc=zncc, status=status, iterations=np.zeros(x.shape, np.int16),
+                          solve=solve, layers=layers)
+        assert solved.all()
+        for index, guess in guesses.items():
+            np.testing.assert_allclose(guess, truth(x.ravel()[index], y.ravel()[index]), rtol=0, atol=1e-12)
+        return waves
+
+    # Manhattan distance from (10, 10) to the farthest corner (0, 0) is 20 grid steps
+    assert run(1) == 20
+    assert run(4) == 5
+
+
+def test_a_failure_far_from_the_solved_points_gets_one_more_try():
+    y, x = np.mgrid[0:50:10, 0:50:10]
+    target = 2 * 5 + 4  # grid point (row 2, column 4), 2 steps from the seed at (2, 2)
+
+    def run(layers):
+        calls = {"n": 0}
+
+        def solve(index, initial):
+            code = np.zeros(index.size, np.int8)
+            if target in index and calls["n"] == 0:
+                code[list(index).index(target)] = Status.LOW_CORRELATION
+                calls["n"] += 1
+            return initial, np.full(index.size, 0.9), code, np.zeros(index.size)
+
+        solved = np.zeros(x.shape, bool); solved[2, 2] = True
+        status = np.full(x.shape, int(Status.NO_INITIAL_GUESS), np.int8); status[2, 2] = Status.OK
+        zncc = np.full(x.shape, np.nan); zncc[2, 2] = 1.0
+        propagate(x, y, candidates=np.ones(x.shape, bool), solved=solved, attempted=solved.copy(),
+                  params=np.zeros(x.shape + (2,)), zncc=zncc, status=status,
+                  iterations=np.zeros(x.shape, np.int16), solve=solve, layers=layers)
+        return status.ravel()[target]
+
+    assert run(3) == Status.OK                 # failed at layer 2, retried from its solved neighbour
+    assert run(1) == Status.LOW_CORRELATION    # failed next to a solved point: final
