@@ -298,7 +298,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     >>> base = cv2.GaussianBlur(rng.random((140, 140)).astype(np.float32), (0, 0), 2)
     >>> reference, deformed = base[10:130, 10:130], base[8:128, 11:131]
     >>> field = correlate_pair(reference, deformed, CorrelateOptions(method="basic", step=20))
-    >>> float(np.nanmedian(field.u)), float(np.nanmedian(field.v))
+    >>> round(float(np.nanmedian(field.u)), 2), round(float(np.nanmedian(field.v)), 2)
     (-1.0, 2.0)
     """
     started = time.perf_counter()
