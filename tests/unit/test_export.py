@@ -146,3 +146,26 @@ def test_chunked_writing_gives_the_same_text(monkeypatch):
     chunked_vtk = to_vtk_text(result, title="r\u00e9sultat")
     assert chunked_vtk == whole_vtk
     assert chunked_vtk.splitlines()[1] == "r?sultat"  # the header line stays ASCII
+
+
+def test_vtk_file_reads_back_with_vtk(tmp_path):
+    vtk = pytest.importorskip("vtk")  # not a dependency; run where VTK is installed (ParaView's reader)
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    result = make_result()
+    path = tmp_path / "r.vtk"
+    path.write_text(to_vtk_text(result), encoding="ascii")
+    reader = vtk.vtkStructuredPointsReader()
+    reader.SetFileName(str(path))
+    reader.ReadAllScalarsOn()
+    reader.ReadAllVectorsOn()
+    reader.Update()
+    data = reader.GetOutput()
+    assert data.GetDimensions() == (4, 3, 1)
+    assert data.GetPoint(5) == (result.x[1, 1], result.y[1, 1], 0.0)
+    point_data = data.GetPointData()
+    u = vtk_to_numpy(point_data.GetArray("u"))
+    np.testing.assert_allclose(u, result.u.ravel(), rtol=0, atol=0, equal_nan=True)
+    displacement = vtk_to_numpy(point_data.GetArray("displacement"))
+    np.testing.assert_allclose(displacement[:, 1], result.v.ravel(), rtol=0, atol=0, equal_nan=True)
+    assert vtk_to_numpy(point_data.GetArray("status"))[6] == Status.NOT_CONVERGED
