@@ -442,6 +442,23 @@ class _Context:
         else:
             sd_terms = []
         self.sd_poly = np.stack([np.ones_like(xn), xn, yn] + sd_terms).astype(np.float32)  # (t, n)
+        # Parameter -> (gradient component 0 = x / 1 = y, term of sd_poly), PARAM_NAMES order.
+        component = [0, 1, 0, 0, 1, 1] + ([0, 0, 0, 1, 1, 1] if self.quadratic else [])
+        term = [0, 0, 1, 2, 1, 2] + ([3, 4, 5, 3, 4, 5] if self.quadratic else [])
+        n_terms = self.sd_poly.shape[0]
+        pairs = [(i, j) for i in range(n_terms) for j in range(i, n_terms)]
+        poly64 = np.stack([np.ones_like(xn), xn, yn] + sd_terms)
+        products = np.stack([poly64[i] * poly64[j] for i, j in pairs]).astype(np.float32)
+        self.term_products_t = np.ascontiguousarray(products.T)  # (n, n_products)
+        pair_index = {pair: index for index, pair in enumerate(pairs)}
+        n_params = len(component)
+        self.hessian_pair = np.empty((n_params, n_params), dtype=np.int64)
+        self.hessian_term = np.empty((n_params, n_params), dtype=np.int64)
+        for a_ in range(n_params):
+            for b_ in range(n_params):
+                ca, cb = sorted((component[a_], component[b_]))
+                self.hessian_pair[a_, b_] = ca + cb  # (x,x) 0, (x,y) 1, (y,y) 2
+                self.hessian_term[a_, b_] = pair_index[tuple(sorted((term[a_], term[b_])))]
         shape = (options.subset_size, options.subset_size)
         self.windows = np.lib.stride_tricks.sliding_window_view(window, shape)
         self.windows_gx = np.lib.stride_tricks.sliding_window_view(grad_x, shape)
@@ -483,7 +500,7 @@ class _Context:
             for i, term in enumerate((3, 4, 5)):
                 np.multiply(gx, poly[term], out=jac[:, 6 + i])
                 np.multiply(gy, poly[term], out=jac[:, 9 + i])
-        hessian = np.matmul(jac, jac.transpose(0, 2, 1)).astype(np.float64)
+        hessian = self._hessian(gx, gy)
         diag = np.sqrt(np.clip(np.einsum("kii->ki", hessian), 0.0, None))
         texture_floor = MIN_RELATIVE_TEXTURE * self.global_std * np.sqrt(self.n_samples)
         no_texture = (f_norm <= texture_floor) | np.any(diag <= 0.0, axis=1)
@@ -501,10 +518,25 @@ class _Context:
         # H^-1 J^T, inverted in Jacobi-scaled form (well posed), for the usable points only.
         jacobi = hessian / (safe_diag[:, :, None] * safe_diag[:, None, :])
         inverse = np.linalg.inv(jacobi) / (safe_diag[:, :, None] * safe_diag[:, None, :])
-        steepest = np.matmul(inverse.astype(np.float32), jac)
         # The constant part of the increment, -H^-1 J^T (f - f_mean), is computed once.
-        constant = np.matmul(steepest, fc[:, :, None])[:, :, 0].astype(np.float64)
-        return fc, f_norm, steepest, constant, no_texture, ill, usable
+        constant = np.matmul(inverse, np.matmul(jac, fc[:, :, None]).astype(np.float64))[:, :, 0]
+        return fc, f_norm, jac, inverse, constant, no_texture, ill, usable
+
+    def _hessian(self, gx, gy):
+        """``H = J J^T`` from moments: ``sum g_a g_b m`` for the monomials m of the term products.
+
+        Each row of J is a gradient component times a term of ``sd_poly``, so every entry
+        of H is one of ``[gx^2, gx gy, gy^2] @ products``: a (3 x n) @ (n x 6 or 15) product
+        per point instead of (P x n) @ (n x P).
+        """
+        k = gx.shape[0]
+        moments = np.empty((k, 3, self.n_samples), dtype=np.float32)
+        np.multiply(gx, gx, out=moments[:, 0])
+        np.multiply(gx, gy, out=moments[:, 1])
+        np.multiply(gy, gy, out=moments[:, 2])
+        # one small product per point (a point's result does not depend on its chunk)
+        sums = np.matmul(moments, self.term_products_t).astype(np.float64)  # (k, 3, n_products)
+        return sums[:, self.hessian_pair, self.hessian_term]
 
     def _maps(self, x, y, matrices):
         """Sample positions of the warped subset grid, one row per point (float32)."""
@@ -535,13 +567,13 @@ class _Context:
         out_status = np.full(k, int(Status.OK), dtype=np.int8)
         out_iter = np.zeros(k, dtype=np.int64)
         out_zncc = np.full(k, np.nan)
-        fc, f_norm, steepest, constant, no_texture, ill, usable = self._precompute(x, y)
+        fc, f_norm, jac, inverse, constant, no_texture, ill, usable = self._precompute(x, y)
         out_status[no_texture] = Status.NO_TEXTURE
         out_status[ill] = Status.ILL_CONDITIONED
         matrices = _warp_matrices(init, quadratic)
         active = np.flatnonzero(usable)
         # Working copies restricted to the active set; compacted when it shrinks enough.
-        work = _Active(active, x, y, fc, f_norm, steepest, constant)
+        work = _Active(active, x, y, fc, f_norm, jac, inverse, constant)
         previous_zncc = np.full(k, np.nan)
         previous_norm = np.full(k, np.inf)
         inv_scales = 1.0 / self.scales
@@ -568,7 +600,7 @@ class _Context:
             flat = g_norm <= 0.0
             g_norm_safe = np.where(flat, 1.0, g_norm)
             correlation = cross / (work.f_norm * g_norm_safe)
-            projected = np.matmul(work.steepest, g[:, :, None])[:, :, 0].astype(np.float64)
+            projected = np.matmul(work.inverse, np.matmul(work.jac, g[:, :, None]).astype(np.float64))[:, :, 0]
             scaled_step = -work.constant + (work.f_norm / g_norm_safe)[:, None] * projected
             step = scaled_step * inv_scales  # parameter increments (unscaled)
             # inverse-compositional update: M <- M(p) M(dp)^-1
@@ -601,12 +633,12 @@ class _Context:
 class _Active:
     """The still-iterating points of a chunk; their arrays are compacted whenever points finish."""
 
-    def __init__(self, index, x, y, fc, f_norm, steepest, constant):
+    def __init__(self, index, x, y, fc, f_norm, jac, inverse, constant):
         # x, y are the chunk's; the other arrays hold the rows of the points in ``index``.
         self.index = index
         self.x, self.y = x[index], y[index]
         self.fc, self.f_norm = fc, f_norm
-        self.steepest, self.constant = steepest, constant
+        self.jac, self.inverse, self.constant = jac, inverse, constant
 
     @property
     def size(self) -> int:
@@ -619,4 +651,4 @@ class _Active:
         self.index = self.index[keep]
         self.x, self.y = self.x[keep], self.y[keep]
         self.fc, self.f_norm = self.fc[keep], self.f_norm[keep]
-        self.steepest, self.constant = self.steepest[keep], self.constant[keep]
+        self.jac, self.inverse, self.constant = self.jac[keep], self.inverse[keep], self.constant[keep]
