@@ -5,7 +5,7 @@ table on stdout. Sections:
 
 - ``search``: box-filter vs per-point matchTemplate integer search (1000 x 1000, subset 31,
   step 5) for several search radii; the numbers behind ``zncc``'s automatic choice.
-- ``accuracy``: Basic and Extended DIC on noise-free simulator pairs (500 px, blur 0.9 px,
+- ``accuracy``: Basic and Extended DIC on noise-free simulator pairs (500 px, blur 0.8 and 1 px,
   subset 31, step 10): sub-pixel translation, 1 % affine strain, 0.5 deg rotation.
 - ``paper``: the paper's own images (``simulate_pair(preset="paper-500")``, no blur,
   subset 41): mean end-to-end error of Basic and Extended DIC.
@@ -101,21 +101,22 @@ def section_accuracy() -> None:
         ("rotation 0.5 deg", "rotation", {"angle": 0.5}),
     ]
     rows = []
-    for label, field, params in cases:
-        reference, deformed, model = simulated(500, field, params, blur=0.9)
-        for method in ("basic", "extended"):
-            result = correlate_pair(reference, deformed, CorrelateOptions(method=method, subset_size=31, step=10))
-            e = errors(result, model)
-            rows.append([label, method, f"{e['n_valid']}/{e['n']}", e["rms_u"], e["rms_v"], e["rms_e2e"],
-                         e["mean_e2e"], e["max_e2e"], result.meta["initial_guess_strategy"]])
-    table("Accuracy on noise-free simulator pairs (500 px, blur 0.9 px, subset 31, step 10; errors px)",
-          ["field", "method", "valid", "RMS u", "RMS v", "RMS e2e", "mean e2e", "max e2e", "guess"], rows)
+    for blur in (0.8, 1.0):
+        for label, field, params in cases:
+            reference, deformed, model = simulated(500, field, params, blur=blur)
+            for method in ("basic", "extended"):
+                options = CorrelateOptions(method=method, subset_size=31, step=10)
+                e = errors(correlate_pair(reference, deformed, options), model)
+                rows.append([blur, label, method, f"{e['n_valid']}/{e['n']}", e["rms_u"], e["rms_v"],
+                             e["rms_e2e"], e["mean_e2e"], e["max_e2e"]])
+    table("Accuracy on noise-free simulator pairs (500 px, subset 31, step 10; errors px)",
+          ["blur px", "field", "method", "valid", "RMS u", "RMS v", "RMS e2e", "mean e2e", "max e2e"], rows)
 
 
 def section_paper() -> None:
     reference, deformed, model = simulated(500, "", {}, blur=0.0, preset="paper-500")
     rows = []
-    for method, prefilter in (("basic", 0.0), ("extended", 0.0), ("extended", 1.0)):
+    for method, prefilter in (("basic", 0.0), ("basic", 1.0), ("extended", 0.0), ("extended", 1.0)):
         options = CorrelateOptions(method=method, subset_size=41, step=10, prefilter_sigma=prefilter)
         result = correlate_pair(reference, deformed, options)
         e = errors(result, model)
