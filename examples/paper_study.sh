@@ -1,0 +1,312 @@
+#!/bin/sh
+# Reproduce the DISTRESS study (Hassan, Dyskin & MacNish) with the dicpipe commands only.
+#
+#   sh examples/paper_study.sh [--quick] [--work DIR] [--no-figures]
+#
+# Image sets: the paper's presets (cantilever, r_a = r_d = 0.01) at 500, 1000 and 2000 px.
+# Subset sizes 21 to 101 in steps of 10. Variants:
+#   basic           Basic DIC (integer ZNCC search + quadratic peak fit)
+#   extended        Extended DIC with dicpipe's defaults (quintic B-spline up-sampled 6x, tolerance 1e-3 px)
+#   extended-cubic  Extended DIC with plain cv2.remap cubic (--interpolation cubic)
+#   extended-paper  Extended DIC as the paper: bicubic spline (--interpolation bspline3), --tolerance paper
+#   extended-dense  Extended DIC with the defaults on a dense grid (step 2 px at 500 px, 4 px at 1000 px),
+#                   subsets 21, 41, 61: strain as the paper computed it, from nearly every pixel
+# Strain by the paper's methods (differentiate, smooth-differentiate, gradients, gradients-smoothed)
+# for the 500 and 1000 px sets (Extended DIC with the defaults and dense, the first two for Basic DIC).
+#
+# Grid: the paper correlates every pixel; here the step grows with the image (6, 12, 24 px), so each
+# image has about 80 x 80 points at the same material positions, enough for stable statistics
+# (extended-dense checks that a 3-6 times finer grid gives the same displacement errors).
+# The search radius covers the largest displacement (1 % of the width) plus 3 px.
+#
+# Outputs in DIR (default study-work): images-SIZE/, results/ (one .npz, .json report and one-row
+# .csv per case), study.csv (every case, one row each, with a leading 'variant' column), strain.csv
+# (one row per case and strain method), tables/VARIANT.csv, figures/*.png, cases.log (seconds per case).
+# A rerun skips the cases whose one-row .csv exists already; the tables and figures are remade.
+#
+# --quick: 500 px only, subsets 21 and 41, step 10, three variants: about a minute on 2 cores
+#          (used by tests/integration/test_paper_study.py).
+# --no-figures: skip dicpipe plot (it needs matplotlib: pip install 'dicpipe[plot]').
+# DICPIPE=path/to/dicpipe overrides the command. Exit status 1 if any case failed (the others are kept).
+set -eu
+
+quick=0
+figures=1
+work=study-work
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --quick) quick=1 ;;
+        --no-figures) figures=0 ;;
+        --work)
+            [ $# -ge 2 ] || { echo "Error: --work needs a folder." >&2; exit 2; }
+            shift; work="$1" ;;
+        -h|--help) sed -n '2,28p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        *) echo "Error: unknown option $1 (use --quick, --work DIR or --no-figures)." >&2; exit 2 ;;
+    esac
+    shift
+done
+
+DICPIPE=${DICPIPE:-dicpipe}
+command -v "$DICPIPE" >/dev/null 2>&1 || {
+    echo "Error: $DICPIPE is not on PATH (activate the venv or set DICPIPE=...)." >&2; exit 2; }
+
+if [ "$quick" = 1 ]; then
+    sizes="500"
+    subsets="21 41"
+    variants="basic extended extended-cubic"
+else
+    sizes="500 1000 2000"
+    subsets="21 31 41 51 61 71 81 91 101"
+    variants="basic extended extended-cubic extended-paper extended-dense"
+fi
+strain_methods_extended="differentiate smooth-differentiate gradients gradients-smoothed"
+strain_methods_basic="differentiate smooth-differentiate"
+
+# step_for SIZE VARIANT: the grid step in px
+step_for() {
+    if [ "$quick" = 1 ]; then echo 10; return; fi
+    if [ "$2" = extended-dense ]; then echo $(($1 / 250)); return; fi
+    case "$1" in 500) echo 6 ;; 1000) echo 12 ;; 2000) echo 24 ;; *) echo $(($1 / 80)) ;; esac
+}
+
+# subsets_for VARIANT, sizes_for VARIANT
+subsets_for() {
+    if [ "$1" = extended-dense ]; then echo "21 41 61"; else echo "$subsets"; fi
+}
+sizes_for() {
+    if [ "$1" = extended-dense ]; then echo "500 1000"; else echo "$sizes"; fi
+}
+
+# largest displacement of the preset (1 % of the width) + 3 px
+radius_for() { echo $(($1 / 100 + 3)); }
+
+options_for() {
+    case "$1" in
+        basic) echo "--method basic" ;;
+        extended) echo "--method extended" ;;
+        extended-cubic) echo "--method extended --interpolation cubic" ;;
+        extended-paper) echo "--method extended --interpolation bspline3 --tolerance paper" ;;
+    esac
+}
+
+strain_methods_for() {
+    # the paper's strain study: the 500 and 1000 px sets
+    [ "$1" = 2000 ] && return 0
+    case "$2" in
+        basic) echo "$strain_methods_basic" ;;
+        extended|extended-dense) echo "$strain_methods_extended" ;;
+    esac
+}
+
+mkdir -p "$work/results"
+log="$work/cases.log"
+failed=0
+start=$(date +%s)
+
+for size in $sizes; do
+    images="$work/images-$size"
+    if [ ! -f "$images/truth.json" ] || [ ! -f "$images/reference.tif" ] || [ ! -f "$images/deformed.tif" ]; then
+        "$DICPIPE" simulate --preset "paper-$size" -o "$images" --overwrite --quiet >/dev/null
+    fi
+    radius=$(radius_for "$size")
+    for variant in $variants; do
+        case " $(sizes_for "$variant") " in *" $size "*) ;; *) continue ;; esac
+        step=$(step_for "$size" "$variant")
+        for subset in $(subsets_for "$variant"); do
+            case_id="$size-s$step-$subset-$variant"
+            base="$work/results/$case_id"
+            [ -f "$base.csv" ] && continue
+            case_start=$(date +%s)
+            ok=1
+            if [ ! -f "$base.npz" ]; then
+                # shellcheck disable=SC2046
+                "$DICPIPE" correlate "$images/reference.tif" "$images/deformed.tif" -o "$base.npz" \
+                    $(options_for "$variant") --subset-size "$subset" --step "$step" \
+                    --search-radius "$radius" --overwrite --quiet >/dev/null || ok=0
+            fi
+            strain_opts=""
+            for strain_method in $(strain_methods_for "$size" "$variant"); do
+                [ "$ok" = 1 ] || break
+                strain_file="$base-$strain_method.npz"
+                if [ ! -f "$strain_file" ]; then
+                    "$DICPIPE" strain "$base.npz" -o "$strain_file" --method "$strain_method" \
+                        --overwrite --quiet >/dev/null || ok=0
+                fi
+                strain_opts="$strain_opts --strain $strain_file"
+            done
+            if [ "$ok" = 1 ]; then
+                rm -f "$base.csv.part"
+                # shellcheck disable=SC2086
+                "$DICPIPE" score "$base.npz" --truth "$images/truth.json" $strain_opts \
+                    -o "$base.json" --append "$base.csv.part" --overwrite --quiet >/dev/null \
+                    && mv "$base.csv.part" "$base.csv" || ok=0
+            fi
+            if [ "$ok" = 1 ]; then
+                echo "$case_id $(($(date +%s) - case_start))" >> "$log"
+            else
+                echo "case $case_id failed (see the message above); the other cases go on." >&2
+                failed=1
+            fi
+        done
+    done
+done
+end=$(date +%s)
+echo "cases done in $((end - start)) s (this run; seconds per case in $log)" >&2
+
+# ---------------------------------------------------------------- one table of every case
+# The one-row tables of the cases have different columns (Basic DIC has no gradients, strain only
+# for some cases), so they are merged by column name (POSIX awk): the union of the columns in order
+# of appearance, empty where a case has no value, and two leading columns: 'variant' (the case's
+# variant name) and 'variant_size' ("VARIANT SIZE px", to draw one line per variant and image size).
+table="$work/study.csv"
+case_files=""
+for size in $sizes; do
+    for variant in $variants; do
+        step=$(step_for "$size" "$variant")
+        for subset in $(subsets_for "$variant"); do
+            f="$work/results/$size-s$step-$subset-$variant.csv"
+            [ -f "$f" ] && case_files="$case_files $f"
+        done
+    done
+done
+if [ -z "$case_files" ]; then
+    echo "Error: no case was scored; nothing to tabulate." >&2
+    exit 1
+fi
+
+csv_split='
+# split one CSV line into cell[1..n], keeping quoted cells as they are; returns n
+function split_csv(line, cell,    n, i, c, text, quoted) {
+    n = 0; text = ""; quoted = 0
+    for (i = 1; i <= length(line); i++) {
+        c = substr(line, i, 1)
+        if (quoted) {
+            text = text c
+            if (c == "\"") {
+                if (substr(line, i + 1, 1) == "\"") { text = text "\""; i++ } else quoted = 0
+            }
+        } else if (c == "\"") { quoted = 1; text = text c }
+        else if (c == ",") { cell[++n] = text; text = "" }
+        else text = text c
+    }
+    cell[++n] = text
+    return n
+}'
+
+# shellcheck disable=SC2086
+awk "$csv_split"'
+FNR == 1 {
+    file++
+    name = FILENAME; sub(/.*\//, "", name); sub(/\.csv$/, "", name)
+    sub(/^[0-9]+-s[0-9]+-[0-9]+-/, "", name)       # SIZE-sSTEP-SUBSET-VARIANT -> VARIANT
+    variant[file] = name
+    n = split_csv($0, head)
+    for (i = 1; i <= n; i++) {
+        column[file, i] = head[i]
+        if (!(head[i] in seen)) { seen[head[i]] = 1; order[++ncols] = head[i] }
+    }
+    width[file] = n
+    next
+}
+{
+    n = split_csv($0, cell)
+    rows++
+    row_file[rows] = file
+    for (i = 1; i <= n; i++) value[rows, column[file, i]] = cell[i]
+    if (column[file, 1] == "image_width") size_of[rows] = cell[1]
+}
+END {
+    line = "variant,variant_size"
+    for (j = 1; j <= ncols; j++) line = line "," order[j]
+    print line
+    for (r = 1; r <= rows; r++) {
+        line = variant[row_file[r]] "," variant[row_file[r]] " " value[r, "image_width"] " px"
+        for (j = 1; j <= ncols; j++) line = line "," (((r, order[j]) in value) ? value[r, order[j]] : "")
+        print line
+    }
+}' $case_files > "$table.part"
+mv "$table.part" "$table"
+
+# one table per variant, for the paper-like figures (one line per image size)
+mkdir -p "$work/tables"
+for variant in $variants; do
+    awk -F, -v v="$variant" 'NR == 1 || $1 == v' "$table" > "$work/tables/$variant.csv.part"
+    mv "$work/tables/$variant.csv.part" "$work/tables/$variant.csv"
+done
+
+# strain in long form: one row per case and strain method, errors in microstrain, with a column
+# 'method_size' ("METHOD SIZE px", prefixed by the variant unless it is 'extended') to draw one line
+# per strain method and image size
+strain_table="$work/strain.csv"
+awk "$csv_split"'
+NR == 1 {
+    n = split_csv($0, head)
+    for (i = 1; i <= n; i++) index_of[head[i]] = i
+    print "variant,image_width,subset_size,step,strain_method,method_size,n_scored," \
+          "exx_mae_microstrain,exx_std_microstrain,eyy_mae_microstrain,eyy_std_microstrain," \
+          "gxy_mae_microstrain,gxy_std_microstrain"
+    split("differentiate smooth-differentiate gradients gradients-smoothed", methods, " ")
+    split("exx eyy gxy", comps, " ")
+    next
+}
+{
+    split_csv($0, cell)
+    for (m = 1; m <= 4; m++) {
+        key = "strain." methods[m] ".exx.mae"
+        if (!(key in index_of) || cell[index_of[key]] == "") continue
+        line = cell[1] "," cell[index_of["image_width"]] "," cell[index_of["subset_size"]] "," \
+               cell[index_of["step"]] "," methods[m] "," (cell[1] == "extended" ? "" : cell[1] " ") methods[m] " " \
+               cell[index_of["image_width"]] " px," \
+               cell[index_of["n_scored"]]
+        for (k = 1; k <= 3; k++) {
+            mae = cell[index_of["strain." methods[m] "." comps[k] ".mae"]]
+            std = cell[index_of["strain." methods[m] "." comps[k] ".std"]]
+            line = line "," (mae == "" ? "" : sprintf("%.6g", mae * 1e6)) "," (std == "" ? "" : sprintf("%.6g", std * 1e6))
+        }
+        print line
+    }
+}' "$table" > "$strain_table.part"
+mv "$strain_table.part" "$strain_table"
+echo "table of every case: $table ($(($(wc -l < "$table") - 1)) rows); strain: $strain_table" >&2
+
+# ---------------------------------------------------------------- figures like the paper's
+if [ "$figures" = 1 ]; then
+    figs="$work/figures"
+    mkdir -p "$figs"
+    plot() {
+        "$DICPIPE" plot "$@" --overwrite --quiet || { echo "a figure failed: $*" >&2; failed=1; }
+    }
+    for variant in $variants; do
+        t="$work/tables/$variant.csv"
+        plot "$t" -o "$figs/e2e-$variant.png" --x subset_size --y e2e_mean --yerr e2e_std --by image_width \
+            --title "$variant: mean end-to-end error"
+        plot "$t" -o "$figs/u-$variant.png" --x subset_size --y displacement.u.mae --yerr displacement.u.std \
+            --by image_width --title "$variant: mean absolute error of u"
+        plot "$t" -o "$figs/v-$variant.png" --x subset_size --y displacement.v.mae --yerr displacement.v.std \
+            --by image_width --title "$variant: mean absolute error of v"
+        plot "$t" -o "$figs/time-$variant.png" --x subset_size --y cost.seconds_per_subset --by image_width \
+            --title "$variant: time per subset (whole correlation / points)"
+        case "$variant" in
+            extended*)
+                plot "$t" -o "$figs/iterations-$variant.png" --x subset_size --y cost.mean_iterations \
+                    --by image_width --title "$variant: mean Gauss-Newton iterations" ;;
+        esac
+    done
+    plot "$table" -o "$figs/e2e-all.png" --x subset_size --y e2e_mean --by variant_size --logy \
+        --title "mean end-to-end error, every variant and image size"
+    plot "$table" -o "$figs/time-all.png" --x subset_size --y cost.seconds_per_subset --by variant_size --logy \
+        --title "time per subset, every variant and image size"
+    for variant in basic extended extended-dense; do
+        t="$work/tables/strain-$variant.csv"
+        awk -F, -v v="$variant" 'NR == 1 || $1 == v' "$strain_table" > "$t.part" && mv "$t.part" "$t"
+        [ "$(wc -l < "$t")" -gt 1 ] || continue
+        for comp in exx eyy gxy; do
+            plot "$t" -o "$figs/strain-$comp-$variant.png" --x subset_size --y "${comp}_mae_microstrain" \
+                --by method_size --logy --title "$variant: mean absolute error of $comp (microstrain)"
+        done
+    done
+    echo "figures in $figs" >&2
+fi
+
+echo "$table"
+exit "$failed"
