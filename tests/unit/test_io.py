@@ -100,3 +100,13 @@ def test_result_and_strain_round_trip(tmp_path):
     with pytest.raises(InputFileError, match="not a readable"):
         (tmp_path / "bad.npz").write_bytes(b"nonsense")
         load_result(tmp_path / "bad.npz")
+
+
+def test_top_level_api_names_resolve():
+    import dicpipe
+
+    for name in ("simulate_pair", "correlate_pair", "CorrelateOptions", "compute_strain", "score_field",
+                 "read_truth"):
+        assert callable(getattr(dicpipe, name)), name
+    with pytest.raises(AttributeError):
+        dicpipe.no_such_name  # noqa: B018
