@@ -572,7 +572,7 @@ class _Context:
         out_status[ill] = Status.ILL_CONDITIONED
         matrices = _warp_matrices(init, quadratic)
         active = np.flatnonzero(usable)
-        # Working copies restricted to the active set; compacted when it shrinks enough.
+        # Working copies restricted to the active set, compacted whenever points finish.
         work = _Active(active, x, y, fc, f_norm, jac, inverse, constant)
         previous_zncc = np.full(k, np.nan)
         previous_norm = np.full(k, np.inf)
@@ -597,14 +597,18 @@ class _Context:
             g -= g_mean[:, None]
             g_norm = np.sqrt(np.einsum("kn,kn->k", g, g, dtype=np.float64))
             cross = np.einsum("kn,kn->k", work.fc, g, dtype=np.float64)
-            flat = g_norm <= 0.0
-            g_norm_safe = np.where(flat, 1.0, g_norm)
+            failed = g_norm <= 0.0
+            g_norm_safe = np.where(failed, 1.0, g_norm)
             correlation = cross / (work.f_norm * g_norm_safe)
             projected = np.matmul(work.inverse, np.matmul(work.jac, g[:, :, None]).astype(np.float64))[:, :, 0]
             scaled_step = -work.constant + (work.f_norm / g_norm_safe)[:, None] * projected
             step = scaled_step * inv_scales  # parameter increments (unscaled)
-            # inverse-compositional update: M <- M(p) M(dp)^-1
-            matrices[idx] = np.matmul(matrices[idx], np.linalg.inv(_warp_matrices(step, quadratic)))
+            # inverse-compositional update: M <- M(p) M(dp)^-1; an increment that is not
+            # finite or whose warp cannot be inverted (a fold) means divergence
+            inverse_step, invertible = _invert_warps(_warp_matrices(step, quadratic))
+            failed |= ~invertible
+            good = np.flatnonzero(invertible)
+            matrices[idx[good]] = np.matmul(matrices[idx[good]], inverse_step[good])
             out_iter[idx] = iteration
             out_zncc[idx] = correlation
             step_norm = np.sqrt(np.einsum("kp,kp->k", scaled_step, scaled_step))
@@ -618,9 +622,9 @@ class _Context:
                 previous_norm[idx] = step_norm
             else:
                 done = step_norm < self.tolerance
-            done &= ~flat
-            out_status[idx[flat]] = Status.NOT_CONVERGED
-            finished = done | flat
+            done &= ~failed
+            out_status[idx[failed]] = Status.NOT_CONVERGED
+            finished = done | failed
             if np.any(finished):
                 work.drop(~finished)
         # points still active after the last iteration did not converge
@@ -628,6 +632,18 @@ class _Context:
             out_status[work.index] = Status.NOT_CONVERGED
         params = _params_from_matrices(matrices, quadratic)
         return params, out_zncc, out_iter, out_status
+
+
+def _invert_warps(matrices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched inverse of warp matrices, and which of them were finite and invertible."""
+    finite = np.all(np.isfinite(matrices), axis=(1, 2))
+    det = np.zeros(matrices.shape[0])
+    det[finite] = np.linalg.det(matrices[finite])
+    ok = finite & (np.abs(det) > 1e-6)
+    inverse = np.full_like(matrices, np.nan)
+    if np.any(ok):
+        inverse[ok] = np.linalg.inv(matrices[ok])
+    return inverse, ok
 
 
 class _Active:

@@ -269,3 +269,23 @@ def test_bad_inputs_raise(pairs):
     quadratic = IcgnOptions(subset_size=31, shape_function="quadratic")
     assert refine_points(reference, deformed, X, Y, np.zeros((1, 6)), quadratic).params.shape == (1, 12)
     assert DEFAULT_TOLERANCE == 1e-3
+
+
+def test_collapsed_or_diverging_warps_are_not_converged(pairs):
+    reference, deformed, _ = pairs["translation"]
+    X, Y = np.array([80.0, 60.0]), np.array([80.0, 100.0])
+    initial = np.zeros((2, 6))
+    initial[0, 2] = initial[0, 5] = -1.0  # the warped subset collapses onto one point
+    result = refine_points(reference, deformed, X, Y, initial, IcgnOptions(subset_size=31))
+    assert result.status[0] == Status.NOT_CONVERGED and np.isnan(result.params[0]).all()
+    assert result.status[1] == Status.OK
+
+
+def test_invert_warps_flags_singular_and_non_finite():
+    from dicpipe.correlate.icgn import _invert_warps
+
+    m = np.stack([np.eye(3), np.zeros((3, 3)), np.full((3, 3), np.nan), np.diag([2.0, 4.0, 1.0])])
+    inverse, ok = _invert_warps(m)
+    np.testing.assert_array_equal(ok, [True, False, False, True])
+    np.testing.assert_allclose(inverse[3], np.diag([0.5, 0.25, 1.0]), rtol=0, atol=1e-15)
+    assert np.isnan(inverse[1]).all()
