@@ -8,8 +8,9 @@ Sections (``--section``, default all):
     (0.37, -0.21) px, 1 % affine strain (exx 0.01, eyy -0.005, shear 0.002), 0.5 degree
     rotation, and a quadratic field (affine and quadratic shape functions). Two patterns:
     ``blobs`` (Gaussian blobs of sigma 1.6 px in closed form, tests/unit/_blobs.py) and
-    ``simulator`` (dicpipe.simulate: discs of 5 px by area coverage, Gaussian blur 1 px,
-    16-bit).
+    ``simulator`` (dicpipe.simulate: discs of 5 px by area coverage, Gaussian blur 1 px
+    or 1.5 px, 16-bit; the hard disc edges alias, which sets a floor that no interpolant
+    removes at blur 1 px).
 ``noise``
     The blob pair with Gaussian noise added to both images; the error's standard deviation
     against the noise bound ``sqrt(2) sigma / sqrt(sum over the subset of (df/dx)^2)``
@@ -69,8 +70,8 @@ def fields_for(size: int):
     }
 
 
-def simulator_pair(name: str, size: int):
-    """The same fields rendered by dicpipe.simulate (discs, blur 1 px, 16-bit)."""
+def simulator_pair(name: str, size: int, blur: float = 1.0):
+    """The same fields rendered by dicpipe.simulate (discs of 0.01 L = 5 px, Gaussian blur, 16-bit)."""
     from dicpipe.simulate import simulate_pair
 
     centre = (size - 1) / 2.0
@@ -84,7 +85,7 @@ def simulator_pair(name: str, size: int):
         expression_u = f"0.3 + 1.5*((x-{centre})/{centre})**2 + 0.5*((x-{centre})/{centre})*((y-{centre})/{centre})"
         expression_v = f"-0.2 + 1.0*((y-{centre})/{centre})**2 - 0.8*((x-{centre})/{centre})*((y-{centre})/{centre})"
         kwargs = {"field": "expression", "field_params": {"u": expression_u, "v": expression_v}}
-    sim = simulate_pair(width=size, blur_sigma=1.0, speckle_motion="deform", seed=1, **kwargs)
+    sim = simulate_pair(width=size, blur_sigma=blur, speckle_motion="deform", seed=1, **kwargs)
 
     def truth(X, Y):
         values = sim.field.evaluate(X, Y)
@@ -121,12 +122,13 @@ def section_accuracy(args):
     print()
     print("| pattern | field | shape function | " + " | ".join(methods) + " |")
     print("|---|---|---|" + "---:|" * len(methods))
-    for pattern in ("blobs", "simulator"):
+    for pattern in ("blobs", "simulator blur 1", "simulator blur 1.5"):
         for name, field in fields_for(size).items():
             if pattern == "blobs":
                 reference, deformed = (a.astype(np.float32) for a in pair((size, size), field, seed=1))
             else:
-                reference, deformed, field = simulator_pair(name, size)
+                blur = float(pattern.rsplit(" ", 1)[1])
+                reference, deformed, field = simulator_pair(name, size, blur)
             shape_functions = ("affine", "quadratic") if name == "quadratic" else ("affine",)
             interpolants = {m: build_interpolant(deformed, m) for m in methods}
             for shape_function in shape_functions:
