@@ -242,6 +242,42 @@ def _param_scales(half: float, quadratic: bool) -> np.ndarray:
     return np.asarray(scales)
 
 
+@dataclass(frozen=True)
+class PreparedReference:
+    """A reference image with its B-spline gradients, for many :func:`refine_points` calls.
+
+    Build it with :func:`prepare_reference`; a pipeline that refines the points in waves
+    (seeded growth) then computes the gradients once instead of once per call.
+
+    Attributes
+    ----------
+    image : ndarray of float32
+    grad_x, grad_y : ndarray of float32
+        :func:`dicpipe.correlate.interp.reference_gradients` of the whole image.
+    grey_std : float
+        Standard deviation of the image's grey levels (the NO_TEXTURE scale).
+    """
+
+    image: np.ndarray
+    grad_x: np.ndarray
+    grad_y: np.ndarray
+    grey_std: float
+
+
+def prepare_reference(reference: np.ndarray) -> PreparedReference:
+    """Compute the reference image's gradients once (see :class:`PreparedReference`)."""
+    ref = np.asarray(reference)
+    if ref.ndim != 2 or min(ref.shape) < 4:
+        msg = f"the reference image must be 2-D and at least 4 x 4 pixels, got shape {ref.shape}."
+        raise ParameterError(msg)
+    if not np.all(np.isfinite(ref)):
+        msg = "the reference image contains NaN or infinite values."
+        raise ParameterError(msg)
+    grad_x, grad_y = reference_gradients(np.asarray(ref, dtype=np.float64), order=5)
+    image = np.ascontiguousarray(ref, dtype=np.float32)
+    return PreparedReference(image, grad_x, grad_y, float(np.std(ref, dtype=np.float64)))
+
+
 def _check_inputs(reference, deformed, x, y, initial, options):
     if not isinstance(options, IcgnOptions):
         msg = f"options must be an IcgnOptions, got {type(options).__name__}."
@@ -249,13 +285,16 @@ def _check_inputs(reference, deformed, x, y, initial, options):
     if not isinstance(deformed, Interpolant):
         msg = "deformed must be an Interpolant from dicpipe.correlate.interp.build_interpolant."
         raise ParameterError(msg)
-    ref = np.asarray(reference)
-    if ref.ndim != 2:
-        msg = f"the reference image must be 2-D, got shape {ref.shape}."
-        raise ParameterError(msg)
-    if not np.all(np.isfinite(ref)):
-        msg = "the reference image contains NaN or infinite values."
-        raise ParameterError(msg)
+    if isinstance(reference, PreparedReference):
+        ref = reference.image
+    else:
+        ref = np.asarray(reference)
+        if ref.ndim != 2:
+            msg = f"the reference image must be 2-D, got shape {ref.shape}."
+            raise ParameterError(msg)
+        if not np.all(np.isfinite(ref)):
+            msg = "the reference image contains NaN or infinite values."
+            raise ParameterError(msg)
     x = np.asarray(x, dtype=np.float64).ravel()
     y = np.asarray(y, dtype=np.float64).ravel()
     if x.shape != y.shape:
@@ -287,7 +326,7 @@ def _check_inputs(reference, deformed, x, y, initial, options):
 
 
 def refine_points(
-    reference: np.ndarray,
+    reference: np.ndarray | PreparedReference,
     deformed: Interpolant,
     x: np.ndarray,
     y: np.ndarray,
@@ -300,8 +339,9 @@ def refine_points(
 
     Parameters
     ----------
-    reference : ndarray, 2-D
-        Reference image (grey levels; float32 recommended).
+    reference : ndarray, 2-D, or PreparedReference
+        Reference image (grey levels), or the same with its gradients from
+        :func:`prepare_reference` (saves recomputing them when called many times).
     deformed : Interpolant
         The deformed image, from :func:`dicpipe.correlate.interp.build_interpolant`.
     x, y : ndarray, shape (N,)
@@ -366,20 +406,25 @@ def refine_points(
     if n_points == 0:
         return IcgnResult(params, zncc, iterations, status)
 
-    half = options.subset_size // 2
-    # Gradients and grey levels over the bounding box of the subsets (plus a margin that
-    # makes the B-spline prefilter's boundary effect negligible: its influence decays as
-    # 0.43^distance).
-    margin = 24
-    height, width = ref.shape
-    row0 = int(max(0, y.min() - half - margin))
-    row1 = int(min(height, y.max() + half + margin + 1))
-    col0 = int(max(0, x.min() - half - margin))
-    col1 = int(min(width, x.max() + half + margin + 1))
-    window = np.asarray(ref[row0:row1, col0:col1], dtype=np.float64)
-    grad_x, grad_y = reference_gradients(window, order=5)
-    window32 = window.astype(np.float32)
-    global_std = float(np.std(ref, dtype=np.float64))
+    if isinstance(reference, PreparedReference):
+        row0 = col0 = 0
+        window32, grad_x, grad_y = reference.image, reference.grad_x, reference.grad_y
+        global_std = reference.grey_std
+    else:
+        # Gradients and grey levels over the bounding box of the subsets (plus a margin that
+        # makes the B-spline prefilter's boundary effect negligible: its influence decays as
+        # 0.43^distance).
+        half = options.subset_size // 2
+        margin = 24
+        height, width = ref.shape
+        row0 = int(max(0, y.min() - half - margin))
+        row1 = int(min(height, y.max() + half + margin + 1))
+        col0 = int(max(0, x.min() - half - margin))
+        col1 = int(min(width, x.max() + half + margin + 1))
+        window = np.asarray(ref[row0:row1, col0:col1], dtype=np.float64)
+        grad_x, grad_y = reference_gradients(window, order=5)
+        window32 = window.astype(np.float32)
+        global_std = float(np.std(ref, dtype=np.float64))
 
     finite = np.all(np.isfinite(init), axis=1)
     status[~finite] = Status.NO_INITIAL_GUESS
