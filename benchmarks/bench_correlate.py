@@ -242,9 +242,27 @@ def section_threshold() -> None:
             peak = result.zncc[np.isfinite(result.zncc)]
             p1, p50, p99 = np.percentile(peak, [1, 50, 99])
             rows.append([name, subset, peak.size, float(p1), float(p50), float(p99), float(peak.max()),
-                         float(np.mean(peak >= 0.7))])
+                         float(np.mean(peak >= 0.7)), float(np.mean(peak >= 0.8))])
     table("Peak ZNCC of the integer search (radius 6 px, step 10), true vs unrelated pairs",
-          ["pair", "subset", "points", "1 %", "median", "99 %", "max", "fraction >= 0.7"], rows)
+          ["pair", "subset", "points", "1 %", "median", "99 %", "max", "fraction >= 0.7", "fraction >= 0.8"], rows)
+
+    rows = []
+    for name, (a, b) in pairs.items():
+        first, second = read_image(a).data, read_image(b).data
+        height, width = min(first.shape[0], second.shape[0]), min(first.shape[1], second.shape[1])
+        first, second = first[:height, :width], second[:height, :width]
+        for subset in (21, 31):
+            result = correlate_pair(first, second, CorrelateOptions(subset_size=subset, step=15, zncc_threshold=-1.0,
+                                                                    initial_guess="search"))
+            value = result.zncc[result.valid]
+            if value.size == 0:
+                rows.append([name, subset, 0, "", "", "", "", ""])
+                continue
+            p01, p1, p50 = np.percentile(value, [0.1, 1, 50])
+            rows.append([name, subset, value.size, float(p01), float(p1), float(p50), float(value.max()),
+                         float(np.mean(value >= 0.8))])
+    table("ZNCC after Extended DIC (IC-GN, search around zero, every point kept), step 15",
+          ["pair", "subset", "points", "0.1 %", "1 %", "median", "max", "fraction >= 0.8"], rows)
 
 
 def section_seeded() -> None:

@@ -30,6 +30,7 @@ B. Pan, Applied Optics 48 (2009) 1535, doi:10.1364/AO.48.001535 (reliability-gui
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from typing import Callable, Literal
 
@@ -48,7 +49,7 @@ INITIAL_GUESSES = ("auto", "search", "seeded")
 DEFAULT_SUBSET_SIZE = 31
 DEFAULT_STEP = 5
 DEFAULT_SEARCH_RADIUS = 6
-DEFAULT_ZNCC_THRESHOLD = 0.7  # benchmarks/bench_correlate.py --section threshold
+DEFAULT_ZNCC_THRESHOLD = 0.8  # benchmarks/bench_correlate.py --section threshold
 DEFAULT_TEXTURE_THRESHOLD = 0.01
 DEFAULT_MIN_MASK_FRACTION = 0.9
 DEFAULT_FALLBACK_FRACTION = 0.1
@@ -57,6 +58,10 @@ DEFAULT_LOCAL_SEARCH_RADIUS = 3
 DEFAULT_EXTENDED_SEARCH_STRIDE = 3
 _MIN_SPARSE_POINTS = 50
 _SEED_TRIES = 5
+# A seed's whole-image integer peak must pass --zncc-threshold and its own ZNCC after Basic or
+# Extended DIC must reach this: unrelated speckle images reach 0.87 (integer) and 0.98 (IC-GN,
+# subset 21, a degenerate warp) at single points (bench_correlate --section threshold).
+SEED_MIN_ZNCC = 0.9
 
 
 def _default_interpolation() -> str:
@@ -500,8 +505,10 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         for index in seeds:
             seed = global_seed(reference, deformed, int(flat_x[index]), int(flat_y[index]),
                                subset_size=options.subset_size, index=index)
-            if not seed.ok:
-                tries.append({"x": int(flat_x[index]), "y": int(flat_y[index]), "zncc": None})
+            if not seed.ok or not seed.zncc >= options.zncc_threshold:
+                # the seed's whole-image integer peak must itself pass the threshold
+                tries.append({"x": int(flat_x[index]), "y": int(flat_y[index]),
+                              "zncc": float(seed.zncc) if seed.ok else None, "status": "LOW_CORRELATION"})
                 continue
             initial = np.zeros((1, n_params))
             initial[0, :2] = seed.u, seed.v
@@ -514,6 +521,12 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
                           "u": float(seed.u), "v": float(seed.v), "status": Status(int(s[0])).name})
             flat_params[idx], flat_zncc[idx], flat_status[idx] = p, z, s
             iterations.ravel()[idx] = it
+            if s[0] == Status.OK and not z[0] >= max(options.zncc_threshold, SEED_MIN_ZNCC):
+                # A seed starts everything: accept only a clearly correlated one.
+                s = np.array([Status.LOW_CORRELATION], np.int8)
+                flat_status[idx] = s
+                tries[-1]["status"] = Status.LOW_CORRELATION.name
+            tries[-1]["zncc_solved"] = None if not np.isfinite(z[0]) else float(z[0])
             if s[0] == Status.OK:
                 found_seed = (int(np.rint(p[0, 0])), int(np.rint(p[0, 1])))
                 break
@@ -526,9 +539,9 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
             solved = status == Status.OK
             attempted = ~candidates | solved
         else:
+            # Seeds that failed are reached again from their neighbours, with a better guess.
             solved = status == Status.OK
             attempted = ~candidates | solved
-            attempted.ravel()[seeds[:len(tries)]] = True
 
     # Stage: reliability-guided propagation into the points still unsolved.
     tick = time.perf_counter()
@@ -543,6 +556,11 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     tracker.finish()
 
     valid = status == Status.OK
+    if not valid.any():
+        worst = max(((int(np.count_nonzero(status[candidates] == code)), Status(code).name)
+                     for code in np.unique(status[candidates])), default=(0, "none"))
+        warnings.warn(f"No point could be measured; most of the {n_candidates} measurable points are "
+                      f"{worst[1]} (are the images of the same specimen?).", stacklevel=2)
     u = np.where(valid, params[:, :, 0], np.nan)
     v = np.where(valid, params[:, :, 1], np.nan)
     gradients = None

@@ -236,3 +236,14 @@ def test_sparse_search_for_extended_guesses_gives_the_same_field():
     np.testing.assert_allclose(fields[3].v[ok], fields[1].v[ok], rtol=0, atol=1e-3)
     for field in fields.values():
         assert np.mean(np.hypot(field.u - 2.6, field.v + 1.45)[ok]) < 0.001
+
+
+def test_unrelated_images_give_a_file_of_flagged_points_and_a_warning(images, tmp_path):
+    other = write16(tmp_path / "other.tif", blob_image((120, 130), seed=77))
+    output = tmp_path / "unrelated.npz"
+    result = run(images["reference"], other, "-o", output, "--subset-size", "21", "--step", "10", "-q")
+    assert result.exit_code == 0, result.output
+    assert "Warning: No point could be measured" in result.stderr
+    field = load_result(output)
+    assert not field.valid.any() and np.isnan(field.u).all()
+    assert field.meta["initial_guess_strategy"] == "seeded"

@@ -23,9 +23,9 @@ from dicpipe.io.images import read_image
 pytestmark = pytest.mark.realdata
 
 
-def correlate(reference, deformed, **options):
+def correlate(reference, deformed, *, step=25, **options):
     return correlate_pair(read_image(reference).data, read_image(deformed).data,
-                          CorrelateOptions(step=25, **options))
+                          CorrelateOptions(step=step, **options))
 
 
 def test_sample3_subpixel_translations(realdata):
@@ -115,3 +115,21 @@ def test_sample12_open_hole_with_mask(realdata):
     # tension along y: measured (step 25; 387 measurable, 213 OUTSIDE_MASK) v from -11.9 to -5.0 px
     # (1-99 %), median eyy 0.0066
     assert 0.004 < np.nanmedian(field.gradients["dvdy"]) < 0.009
+
+
+def test_opencorr_boolean_tension_45_percent(realdata):
+    folder = realdata / "opencorr_boolean_tension_large_strain"
+    field = correlate(folder / "utn_00.bmp", folder / "utn_45.bmp", method="extended", step=40)
+    # u = 0.45 x (up to 1700 px), v = -0.135 (y - 250): the seeded path; the first seed's
+    # whole-image peak (ZNCC 0.79) is rejected and the second one (0.85) accepted
+    assert field.meta["initial_guess_strategy"] == "seeded"
+    tries = field.meta["seed"]["tries"]
+    assert tries[0]["status"] == "LOW_CORRELATION" and tries[-1]["status"] == "OK"
+    # every textured point is measured (the flat background is NO_TEXTURE): 744 of 744
+    assert field.valid.sum() == field.meta["n_measurable"] == 744
+    error = np.hypot(field.u - 0.45 * field.x, field.v + 0.135 * (field.y - 250))[field.valid]
+    # measured mean 0.0073 px, max 0.029 px; gradients within 0.0036 of the truth
+    assert error.mean() < 0.015 and error.max() < 0.06
+    truth = {"dudx": 0.45, "dudy": 0.0, "dvdx": 0.0, "dvdy": -0.135}
+    for name, value in truth.items():
+        np.testing.assert_allclose(field.gradients[name][field.valid], value, rtol=0, atol=0.008)
