@@ -179,6 +179,9 @@ class CorrelateOptions:
         whole("step", self.step, 1)
         whole("search_radius", self.search_radius, 1)
         whole("max_iterations", self.max_iterations, 1)
+        if self.max_iterations > 10_000:
+            msg = f"--max-iterations must be at most 10000 (iterations are stored as int16), not {self.max_iterations}."
+            raise ParameterError(msg)
         whole("local_search_radius", self.local_search_radius, 1)
         if self.search_stride is not None:
             whole("search_stride", self.search_stride, 1)
