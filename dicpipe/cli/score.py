@@ -4,6 +4,9 @@ TRUTH is a simulate sidecar (truth.json), a field description such as
 translation:u=0.5,v=0.5 or "expression:u=0.1*sin(x/10),v=0", or a table:
 table:truth.csv (u(x) or v(y) columns, or one row per deformed file name).
 The report is JSON (-o, or --json on stdout); a table goes to stderr.
+--challenge adds DIC Challenge metrics (star-displacement, star-strain: spatial
+resolution, noise floor, MEI; noise-floor: bias and std of a rigid motion).
+TRUTH none: no scoring, statistics and --maps of the measured fields only.
 """
 
 from __future__ import annotations
@@ -90,6 +93,71 @@ def _print_table(report: dict, console) -> None:
         console.print(f"note: {note}")
 
 
+def _print_challenge(block: dict, console) -> None:
+    def fmt(value, suffix=""):
+        return "-" if value is None else f"{value:.4g}{suffix}"
+
+    if "curve" in block:
+        units = " px" if block["kind"] == "displacement" else ""
+        console.print(f"challenge {block['name']}: spatial resolution {fmt(block['spatial_resolution_px'], ' px')}, "
+                      f"noise floor {fmt(block['noise_floor'], units)}, MEI {fmt(block['mei'], ' px^2')}")
+        console.print(f"  noise floor: {block['noise_floor_source']}")
+    else:
+        console.print(f"challenge {block['name']}: bias u {fmt(block['bias_u'])} / v {fmt(block['bias_v'])} px, "
+                      f"noise floor u {fmt(block['noise_floor_u'])} / v {fmt(block['noise_floor_v'])} px")
+    for note in block.get("notes", []):
+        console.print(f"  note: {note}")
+
+
+def _without_truth(result_path, field, strains, reference, image_source, image_notes, *, output, maps,
+                   json_output, overwrite, quiet, challenge) -> None:
+    """--truth none: statistics of the measured values and maps of the fields, nothing scored."""
+    from dicpipe.errors import ParameterError
+    from dicpipe.io.atomic import atomic_outputs, check_outputs
+    from dicpipe.io.images import sha256_file
+    from dicpipe.score.report import report_to_json, summarise_field
+
+    if challenge is not None:
+        msg = "--challenge needs a truth: give --truth (e.g. the star's expression), not none."
+        raise ParameterError(msg)
+    report = summarise_field(field, strains=strains)
+    report["notes"].extend(image_notes)
+    report["inputs"] = {
+        "result": {"path": str(result_path), "sha256": sha256_file(result_path)},
+        "images": ({"source": image_source, "reference": reference.path} if reference is not None else None),
+    }
+    text = report_to_json(report)
+    written = []
+    if maps is not None:
+        from dicpipe.score.maps import render_field_maps, write_png
+
+        pictures = render_field_maps(field, strains=strains,
+                                     reference_image=reference.data if reference is not None else None)
+        targets = {name: maps / f"{name}.png" for name in pictures}
+        check_outputs(list(targets.values()), overwrite=overwrite)
+        with atomic_outputs(list(targets.values())) as temporaries:
+            for (name, picture), tmp in zip(pictures.items(), temporaries):
+                write_png(tmp, picture)
+        written.append(f"{len(targets)} maps in {maps}")
+    if output is not None:
+        with atomic_outputs([output]) as (tmp,):
+            tmp.write_text(text, encoding="utf-8")
+        written.append(str(output))
+    if json_output:
+        typer.echo(text, nl=False)
+    if not quiet:
+        console = stderr_console()
+        fields = report["fields"]
+        for comp in ("u", "v"):
+            s = fields[comp]
+            if s["mean"] is not None:
+                std = "-" if s["std"] is None else f"{s['std']:.4g}"
+                console.print(f"{comp} px: mean {s['mean']:.4g}, std {std}, min {s['min']:.4g}, max {s['max']:.4g}")
+        console.print(f"points {report['n_points']}: valid {report['n_valid']}, invalid {report['n_invalid']} (no truth)")
+        if written:
+            console.print("wrote " + "; ".join(written))
+
+
 @handle_errors
 def command(
     result: Annotated[Path, typer.Argument(help="Result file (.npz) written by dicpipe correlate.")],
@@ -104,6 +172,11 @@ def command(
         "--images", help="Reference and deformed images (default: the paths in the result's meta).")] = None,
     noise_sigma: Annotated[Optional[float], typer.Option(
         "--noise-sigma", help="Image noise std in grey levels (default: sidecar, else estimated).")] = None,
+    challenge: Annotated[Optional[str], typer.Option(
+        "--challenge", help="DIC Challenge metrics: star-displacement, star-strain (optional ,p0=,slope=,"
+                            "amplitude=,y0=,band=,threshold=,smooth=) or noise-floor.")] = None,
+    noise_floor: Annotated[Optional[Path], typer.Option(
+        "--noise-floor", help="With --challenge star-*: result (.npz) of a noise-floor pair (no motion).")] = None,
     json_output: JsonOption = False,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
@@ -119,6 +192,10 @@ def command(
     field = load_result(result)
     strains = [load_strain(path) for path in strain or []]
     reference, deformed, image_source, image_notes = _find_images(result, field.meta, images)
+    if truth.strip().lower() == "none":
+        _without_truth(result, field, strains, reference, image_source, image_notes, output=output, maps=maps,
+                       json_output=json_output, overwrite=overwrite, quiet=quiet, challenge=challenge)
+        return
     image_size = (reference.shape[1], reference.shape[0]) if reference is not None else None
     truth_model = read_truth(truth, result_meta=field.meta, image_size=image_size)
     report = score_field(field, truth_model, strains=strains,
@@ -126,6 +203,20 @@ def command(
                          deformed_image=deformed.data if deformed is not None else None,
                          noise_sigma=noise_sigma)
     report["notes"].extend(image_notes)
+    if challenge is not None:
+        from dicpipe.score.challenge import score_challenge
+
+        noise_field = load_result(noise_floor) if noise_floor is not None else None
+        report["challenge"] = score_challenge(challenge, field, truth=truth_model, strains=strains,
+                                              noise_result=noise_field,
+                                              image_width=image_size[0] if image_size else None)
+        if noise_floor is not None:
+            report["challenge"]["noise_floor_result"] = {"path": str(noise_floor), "sha256": sha256_file(noise_floor)}
+    elif noise_floor is not None:
+        from dicpipe.errors import ParameterError
+
+        msg = "--noise-floor is used only with --challenge star-displacement or star-strain."
+        raise ParameterError(msg)
     report["inputs"] = {
         "result": {"path": str(result), "sha256": sha256_file(result)},
         "strain": [{"path": str(p), "sha256": sha256_file(p)} for p in strain or []],
@@ -139,6 +230,10 @@ def command(
 
         pictures = render_score_maps(field, truth_model, strains=strains,
                                      reference_image=reference.data if reference is not None else None)
+        if "curve" in report.get("challenge", {}):
+            from dicpipe.score.challenge import render_star_curve
+
+            pictures["challenge_star"] = render_star_curve(report["challenge"])
         targets = {name: maps / f"{name}.png" for name in pictures}
         check_outputs(list(targets.values()), overwrite=overwrite)
         with atomic_outputs(list(targets.values())) as temporaries:
@@ -159,5 +254,7 @@ def command(
         if not console.is_terminal:
             console.width = 120  # a log file: no need to squeeze the table into 80 columns
         _print_table(report, console)
+        if "challenge" in report:
+            _print_challenge(report["challenge"], console)
         if written:
             console.print("wrote " + "; ".join(written))

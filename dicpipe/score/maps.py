@@ -294,6 +294,41 @@ def render_score_maps(result: DisplacementField, truth, *, strains: Iterable[Str
     return maps
 
 
+def render_field_maps(result: DisplacementField, *, strains: Iterable[StrainField] = (),
+                      reference_image: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Maps of the measured fields alone (no truth): ``u, v`` and each strain's components.
+
+    For real experiments without ground truth (``dicpipe score RESULT --truth none --maps DIR``).
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``u, v`` and ``strain_<method>_<exx|eyy|gxy>``, BGR uint8.
+    """
+    from dicpipe.score.report import STRAIN_COMPONENTS, strain_key
+
+    valid = np.asarray(result.valid, bool)
+    common = dict(x=result.x, y=result.y, reference_image=reference_image)
+    subtitle = f"{int(valid.sum())} valid of {valid.size} points; no truth"
+    maps = {
+        "u": render_map(result.u, valid, title="u: measured displacement along x (px)", units="px",
+                        subtitle=subtitle, **common),
+        "v": render_map(result.v, valid, title="v: measured displacement along y, down (px)", units="px",
+                        subtitle=subtitle, **common),
+    }
+    names = {"exx": "exx = du/dx", "eyy": "eyy = dv/dy", "gxy": "gxy = du/dy + dv/dx (engineering)"}
+    taken: set[str] = set()
+    for strain in strains:
+        key = strain_key(strain, taken)
+        taken.add(key)
+        for comp in STRAIN_COMPONENTS:
+            maps[f"strain_{key}_{comp}"] = render_map(
+                getattr(strain, comp) * 1e6, strain.valid, title=f"strain {names[comp]}, method {key}",
+                units="microstrain", subtitle=f"window {strain.meta.get('window')}; small strain, image axes",
+                x=strain.x, y=strain.y, reference_image=reference_image)
+    return maps
+
+
 def write_png(path: str | os.PathLike, picture: np.ndarray) -> None:
     """Write a BGR uint8 picture as PNG (raises OutputError on failure)."""
     import cv2

@@ -454,6 +454,62 @@ def report_rows(report: dict[str, Any]) -> list[tuple[str, ...]]:
     return rows
 
 
+# --------------------------------------------------------------------------- without a truth
+
+
+def _value_statistics(values: np.ndarray) -> dict[str, float | None]:
+    values = np.asarray(values, float)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return {"mean": None, "std": None, "min": None, "max": None, "p05": None, "p95": None}
+    return {"mean": float(values.mean()), "std": float(values.std(ddof=1)) if values.size > 1 else None,
+            "min": float(values.min()), "max": float(values.max()),
+            "p05": float(np.percentile(values, 5)), "p95": float(np.percentile(values, 95))}
+
+
+def summarise_field(result: DisplacementField, *, strains: Iterable[StrainField] = ()) -> dict[str, Any]:
+    """Statistics of the measured values themselves, for a result without a truth (``--truth none``).
+
+    Parameters
+    ----------
+    result : DisplacementField
+    strains : iterable of StrainField
+
+    Returns
+    -------
+    dict
+        Schema ``dicpipe.score/1`` with ``truth`` null: ``n_points, n_valid, n_invalid,
+        invalid_by_status``, ``fields.u|v.{mean, std, min, max, p05, p95}`` over the valid
+        points (px), ``fields.strain.<method>.<exx|eyy|gxy>`` (strain), ``cost``, ``run``
+        and ``notes``. Nothing is an error: there is no truth to compare with.
+    """
+    valid = np.asarray(result.valid, bool)
+    ok = valid & np.isfinite(result.u) & np.isfinite(result.v)
+    invalid_by_status = status_counts(result.status, ~valid)
+    if "OK" in invalid_by_status:
+        invalid_by_status["unflagged"] = invalid_by_status.pop("OK")
+    fields: dict[str, Any] = {"u": _value_statistics(result.u[ok]), "v": _value_statistics(result.v[ok]),
+                              "strain": {}}
+    taken: set[str] = set()
+    for strain in strains:
+        key = strain_key(strain, taken)
+        taken.add(key)
+        good = np.asarray(strain.valid, bool)
+        fields["strain"][key] = {name: _value_statistics(getattr(strain, name)[good]) for name in STRAIN_COMPONENTS}
+        fields["strain"][key]["window"] = strain.meta.get("window")
+    size = _meta_size(result.meta) or (None, None)
+    run = {"image_width": size[0], "image_height": size[1], "subset_size": _meta_value(result.meta, "subset_size"),
+           "step": _meta_value(result.meta, "step"), "method": _meta_value(result.meta, "method"),
+           "interpolation": _meta_value(result.meta, "interpolation"), "noise_sigma": None}
+    return {
+        "schema": SCORE_SCHEMA, "dicpipe_version": __version__, "truth": None, "run": run,
+        "n_points": int(result.x.size), "n_valid": int(valid.sum()), "n_invalid": int((~valid).sum()),
+        "invalid_by_status": invalid_by_status, "status_legend": status_legend(list(invalid_by_status)),
+        "fields": fields, "cost": _cost(result),
+        "notes": ["no truth (--truth none): the statistics are of the measured values, not of errors"],
+    }
+
+
 __all__ = ["SCORE_SCHEMA", "score_field", "flatten_report", "append_row", "report_rows", "report_to_json",
            "displacement_errors",
-           "strain_errors", "truth_strain"]
+           "strain_errors", "summarise_field", "truth_strain"]
