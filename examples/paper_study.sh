@@ -11,6 +11,10 @@
 #   extended-paper  Extended DIC as the paper: bicubic spline (--interpolation bspline3), --tolerance paper
 #   extended-dense  Extended DIC with the defaults on a dense grid (step 2 px at 500 px, 4 px at 1000 px),
 #                   subsets 21, 41, 61: strain as the paper computed it, from nearly every pixel
+#   extended-quadratic  Extended DIC with second-order subsets (--shape-function quadratic): the
+#                   cantilever's v is cubic in x, which first-order subsets cannot follow in large subsets
+#   extended-small  Extended DIC with subsets 7, 11, 15 px: around and below the paper's ss_min
+#                   (5, 10, 20 px for the three sizes)
 # Strain by the paper's methods (differentiate, smooth-differentiate, gradients, gradients-smoothed)
 # for the 500 and 1000 px sets (Extended DIC with the defaults and dense, the first two for Basic DIC).
 #
@@ -40,7 +44,7 @@ while [ $# -gt 0 ]; do
         --work)
             [ $# -ge 2 ] || { echo "Error: --work needs a folder." >&2; exit 2; }
             shift; work="$1" ;;
-        -h|--help) sed -n '2,28p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) awk 'NR == 1 { next } /^#/ { sub(/^# ?/, ""); print; next } { exit }' "$0"; exit 0 ;;
         *) echo "Error: unknown option $1 (use --quick, --work DIR or --no-figures)." >&2; exit 2 ;;
     esac
     shift
@@ -57,7 +61,7 @@ if [ "$quick" = 1 ]; then
 else
     sizes="500 1000 2000"
     subsets="21 31 41 51 61 71 81 91 101"
-    variants="basic extended extended-cubic extended-paper extended-dense"
+    variants="basic extended extended-cubic extended-paper extended-dense extended-quadratic extended-small"
 fi
 strain_methods_extended="differentiate smooth-differentiate gradients gradients-smoothed"
 strain_methods_basic="differentiate smooth-differentiate"
@@ -71,7 +75,11 @@ step_for() {
 
 # subsets_for VARIANT, sizes_for VARIANT
 subsets_for() {
-    if [ "$1" = extended-dense ]; then echo "21 41 61"; else echo "$subsets"; fi
+    case "$1" in
+        extended-dense) echo "21 41 61" ;;
+        extended-small) echo "7 11 15" ;;
+        *) echo "$subsets" ;;
+    esac
 }
 sizes_for() {
     if [ "$1" = extended-dense ]; then echo "500 1000"; else echo "$sizes"; fi
@@ -86,6 +94,8 @@ options_for() {
         extended) echo "--method extended" ;;
         extended-cubic) echo "--method extended --interpolation cubic" ;;
         extended-paper) echo "--method extended --interpolation bspline3 --tolerance paper" ;;
+        extended-dense|extended-small) echo "--method extended" ;;
+        extended-quadratic) echo "--method extended --shape-function quadratic" ;;
     esac
 }
 
