@@ -21,6 +21,9 @@ Sections (``--section``, default all):
     1000 x 1000 blob pair, subset 31, step 5 (37,636 points), refinement only (the
     interpolant is built beforehand and timed separately): points/s and mean iterations,
     for several interpolations, chunk sizes and both shape functions.
+``conditioning``
+    Condition numbers of the Gauss-Newton Hessians of speckle subsets (justifies the
+    ILL_CONDITIONED threshold).
 ``memory``
     Peak of NumPy allocations (tracemalloc) during the 1000 x 1000 refinement, and the
     interpolant's size for 2000 x 2000 images.
@@ -46,6 +49,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "unit"))
 
 from _blobs import affine_field, pair  # noqa: E402
 
+from dicpipe.correlate import icgn  # noqa: E402
 from dicpipe.correlate.icgn import DEFAULT_TOLERANCE, IcgnOptions, refine_points  # noqa: E402
 from dicpipe.correlate.interp import DEFAULT_INTERPOLATION, build_interpolant, reference_gradients  # noqa: E402
 from dicpipe.fields import Status  # noqa: E402
@@ -192,8 +196,15 @@ def section_tolerance(args):
     print("| shape function | tolerance | RMS error u | RMS error v | mean iterations | max iterations | not converged |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     for shape_function in ("affine", "quadratic"):
-        for tolerance in (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, "paper"):
-            out, eu, ev, _ = run(reference, interpolant, field, X, Y, tolerance=tolerance, shape_function=shape_function)
+        for tolerance in (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, "paper", "paper, no floor rule"):
+            floor = icgn.PAPER_FLOOR_START
+            if tolerance == "paper, no floor rule":
+                icgn.PAPER_FLOOR_START = 0.0  # the paper's criteria alone
+            try:
+                out, eu, ev, _ = run(reference, interpolant, field, X, Y, tolerance=tolerance.split(",")[0]
+                                     if isinstance(tolerance, str) else tolerance, shape_function=shape_function)
+            finally:
+                icgn.PAPER_FLOOR_START = floor
             failed = int(np.sum(out.status == Status.NOT_CONVERGED))
             print(f"| {shape_function} | {tolerance} | {np.sqrt(np.mean(eu**2)):.3e} | {np.sqrt(np.mean(ev**2)):.3e} | "
                   f"{out.iterations.mean():.2f} | {out.iterations.max()} | {failed} |")
@@ -236,6 +247,33 @@ def section_speed(args):
     print()
 
 
+def section_conditioning(args):
+    """Condition numbers of the px-scaled Hessians of speckle subsets (ILL_CONDITIONED threshold)."""
+    size = 300
+    reference, deformed = (a.astype(np.float32) for a in pair((size, size), fields_for(size)["translation"], seed=1))
+    gx, gy = reference_gradients(reference)
+    print(f"## Conditioning: Hessian condition numbers on a {size} px blob reference (threshold "
+          f"{icgn.MAX_CONDITION:.0e})")
+    print()
+    print("| shape function | subset | points | median | max |")
+    print("|---|---:|---:|---:|---:|")
+    for shape_function in ("affine", "quadratic"):
+        for subset in (11, 21, 31):
+            options = IcgnOptions(subset_size=subset, shape_function=shape_function)
+            context = icgn._Context(options, build_interpolant(deformed, "linear"), reference, gx, gy, 0, 0,
+                                    float(reference.std()))
+            g = np.arange(subset // 2, size - subset // 2, 5, dtype=np.float64)
+            X, Y = (a.ravel() for a in np.meshgrid(g, g))
+            rows = (Y - subset // 2).astype(int)
+            cols = (X - subset // 2).astype(int)
+            hessian = context._hessian(context.windows_gx[rows, cols].reshape(X.size, -1),
+                                       context.windows_gy[rows, cols].reshape(X.size, -1))
+            eig = np.linalg.eigvalsh(hessian)
+            condition = eig[:, -1] / eig[:, 0]
+            print(f"| {shape_function} | {subset} | {X.size} | {np.median(condition):.0f} | {condition.max():.0f} |")
+    print()
+
+
 def section_memory(args):
     reference, deformed, field, X, Y = speed_pair()
     interpolant = build_interpolant(deformed)
@@ -267,19 +305,29 @@ def section_memory(args):
         print(f"| {method} | {4 * factor * factor} | {sizes[0]:.0f} | {sizes[1]:.0f} | {largest} |")
     print()
     print(f"(the 1000 x 1000 {DEFAULT_INTERPOLATION} interpolant measured: {interpolant.nbytes / 1e6:.0f} MB)")
+    del interpolant
+    large = np.random.default_rng(0).random((2000, 2000), dtype=np.float32)
+    tracemalloc.start()
+    base, _ = tracemalloc.get_traced_memory()
+    built = build_interpolant(large)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    print(f"(building the 2000 x 2000 {DEFAULT_INTERPOLATION} interpolant: {built.nbytes / 1e6:.0f} MB held, "
+          f"peak NumPy allocations {(peak - base) / 1e6:.0f} MB)")
     print()
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--section", choices=["accuracy", "noise", "tolerance", "speed", "memory", "all"], default="all")
+    parser.add_argument("--section", choices=["accuracy", "noise", "tolerance", "conditioning", "speed", "memory", "all"],
+                        default="all")
     parser.add_argument("--repeat", type=int, default=3, help="repetitions of each speed case (best is kept)")
     parser.add_argument("--noise-repeats", type=int, default=3, help="noise draws per noise level")
     args = parser.parse_args()
     print("# Extended DIC (IC-GN) benchmark")
     print()
     sections = {"accuracy": section_accuracy, "noise": section_noise, "tolerance": section_tolerance,
-                "speed": section_speed, "memory": section_memory}
+                "conditioning": section_conditioning, "speed": section_speed, "memory": section_memory}
     for name, function in sections.items():
         if args.section in (name, "all"):
             start = time.perf_counter()
