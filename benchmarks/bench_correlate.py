@@ -194,8 +194,9 @@ def section_realdata() -> None:
             continue
         reference = read_image(next(star.glob("*Reference*.tif"))).data
         deformed = read_image(next(star.glob("*Deformed*.tif"))).data
-        for method in ("basic", "extended"):
-            result = correlate_pair(reference, deformed, CorrelateOptions(method=method, subset_size=31, step=10))
+        for method, shape in (("basic", "affine"), ("extended", "affine"), ("extended", "quadratic")):
+            result = correlate_pair(reference, deformed, CorrelateOptions(method=method, subset_size=31, step=10,
+                                                                          shape_function=shape))
             x, y = result.x, result.y
             period = 10 + 0.07 * x
             if key == "star1":
@@ -205,7 +206,8 @@ def section_realdata() -> None:
             # report where the period is long enough for a 31 px subset to follow it (p > 100 px)
             zone = result.valid & (period > 100)
             error = (result.v - true_v)[zone]
-            rows.append([key, method, int(zone.sum()), float(np.sqrt(np.mean(error ** 2))),
+            label = method if method == "basic" else f"{method} ({shape})"
+            rows.append([key, label, int(zone.sum()), float(np.sqrt(np.mean(error ** 2))),
                          float(np.mean(np.abs(error))), "v error where p(x) > 100 px"])
     table("Real sets (DIC Challenge; subset 31, step 10; errors px)",
           ["set", "method", "points", "RMS error", "mean |error|", "what"], rows)
