@@ -49,7 +49,7 @@ SearchMethod = Literal["auto", "box", "template"]
 SEARCH_METHODS = ("auto", "box", "template")
 
 # Cost model for the automatic choice, measured on this machine (2 cores, shared; see
-# benchmarks/bench_correlate.py, "search methods"): seconds per image pixel per offset
+# benchmarks/bench_correlate.py --section search): seconds per image pixel per offset
 # for the box path, and per point for one matchTemplate call.
 _BOX_SECONDS_PER_PIXEL_OFFSET = 4.0e-9
 _TEMPLATE_SECONDS_PER_CALL = 1.5e-5
