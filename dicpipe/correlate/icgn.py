@@ -36,8 +36,8 @@ without redundant computations", Experimental Mechanics 53, 1277-1289, 2013.
 doi:10.1007/s11340-012-9663-5
 
 H. Lu and P. D. Cary, "Deformation measurements by digital image correlation:
-implementation of a second-order displacement gradient", Experimental Mechanics 40,
-393-400, 2000. doi:10.1007/BF02326485
+implementation of a second-order displacement gradient", Experimental Mechanics 40(4),
+393-400, 2000.
 
 Y. Gao, T. Cheng, Y. Su, X. Xu, Y. Zhang and Q. Zhang, "High-efficiency and high-accuracy
 digital image correlation for three-dimensional measurement", Optics and Lasers in
@@ -80,8 +80,8 @@ DEFAULT_CHUNK_POINTS = 256
 
 # A reference subset whose grey-level standard deviation is below this fraction of the whole
 # image's is NO_TEXTURE; one whose Jacobi-scaled Gauss-Newton Hessian has a condition number
-# above MAX_CONDITION is ILL_CONDITIONED (measured on speckle subsets of 11-31 px: at most 124
-# affine, 4500 quadratic; a subset textured along one axis only: above 1e12).
+# above MAX_CONDITION is ILL_CONDITIONED (speckle subsets of 11-31 px: at most 124 affine,
+# 4462 quadratic, benchmarks/bench_icgn.py --section conditioning).
 MIN_RELATIVE_TEXTURE = 1e-4
 MAX_CONDITION = 1e6
 
