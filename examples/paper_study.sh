@@ -223,7 +223,6 @@ FNR == 1 {
     rows++
     row_file[rows] = file
     for (i = 1; i <= n; i++) value[rows, column[file, i]] = cell[i]
-    if (column[file, 1] == "image_width") size_of[rows] = cell[1]
 }
 END {
     line = "variant,variant_size"
@@ -242,6 +241,13 @@ mkdir -p "$work/tables"
 for variant in $variants; do
     awk -F, -v v="$variant" 'NR == 1 || $1 == v' "$table" > "$work/tables/$variant.csv.part"
     mv "$work/tables/$variant.csv.part" "$work/tables/$variant.csv"
+done
+# and one per image size, to compare the variants (one line per variant); the columns before
+# image_width hold no comma, so -F, finds it
+for size in $sizes; do
+    awk -F, -v w="$size" 'NR == 1 { for (i = 1; i <= NF; i++) if ($i == "image_width") c = i; print; next }
+                         $c == w' "$table" > "$work/tables/size-$size.csv.part"
+    mv "$work/tables/size-$size.csv.part" "$work/tables/size-$size.csv"
 done
 
 # strain in long form: one row per case and strain method, errors in microstrain, with a column
@@ -302,10 +308,13 @@ if [ "$figures" = 1 ]; then
                     --by image_width --title "$variant: mean Gauss-Newton iterations" ;;
         esac
     done
-    plot "$table" -o "$figs/e2e-all.png" --x subset_size --y e2e_mean --by variant_size --logy \
-        --title "mean end-to-end error, every variant and image size"
-    plot "$table" -o "$figs/time-all.png" --x subset_size --y cost.seconds_per_subset --by variant_size --logy \
-        --title "time per subset, every variant and image size"
+    for size in $sizes; do
+        t="$work/tables/size-$size.csv"
+        plot "$t" -o "$figs/e2e-$size.png" --x subset_size --y e2e_mean --by variant --logy \
+            --title "$size x $size px: mean end-to-end error of every variant"
+        plot "$t" -o "$figs/time-$size.png" --x subset_size --y cost.seconds_per_subset --by variant --logy \
+            --title "$size x $size px: time per subset of every variant"
+    done
     for variant in basic extended extended-dense; do
         t="$work/tables/strain-$variant.csv"
         awk -F, -v v="$variant" 'NR == 1 || $1 == v' "$strain_table" > "$t.part" && mv "$t.part" "$t"
