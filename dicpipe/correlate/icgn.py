@@ -514,8 +514,10 @@ class _Context:
         tol = options.tolerance
         self.paper = isinstance(tol, str)
         self.tolerance = None if self.paper else float(tol)
-        self.x_range = deformed.x_range
-        self.y_range = deformed.y_range
+        # Sample positions are built directly on the interpolant's grid (grid_transform).
+        self.grid_scale, self.grid_offset = deformed.grid_transform
+        self.x_range = tuple(v * self.grid_scale + self.grid_offset for v in deformed.x_range)
+        self.y_range = tuple(v * self.grid_scale + self.grid_offset for v in deformed.y_range)
 
     def _precompute(self, x, y):
         """Reference subsets, ZNSSD normalisation, H^-1 J^T per point (Pan 2013)."""
@@ -586,12 +588,14 @@ class _Context:
     def _maps(self, x, y, matrices):
         """Sample positions of the warped subset grid, one row per point (float32)."""
         rows = 3 if self.quadratic else 0
-        coef_x = matrices[:, rows + 0, :].astype(np.float32)
-        coef_y = matrices[:, rows + 1, :].astype(np.float32)
-        map_x = _product_in_blocks(coef_x, self.basis)
-        map_y = _product_in_blocks(coef_y, self.basis)
-        map_x += x.astype(np.float32)[:, None]
-        map_y += y.astype(np.float32)[:, None]
+        scale, offset = self.grid_scale, self.grid_offset
+        # the point's position and the interpolant's grid transform go into the constant term
+        coef_x = matrices[:, rows + 0, :] * scale
+        coef_y = matrices[:, rows + 1, :] * scale
+        coef_x[:, -1] += x * scale + offset
+        coef_y[:, -1] += y * scale + offset
+        map_x = _product_in_blocks(coef_x.astype(np.float32), self.basis)
+        map_y = _product_in_blocks(coef_y.astype(np.float32), self.basis)
         return map_x, map_y
 
     def _inside(self, map_x, map_y):
@@ -637,7 +641,7 @@ class _Context:
                     break
                 idx = work.index
                 map_x, map_y = map_x[inside], map_y[inside]
-            g = self.deformed.sample(map_x, map_y)
+            g = self.deformed.sample_grid(map_x, map_y)
             g_mean = g.mean(axis=1, dtype=np.float64).astype(np.float32)
             g -= g_mean[:, None]
             g_norm = np.sqrt(np.einsum("kn,kn->k", g, g, dtype=np.float64))

@@ -200,6 +200,22 @@ class Interpolant:
         """Memory held by the interpolant's arrays."""
         return int(self._source.nbytes)
 
+    @property
+    def grid_transform(self) -> tuple[float, float]:
+        """``(scale, offset)``: position ``x`` in pixels is ``scale * x + offset`` on the sampled grid.
+
+        (1, 0) except for the up-sampled methods. A caller that builds its sample
+        positions itself can fold this into them and call :meth:`sample_grid`, saving
+        two passes over the positions.
+        """
+        return (self._scale, self._offset)
+
+    def sample_grid(self, grid_x: np.ndarray, grid_y: np.ndarray) -> np.ndarray:
+        """Like :meth:`sample`, with positions already transformed by :attr:`grid_transform`."""
+        if self.method.startswith("bspline5-up"):
+            return _remap(self._source, grid_x, grid_y, cv2.INTER_LINEAR)
+        return self.sample(grid_x, grid_y)
+
     def sample(self, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
         """Values of the image at positions ``(map_x, map_y)``.
 

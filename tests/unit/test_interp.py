@@ -209,3 +209,16 @@ def test_map_shape_mismatch_and_too_large_upsampling():
 
 def test_opencv_version_is_pinned_for_exact_remap():
     assert int(cv2.__version__.split(".")[0]) >= 5
+
+
+@pytest.mark.parametrize("method", ["bspline5-up4", "bspline3", "linear"])
+def test_sample_grid_takes_positions_on_the_sampled_grid(method, smooth_image):
+    rng = np.random.default_rng(10)
+    xs = rng.uniform(0, 100, (5, 30)).astype(np.float32)
+    ys = rng.uniform(0, 90, (5, 30)).astype(np.float32)
+    interpolant = build_interpolant(smooth_image, method)
+    scale, offset = interpolant.grid_transform
+    assert (scale, offset) == ((4.0, 8.0) if method == "bspline5-up4" else (1.0, 0.0))
+    grid_values = interpolant.sample_grid(xs * np.float32(scale) + np.float32(offset),
+                                          ys * np.float32(scale) + np.float32(offset))
+    np.testing.assert_array_equal(grid_values, interpolant.sample(xs, ys))
