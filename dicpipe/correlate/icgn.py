@@ -537,7 +537,10 @@ class _Context:
         # gx yn^2, gy xn^2, gy xn yn, gy yn^2)] with xn, yn the offsets / half-width.
         poly = self.sd_poly  # rows: 1, xn, yn[, xn^2, xn yn, yn^2]
         n_params = self.options.n_params
-        jac = np.empty((k, n_params, self.n_samples), dtype=np.float32)
+        # One more row holds f - f_mean, so that the iteration's one batched product also
+        # gives the cross term of the ZNCC.
+        jac = np.empty((k, n_params + 1, self.n_samples), dtype=np.float32)
+        jac[:, n_params] = fc
         jac[:, 0], jac[:, 1] = gx, gy
         np.multiply(gx, poly[1], out=jac[:, 2])
         np.multiply(gx, poly[2], out=jac[:, 3])
@@ -561,13 +564,14 @@ class _Context:
         usable = ~(no_texture | ill)
         if not np.all(usable):
             jac, hessian, safe_diag = jac[usable], hessian[usable], safe_diag[usable]
-            fc, f_norm = fc[usable], f_norm[usable]
+            f_norm = f_norm[usable]
         # H^-1 J^T, inverted in Jacobi-scaled form (well posed), for the usable points only.
         jacobi = hessian / (safe_diag[:, :, None] * safe_diag[:, None, :])
         inverse = np.linalg.inv(jacobi) / (safe_diag[:, :, None] * safe_diag[:, None, :])
         # The constant part of the increment, -H^-1 J^T (f - f_mean), is computed once.
-        constant = np.matmul(inverse, np.matmul(jac, fc[:, :, None]).astype(np.float64))[:, :, 0]
-        return fc, f_norm, jac, inverse, constant, no_texture, ill, usable
+        jac_fc = np.matmul(jac[:, :n_params], jac[:, n_params, :, None]).astype(np.float64)
+        constant = np.matmul(inverse, jac_fc)[:, :, 0]
+        return f_norm, jac, inverse, constant, no_texture, ill, usable
 
     def _hessian(self, gx, gy):
         """``H = J J^T`` from moments: ``sum g_a g_b m`` for the monomials m of the term products.
@@ -616,13 +620,13 @@ class _Context:
         out_status = np.full(k, int(Status.OK), dtype=np.int8)
         out_iter = np.zeros(k, dtype=np.int64)
         out_zncc = np.full(k, np.nan)
-        fc, f_norm, jac, inverse, constant, no_texture, ill, usable = self._precompute(x, y)
+        f_norm, jac, inverse, constant, no_texture, ill, usable = self._precompute(x, y)
         out_status[no_texture] = Status.NO_TEXTURE
         out_status[ill] = Status.ILL_CONDITIONED
         matrices = _warp_matrices(init, quadratic)
         active = np.flatnonzero(usable)
         # Working copies restricted to the active set, compacted whenever points finish.
-        work = _Active(active, x, y, fc, f_norm, jac, inverse, constant)
+        work = _Active(active, x, y, f_norm, jac, inverse, constant)
         previous_zncc = np.full(k, np.nan)
         previous_norm = np.full(k, np.inf)
         inv_scales = 1.0 / self.scales
@@ -642,14 +646,15 @@ class _Context:
                 idx = work.index
                 map_x, map_y = map_x[inside], map_y[inside]
             g = self.deformed.sample_grid(map_x, map_y)
-            g_mean = g.mean(axis=1, dtype=np.float64).astype(np.float32)
-            g -= g_mean[:, None]
-            g_norm = np.sqrt(np.einsum("kn,kn->k", g, g, dtype=np.float64))
-            cross = np.einsum("kn,kn->k", work.fc, g, dtype=np.float64)
+            g -= (np.add.reduce(g, axis=1) / np.float32(g.shape[1]))[:, None]
+            g_norm = np.sqrt(np.matmul(g[:, None, :], g[:, :, None])[:, 0, 0].astype(np.float64))
+            # [J^T (g - g_mean), (f - f_mean) . (g - g_mean)] in one batched product
+            products = np.matmul(work.jac, g[:, :, None]).astype(np.float64)
+            cross = products[:, -1, 0]
             failed = g_norm <= 0.0
             g_norm_safe = np.where(failed, 1.0, g_norm)
             correlation = cross / (work.f_norm * g_norm_safe)
-            projected = np.matmul(work.inverse, np.matmul(work.jac, g[:, :, None]).astype(np.float64))[:, :, 0]
+            projected = np.matmul(work.inverse, products[:, :-1])[:, :, 0]
             scaled_step = -work.constant + (work.f_norm / g_norm_safe)[:, None] * projected
             step = scaled_step * inv_scales  # parameter increments (unscaled)
             # inverse-compositional update: M <- M(p) M(dp)^-1; an increment that is not
@@ -698,11 +703,11 @@ def _invert_warps(matrices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class _Active:
     """The still-iterating points of a chunk; their arrays are compacted whenever points finish."""
 
-    def __init__(self, index, x, y, fc, f_norm, jac, inverse, constant):
+    def __init__(self, index, x, y, f_norm, jac, inverse, constant):
         # x, y are the chunk's; the other arrays hold the rows of the points in ``index``.
         self.index = index
         self.x, self.y = x[index], y[index]
-        self.fc, self.f_norm = fc, f_norm
+        self.f_norm = f_norm
         self.jac, self.inverse, self.constant = jac, inverse, constant
 
     @property
@@ -715,5 +720,5 @@ class _Active:
             return
         self.index = self.index[keep]
         self.x, self.y = self.x[keep], self.y[keep]
-        self.fc, self.f_norm = self.fc[keep], self.f_norm[keep]
+        self.f_norm = self.f_norm[keep]
         self.jac, self.inverse, self.constant = self.jac[keep], self.inverse[keep], self.constant[keep]
