@@ -23,8 +23,10 @@ so that a reference subset point at offset ``(dx, dy)`` from the point of intere
 How the work is organised (Pan, Li & Tong 2013): the reference subsets, their gradients,
 the steepest-descent images and the inverse Hessians are computed once per point; each
 iteration then warps the subset grid of every active point of a chunk with one matrix
-product, samples the deformed image for the whole chunk in one ``Interpolant.sample``
-(``cv2.remap``) call and obtains the increments with one batched matrix product.
+product, samples the deformed image for the whole chunk in one ``Interpolant.sample_grid``
+(``cv2.remap``) call and obtains the increments and the ZNCC with one batched matrix
+product. Points that converge leave the chunk's active set. Chunks of ``chunk_points``
+points (default 256: 47 MB peak for 37,636 points, benchmarks/bench_icgn.py) bound memory.
 
 References
 ----------
@@ -76,10 +78,10 @@ PAPER_CORRELATION_CHANGE = 1e-8
 # has reached the precision floor and counts as converged.
 PAPER_FLOOR_START = 1e-4
 PAPER_STALL_RATIO = 0.5
-DEFAULT_CHUNK_POINTS = 256
+DEFAULT_CHUNK_POINTS = 256  # speed flat from 64 to 256, slower at 512 (bench_icgn.py --section speed)
 
 # A reference subset whose grey-level standard deviation is below this fraction of the whole
-# image's is NO_TEXTURE; one whose Jacobi-scaled Gauss-Newton Hessian has a condition number
+# image's is NO_TEXTURE; one whose Gauss-Newton Hessian (px-scaled parameters) has a condition number
 # above MAX_CONDITION is ILL_CONDITIONED (speckle subsets of 11-31 px: at most 124 affine,
 # 4462 quadratic, benchmarks/bench_icgn.py --section conditioning).
 MIN_RELATIVE_TEXTURE = 1e-4

@@ -246,29 +246,35 @@ class Interpolant:
 
     def _sample_bspline(self, map_x: np.ndarray, map_y: np.ndarray, order: int) -> np.ndarray:
         # Pairs of neighbouring taps (weights a, b >= 0) are one linear fetch at
-        # k + b / (a + b) with weight a + b; the fetch positions and weights are computed in
-        # float64 so that the float32 maps carry the positions to their last bit.
+        # k + b / (a + b) with weight a + b. Weights and in-cell offsets are computed in
+        # float32 (errors ~1e-7); the offset is added to the exact integer part last, so a
+        # fetch position is rounded once, like the float32 map itself.
         first = _FIRST_TAP[order]
         fetch_x, weight_x = self._pair_fetches(map_x, order, first)
         fetch_y, weight_y = self._pair_fetches(map_y, order, first)
-        out = np.zeros(map_x.shape, dtype=np.float64)
+        out = np.zeros(map_x.shape, dtype=np.float32)
+        row = np.empty(map_x.shape, dtype=np.float32)
         for fy, wy in zip(fetch_y, weight_y):
-            row = np.zeros(map_x.shape, dtype=np.float64)
+            row.fill(0.0)
             for fx, wx in zip(fetch_x, weight_x):
                 row += wx * _remap(self._source, fx, fy, cv2.INTER_LINEAR)
             out += wy * row
-        return out.astype(np.float32)
+        return out
 
     @staticmethod
     def _pair_fetches(positions: np.ndarray, order: int, first: int):
-        base = np.floor(positions.astype(np.float64))
-        frac = positions - base
+        positions = np.asarray(positions, dtype=np.float32)
+        base = np.floor(positions)
+        frac = positions - base  # exact
         weights = _WEIGHTS[order](frac)
         fetches, pair_weights = [], []
         for pair in range(len(weights) // 2):
             a, b = weights[2 * pair], weights[2 * pair + 1]
             total = a + b
-            fetches.append((base + (first + 2 * pair) + b / total).astype(np.float32))
+            offset = b / total
+            offset += np.float32(first + 2 * pair)
+            offset += base
+            fetches.append(offset)
             pair_weights.append(total)
         return fetches, pair_weights
 
