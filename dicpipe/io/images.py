@@ -102,8 +102,18 @@ def read_image(path: str | os.PathLike) -> Image:
         if path.suffix.lower() in _TIFF_SUFFIXES:
             import tifffile
 
-            with tifffile.TiffFile(path) as tif:
-                array = tif.pages[0].asarray()
+            try:
+                with tifffile.TiffFile(path) as tif:
+                    array = tif.pages[0].asarray()
+            except ValueError as tiff_error:
+                # a compression that tifffile decodes only with the optional imagecodecs package
+                # (LZW, JPEG, ...): OpenCV's own TIFF decoder reads those
+                if "imagecodecs" not in str(tiff_error):
+                    raise
+                array = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+                is_bgr = True
+                if array is None:
+                    raise tiff_error from None
         else:
             array = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             is_bgr = True

@@ -110,3 +110,18 @@ def test_top_level_api_names_resolve():
         assert callable(getattr(dicpipe, name)), name
     with pytest.raises(AttributeError):
         dicpipe.no_such_name  # noqa: B018
+
+
+def test_lzw_tiff_is_read_without_imagecodecs(tmp_path):
+    """OpenCV writes LZW TIFF by default; tifffile needs imagecodecs for it, so OpenCV reads it back."""
+    import cv2
+
+    from dicpipe.io.images import read_image
+
+    rng = np.random.default_rng(0)
+    pixels = rng.integers(0, 256, (40, 50), dtype=np.uint8)
+    path = tmp_path / "lzw.tif"
+    assert cv2.imwrite(str(path), pixels)
+    image = read_image(path)
+    assert image.bit_depth == 8 and image.data.shape == (40, 50)
+    np.testing.assert_array_equal(image.data, pixels.astype(np.float32))
