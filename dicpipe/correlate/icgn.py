@@ -244,7 +244,7 @@ def _param_scales(half: float, quadratic: bool) -> np.ndarray:
     return np.asarray(scales)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PreparedReference:
     """A reference image with its B-spline gradients, for many :func:`refine_points` calls.
 

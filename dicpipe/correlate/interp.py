@@ -163,7 +163,7 @@ def _upsample_axis(coefficients: np.ndarray, factor: int, margin: int, axis: int
     return np.moveaxis(out, 0, axis)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Interpolant:
     """A deformed image prepared for sampling at float positions.
 

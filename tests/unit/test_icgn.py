@@ -308,3 +308,13 @@ def test_prepared_reference_gives_the_same_solution(pairs):
     np.testing.assert_array_equal(np.concatenate([first.status, second.status]), plain.status)
     with pytest.raises(ParameterError, match="NaN"):
         prepare_reference(np.full((10, 10), np.nan))
+
+
+def test_blocked_product_equals_the_plain_product(monkeypatch):
+    from dicpipe.correlate import icgn
+
+    rng = np.random.default_rng(12)
+    left = rng.normal(size=(50, 6)).astype(np.float32)
+    right = rng.normal(size=(6, 40)).astype(np.float32)
+    monkeypatch.setattr(icgn, "_BLAS_BLOCK", 6 * 40 * 7)  # blocks of 7 rows
+    np.testing.assert_allclose(icgn._product_in_blocks(left, right), left @ right, rtol=0, atol=1e-5)
