@@ -1,7 +1,7 @@
 #!/bin/sh
 # Reproduce the DISTRESS study (Hassan, Dyskin & MacNish) with the dicpipe commands only.
 #
-#   sh examples/paper_study.sh [--quick] [--work DIR] [--no-figures]
+#   sh examples/paper_study.sh [--quick] [--work DIR] [--variants "NAME ..."] [--no-figures]
 #
 # Image sets: the paper's presets (cantilever, r_a = r_d = 0.01) at 500, 1000 and 2000 px.
 # Subset sizes 21 to 101 in steps of 10. Variants:
@@ -15,6 +15,8 @@
 #                   cantilever's v is cubic in x, which first-order subsets cannot follow in large subsets
 #   extended-small  Extended DIC with subsets 7, 11, 15 px: around and below the paper's ss_min
 #                   (5, 10, 20 px for the three sizes)
+#   extended-bspline3  Extended DIC with the paper's bicubic spline and dicpipe's tolerance (to tell
+#                   the interpolation's effect from that of the paper's convergence criteria)
 # Strain by the paper's methods (differentiate, smooth-differentiate, gradients, gradients-smoothed)
 # for the 500 and 1000 px sets (Extended DIC with the defaults and dense, the first two for Basic DIC).
 #
@@ -30,22 +32,27 @@
 #
 # --quick: 500 px only, subsets 21 and 41, step 10, three variants: about a minute on 2 cores
 #          (used by tests/integration/test_paper_study.py).
+# --variants "NAME ...": run (and tabulate) only these variants, e.g. --variants "basic extended".
 # --no-figures: skip dicpipe plot (it needs matplotlib: pip install 'dicpipe[plot]').
 # DICPIPE=path/to/dicpipe overrides the command. Exit status 1 if any case failed (the others are kept).
 set -eu
 
 quick=0
 figures=1
+only_variants=""
 work=study-work
 while [ $# -gt 0 ]; do
     case "$1" in
         --quick) quick=1 ;;
         --no-figures) figures=0 ;;
+        --variants)
+            [ $# -ge 2 ] || { echo "Error: --variants needs a list of variant names." >&2; exit 2; }
+            shift; only_variants=$(echo "$1" | tr ',' ' ') ;;
         --work)
             [ $# -ge 2 ] || { echo "Error: --work needs a folder." >&2; exit 2; }
             shift; work="$1" ;;
         -h|--help) awk 'NR == 1 { next } /^#/ { sub(/^# ?/, ""); print; next } { exit }' "$0"; exit 0 ;;
-        *) echo "Error: unknown option $1 (use --quick, --work DIR or --no-figures)." >&2; exit 2 ;;
+        *) echo "Error: unknown option $1 (use --quick, --work DIR, --variants LIST or --no-figures)." >&2; exit 2 ;;
     esac
     shift
 done
@@ -62,6 +69,16 @@ else
     sizes="500 1000 2000"
     subsets="21 31 41 51 61 71 81 91 101"
     variants="basic extended extended-cubic extended-paper extended-dense extended-quadratic extended-small"
+    variants="$variants extended-bspline3"
+fi
+if [ -n "$only_variants" ]; then
+    for name in $only_variants; do
+        case " $variants " in
+            *" $name "*) ;;
+            *) echo "Error: --variants: $name is not a variant of this run (choose from: $variants)." >&2; exit 2 ;;
+        esac
+    done
+    variants="$only_variants"
 fi
 strain_methods_extended="differentiate smooth-differentiate gradients gradients-smoothed"
 strain_methods_basic="differentiate smooth-differentiate"
@@ -95,6 +112,7 @@ options_for() {
         extended-cubic) echo "--method extended --interpolation cubic" ;;
         extended-paper) echo "--method extended --interpolation bspline3 --tolerance paper" ;;
         extended-dense|extended-small) echo "--method extended" ;;
+        extended-bspline3) echo "--method extended --interpolation bspline3" ;;
         extended-quadratic) echo "--method extended --shape-function quadratic" ;;
     esac
 }
