@@ -247,3 +247,32 @@ def test_unrelated_images_give_a_file_of_flagged_points_and_a_warning(images, tm
     field = load_result(output)
     assert not field.valid.any() and np.isnan(field.u).all()
     assert field.meta["initial_guess_strategy"] == "seeded"
+
+
+def test_closed_loop_simulate_then_correlate(tmp_path):
+    """dicpipe simulate -> dicpipe correlate, scored against the sidecar's exact truth."""
+    from dicpipe.io.sidecar import field_from_sidecar, read_sidecar
+
+    folder = tmp_path / "sim"
+    simulated = CliRunner().invoke(app, ["simulate", "-o", str(folder), "--size", "240", "--field", "affine",
+                                         "--param", "exx=0.01", "--param", "gxy=0.004", "--speckle-size", "0.02",
+                                         "--speckle-spacing", "0.02", "--blur-sigma", "0.9", "--seed", "3"])
+    assert simulated.exit_code == 0, simulated.output
+    model = field_from_sidecar(read_sidecar(folder / "truth.json"))
+    errors = {}
+    for method in ("basic", "extended"):
+        output = tmp_path / f"{method}.npz"
+        result = run(folder / "reference.tif", folder / "deformed.tif", "-o", output, "--method", method,
+                     "--subset-size", "31", "--step", "10", "-q")
+        assert result.exit_code == 0, result.output
+        field = load_result(output)
+        truth = model.evaluate(field.x, field.y)
+        ok = field.valid
+        assert ok.sum() >= 0.9 * field.meta["n_measurable"]
+        errors[method] = np.hypot(field.u - truth.u, field.v - truth.v)[ok]
+        if method == "extended":
+            # measured max |dudx error| 0.0009
+            np.testing.assert_allclose(field.gradients["dudx"][ok], 0.01, rtol=0, atol=0.003)
+    # measured (441 of 441 points valid) RMS end-to-end error: basic 0.021 px, extended 0.0030 px
+    assert np.sqrt(np.mean(errors["basic"] ** 2)) < 0.04
+    assert np.sqrt(np.mean(errors["extended"] ** 2)) < 0.008
