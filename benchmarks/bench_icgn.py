@@ -27,6 +27,9 @@ Sections (``--section``, default all):
 ``memory``
     Peak of NumPy allocations (tracemalloc) during the 1000 x 1000 refinement, and the
     interpolant's size for 2000 x 2000 images.
+``memory2000``
+    In a fresh process: peak resident memory for a 2000 x 2000 pair, building the default
+    interpolant and refining ``--memory-points`` points (default 1,000,000).
 
 Timings were taken on a 2-core machine shared with other work: they are pessimistic.
 
@@ -317,17 +320,59 @@ def section_memory(args):
     print()
 
 
+def memory_child(n_points: int) -> None:
+    """Run in a fresh process: peak RSS of building the interpolant and refining many points."""
+    import resource
+
+    from scipy import ndimage
+
+    def peak_gb():
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # Linux: kB
+
+    size = 2000
+    rng = np.random.default_rng(5)
+    reference = ndimage.gaussian_filter(rng.random((size, size), dtype=np.float32), 1.5)
+    deformed = reference.copy()  # memory does not depend on the motion
+    start_gb = peak_gb()
+    interpolant = build_interpolant(deformed)
+    built_gb = peak_gb()
+    xs = np.arange(15.0, size - 15.0)
+    ys = np.arange(15.0, 15.0 + -(-n_points // xs.size))
+    X, Y = (a.ravel() for a in np.meshgrid(xs, ys))
+    out = refine_points(reference, interpolant, X, Y, np.zeros((X.size, 6)), IcgnOptions(subset_size=SUBSET))
+    print(f"| 2000 x 2000, {X.size:,} points, {DEFAULT_INTERPOLATION} | {start_gb:.2f} | {built_gb:.2f} | "
+          f"{peak_gb():.2f} | {np.mean(out.status == Status.OK):.4f} |")
+
+
+def section_memory_2000(args):
+    import subprocess
+
+    print("## Memory, 2000 x 2000 (fresh process, peak resident set size in GB)")
+    print()
+    print("| case | before | after building the interpolant | after refining | fraction OK |")
+    print("|---|---:|---:|---:|---:|")
+    sys.stdout.flush()
+    subprocess.run([sys.executable, __file__, "--memory-child", str(args.memory_points)], check=True)
+    print()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--section", choices=["accuracy", "noise", "tolerance", "conditioning", "speed", "memory", "all"],
-                        default="all")
+    parser.add_argument("--section", default="all",
+                        choices=["accuracy", "noise", "tolerance", "conditioning", "speed", "memory", "memory2000", "all"])
     parser.add_argument("--repeat", type=int, default=3, help="repetitions of each speed case (best is kept)")
     parser.add_argument("--noise-repeats", type=int, default=3, help="noise draws per noise level")
+    parser.add_argument("--memory-points", type=int, default=1_000_000, help="points of the 2000 px memory case")
+    parser.add_argument("--memory-child", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.memory_child:
+        memory_child(args.memory_child)
+        return
     print("# Extended DIC (IC-GN) benchmark")
     print()
     sections = {"accuracy": section_accuracy, "noise": section_noise, "tolerance": section_tolerance,
-                "conditioning": section_conditioning, "speed": section_speed, "memory": section_memory}
+                "conditioning": section_conditioning, "speed": section_speed, "memory": section_memory,
+                "memory2000": section_memory_2000}
     for name, function in sections.items():
         if args.section in (name, "all"):
             start = time.perf_counter()
