@@ -10,19 +10,22 @@ would catch).
 Methods (``INTERPOLATIONS``; the bias figures come from ``benchmarks/bench_interp_bias.py``,
 see ``docs/extended-dic.md``):
 
-``"bspline5-up4"`` (default)
+``"bspline5-up6"`` (default), ``"bspline5-up4"``, ``"bspline5-up8"``
     The image is represented by its quintic B-spline (coefficients from
-    ``scipy.ndimage.spline_filter``, mirror boundary), sampled once on a grid four times
-    finer than the pixels; the correlator then samples that grid bilinearly, at
-    ``cv2.remap`` speed. Memory: 16 float32 values per pixel (64 MB for 1000 x 1000).
-``"bspline5-up8"``
-    As above on an eight times finer grid (64 values per pixel: 256 MB for 1000 x 1000);
-    four times smaller bias.
+    ``scipy.ndimage.spline_filter``, mirror boundary), evaluated once on a grid 6 (4, 8)
+    times finer than the pixels; the correlator then samples that grid bilinearly, at
+    ``cv2.remap`` speed. Memory: 36 (16, 64) float32 values per pixel, 145 MB (64, 258 MB)
+    for 1000 x 1000. Measured IC-GN bias at most 8.1e-5 px (1.9e-4, 5.0e-5): the 6x grid is
+    the smallest that keeps the 2e-4 px accuracy target with a margin. OpenCV limits a
+    ``remap`` source to 32766 px a side, so these methods refuse images wider than about
+    5457 (8188, 4092) px.
 ``"bspline3"``, ``"bspline5"``
     Exact cubic / quintic B-spline interpolation. Because B-spline weights are positive,
     each pair of neighbouring taps along an axis is one linear fetch at a shifted position
     (Sigg & Hadwiger 2005), so a cubic B-spline is 2 x 2 = 4 bilinear ``cv2.remap`` fetches
-    and a quintic one 3 x 3 = 9, plus the weight arithmetic in NumPy.
+    and a quintic one 3 x 3 = 9, plus the weight arithmetic in NumPy (bias at most 5.7e-4 px
+    for the cubic, 3.8e-5 px for the quintic B-spline; about 14 times slower than the
+    up-sampled grids).
 ``"linear"``, ``"cubic"``
     Plain ``cv2.remap`` ``INTER_LINEAR`` and ``INTER_CUBIC`` (Keys' kernel with a = -0.75,
     which does not reproduce quadratics and biases sub-pixel positions; kept for
