@@ -41,8 +41,17 @@ fi
 mkdir -p "$work"
 commands="$work/commands.tsv"
 : > "$commands"
+# the code that made these numbers: the commit, and whether dicpipe/ had uncommitted changes
+if commit=$(git -C "$repo" rev-parse --short HEAD 2> /dev/null); then
+    if [ -n "$(git -C "$repo" status --porcelain -- dicpipe 2> /dev/null)" ]; then
+        commit="$commit (with uncommitted changes in dicpipe/)"
+    fi
+else
+    commit=unknown
+fi
+echo "$commit" > "$work/commit.txt"
 failed=0
-with_maps="sample14-L5 sample15-K200 star2-s21 star4 star6 opencorr-tension-45 opencorr-rotation sample12-11
+with_maps="sample14-L5 sample15-K200 star2-s21 star4 star6 opencorr-tension-45 sample12-11
 mudic-190 pyxel-openhole"
 with_maps=$(echo $with_maps)
 

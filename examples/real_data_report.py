@@ -16,7 +16,6 @@ import csv
 import datetime
 import json
 import platform
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -115,6 +114,14 @@ def seed_note(work: Path, name: str) -> str:
     return f"; {len(values)} seed tries, ZNCC {min(values):.2f}-{max(values):.2f}"
 
 
+def result_meta(work: Path, name: str) -> dict:
+    path = work / f"{name}.npz"
+    if not path.is_file():
+        return {}
+    with np.load(path) as data:
+        return json.loads(str(data["meta"])) if "meta" in data else {}
+
+
 def truth_table(work, runs, names) -> list[str]:
     lines = ["| run | correlate options | points scored / total | u bias / rms / max (px) | "
              "v bias / rms / max (px) | exx, eyy mae (microstrain, window) | s |",
@@ -146,6 +153,11 @@ def noise_table(work, names) -> list[str]:
     for name in names:
         rep = report(work, name)
         block = (rep or {}).get("challenge")
+        if block and "noise_floor_result" in block:  # a Star's static pair (--noise-floor): truth u = v = 0
+            lines.append(f"| {name}: static pair (Noisy2 against the reference) | {fmt(block.get('noise_bias_u'))} | "
+                         f"{fmt(block.get('noise_bias_v'))} | {fmt(block.get('noise_floor_u'))} | "
+                         f"{fmt(block['noise_floor'])} | {block.get('noise_floor_n_points')} |")
+            continue
         if not block:
             lines.append(f"| {name} | no report | | | | |")
             continue
@@ -261,14 +273,8 @@ def main() -> None:
     work, docs = args.work, args.docs
     runs = load_commands(work)
     repo = docs.parent
-    try:
-        commit = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--", "dicpipe"],
-                               capture_output=True, text=True, check=True).stdout.strip()
-        commit += " (with uncommitted changes in dicpipe/)" if dirty else ""
-    except (OSError, subprocess.CalledProcessError):
-        commit = "unknown"
+    commit_file = work / "commit.txt"
+    commit = commit_file.read_text(encoding="utf-8").strip() if commit_file.is_file() else "unknown"
     total = sum(run["seconds"] for rs in runs.values() for run in rs)
     n_failed = sum(run["status"] != "ok" for rs in runs.values() for run in rs)
     from dicpipe import __version__
@@ -301,8 +307,12 @@ def main() -> None:
         f"script took {total} s of dicpipe commands; {n_failed} command(s) failed. `$R` stands for the "
         f"folder of the image sets (`shared/realdata`, each with a SOURCE.md giving origin, licence and truth).")
     add("")
-    add("Unless a row says otherwise: Extended DIC (dicpipe's defaults: affine subsets, IC-GN, quintic B-spline "
-        "up-sampled 6x), strain by `dicpipe strain --method window` (its default window), and "
+    meta = result_meta(work, "sample3-000")
+    options = meta.get("options") if isinstance(meta.get("options"), dict) else meta
+    settings = ", ".join(f"{key} {options[key]}" for key in ("method", "shape_function", "interpolation",
+                                                                "tolerance", "zncc_threshold") if key in options)
+    add(f"Unless a row says otherwise: dicpipe correlate's defaults ({settings or 'see the result meta'}, as "
+        "recorded in the results' meta), strain by `dicpipe strain --method window` (its default window), and "
         "`dicpipe score --maps`. Sequences are run frame by frame against the reference frame (pairs). "
         "Errors are measured - true; bias = mean error, rms, max = largest absolute error.")
     add("")
@@ -312,9 +322,10 @@ def main() -> None:
     add("")
     add("Bias and noise floor (`--challenge noise-floor`: bias = mean error, noise floor = its standard "
         "deviation) on the rigid sub-pixel shifts of Sample 3 (frame 000 is the zero shift: its std is the "
-        "noise floor of the images) and on Sample 5's contrast change:")
+        "noise floor of the images), on Sample 5's contrast change, and on Star 2's static pair (the "
+        "`--noise-floor` result of the Star runs below, subset 15-41, step 5, rows 200-300):")
     add("")
-    out.extend(noise_table(work, sample3 + sample5))
+    out.extend(noise_table(work, sample3 + sample5 + [f"star2-s{s}" for s in (15, 21, 31, 41)]))
     add("")
     floors = [(k, (report(work, f"sample3-{k:03d}") or {}).get("challenge")) for k in range(11)]
     floors = [(k, b) for k, b in floors if b and b["noise_floor"] is not None]
@@ -375,7 +386,6 @@ def main() -> None:
     add("")
     pics = []
     picture(work, docs, "opencorr-tension-45", "u", "OpenCorr tension 45 %: u", pics)
-    picture(work, docs, "opencorr-rotation", "error_e2e", "OpenCorr rotation: end-to-end error", pics)
     out.extend(pics)
     add("")
     add("## Real experiments without ground truth")
@@ -398,6 +408,18 @@ def main() -> None:
     picture(work, docs, "mudic-190", "strain_window_eyy", "muDIC dog-bone 151 -> 190: eyy", pics)
     picture(work, docs, "pyxel-openhole", "v", "pyxel open hole: v", pics)
     out.extend(pics)
+    add("")
+    add("## Limits of this run")
+    add("")
+    add("- Sequences (Sample 3, Sample 12, muDIC, the OpenCorr tensions) are run as pairs against the reference "
+        "frame; incremental correlation along a sequence is not used here.")
+    add("- The Stars are measured on the band of rows 200-300 only (ROI 0,190,W,311), which is all the "
+        "spatial-resolution reading needs; the Star 5/6 runs (4000 px) use the same band.")
+    add("- A row that says \"nothing measured\" is what dicpipe did with its defaults: the seeded search accepts a "
+        "seed only at ZNCC >= 0.9, which the OpenPIV particle pair (out-of-plane particle loss) and the OpenCorr "
+        "170-degree rotation (the seed search matches unrotated subsets by translation, and a subset turned by "
+        "170 degrees does not resemble its reference; a feature-based seed would be needed) do not reach. The seed tries' ZNCC are read from each result's meta.")
+    add("- Seconds are wall-clock on a 2-core machine shared with three other engineers' jobs: pessimistic.")
     add("")
     add("## Every command")
     add("")
