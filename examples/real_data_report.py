@@ -313,7 +313,7 @@ def main() -> None:
                                                                 "tolerance", "zncc_threshold") if key in options)
     add(f"Unless a row says otherwise: dicpipe correlate's defaults ({settings or 'see the result meta'}, as "
         "recorded in the results' meta), strain by `dicpipe strain --method window` (its default window), and "
-        "`dicpipe score --maps`. Sequences are run frame by frame against the reference frame (pairs). "
+        "`dicpipe score` (with `--maps` for the runs pictured). Sequences are run frame by frame against the reference frame (pairs). "
         "Errors are measured - true; bias = mean error, rms, max = largest absolute error.")
     add("")
     add("## DIC Challenge 1.0 (Samples 3, 5, 14, 15)")
