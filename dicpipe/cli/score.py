@@ -161,8 +161,9 @@ def _without_truth(result_path, field, strains, reference, image_source, image_n
 @handle_errors
 def command(
     result: Annotated[Path, typer.Argument(help="Result file (.npz) written by dicpipe correlate.")],
-    truth: Annotated[str, typer.Option("--truth", "-t", help="Sidecar (truth.json), NAME:key=value,... or "
-                                                              "table:FILE.csv[,u=COLUMN][,v=COLUMN].")],
+    truth: Annotated[str, typer.Option("--truth", "-t", help="Sidecar (truth.json), NAME:key=value,..., "
+                                                              "table:FILE.csv[,u=COLUMN][,v=COLUMN], or none "
+                                                              "(no scoring: statistics and maps of the fields).")],
     output: Annotated[Optional[Path], typer.Option("--output", "-o", help="Report to write (JSON).")] = None,
     strain: Annotated[Optional[list[Path]], typer.Option("--strain", "-s",
                                                          help="Strain file(s) to score (repeatable).")] = None,
@@ -193,6 +194,11 @@ def command(
     strains = [load_strain(path) for path in strain or []]
     reference, deformed, image_source, image_notes = _find_images(result, field.meta, images)
     if truth.strip().lower() == "none":
+        if append is not None or noise_floor is not None:
+            from dicpipe.errors import ParameterError
+
+            msg = "--append and --noise-floor need a truth: give --truth, not none."
+            raise ParameterError(msg)
         _without_truth(result, field, strains, reference, image_source, image_notes, output=output, maps=maps,
                        json_output=json_output, overwrite=overwrite, quiet=quiet, challenge=challenge)
         return

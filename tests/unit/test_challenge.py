@@ -218,6 +218,7 @@ def test_cli_challenge_errors_are_one_sentence(tmp_path):
         (["--truth", "translation:u=0,v=0", "--challenge", "star-displacement"], "period law"),
         (["--truth", "none", "--challenge", "noise-floor"], "needs a truth"),
         (["--truth", "translation:u=0,v=0", "--noise-floor", str(tmp_path / "r.npz")], "only with --challenge"),
+        (["--truth", "none", "--append", str(tmp_path / "rows.csv")], "need a truth"),
     ]
     for args, fragment in cases:
         out = tmp_path / "out.json"
