@@ -594,14 +594,21 @@ class _Context:
     def _maps(self, x, y, matrices):
         """Sample positions of the warped subset grid, one row per point (float32)."""
         rows = 3 if self.quadratic else 0
-        scale, offset = self.grid_scale, self.grid_offset
-        # the point's position and the interpolant's grid transform go into the constant term
-        coef_x = matrices[:, rows + 0, :] * scale
-        coef_y = matrices[:, rows + 1, :] * scale
-        coef_x[:, -1] += x * scale + offset
-        coef_y[:, -1] += y * scale + offset
-        map_x = _product_in_blocks(coef_x.astype(np.float32), self.basis)
-        map_y = _product_in_blocks(coef_y.astype(np.float32), self.basis)
+        # Offsets from the point (small numbers, precise in float32), then the point's
+        # position, then the interpolant's grid transform. (Folding the position and the
+        # transform into the product's constant term was measured to raise the float32
+        # noise floor of the increments: at tolerance 1e-5 px 35 % of the points instead
+        # of 0.1 % did not converge.)
+        map_x = _product_in_blocks(matrices[:, rows + 0, :].astype(np.float32), self.basis)
+        map_y = _product_in_blocks(matrices[:, rows + 1, :].astype(np.float32), self.basis)
+        map_x += x.astype(np.float32)[:, None]
+        map_y += y.astype(np.float32)[:, None]
+        if self.grid_scale != 1.0 or self.grid_offset != 0.0:
+            scale, offset = np.float32(self.grid_scale), np.float32(self.grid_offset)
+            map_x *= scale
+            map_x += offset
+            map_y *= scale
+            map_y += offset
         return map_x, map_y
 
     def _inside(self, map_x, map_y):
