@@ -322,12 +322,16 @@ def section_memory(args):
 
 def memory_child(n_points: int) -> None:
     """Run in a fresh process: peak RSS of building the interpolant and refining many points."""
-    import resource
-
     from scipy import ndimage
 
     def peak_gb():
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # Linux: kB
+        # VmHWM: this process's peak resident set (ru_maxrss would include the parent's,
+        # as Linux keeps it across fork and exec)
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1e6  # kB -> GB
+        return float("nan")
 
     size = 2000
     rng = np.random.default_rng(5)
