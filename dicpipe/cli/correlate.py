@@ -1,13 +1,22 @@
-"""Measure the displacement field between a reference and a deformed image.
+"""Measure the displacement field between a reference and one or more deformed images.
 
 Basic DIC (integer ZNCC search + quadratic peak fit, Chen et al. 1993) or Extended
 DIC (first- or second-order subsets refined by inverse-compositional Gauss-Newton).
 Writes a result file (.npz): x, y, u, v, valid, status, zncc, iterations and, for
 Extended DIC, dudx, dudy, dvdx, dvdy on the grid, plus the run's metadata.
+
+With several deformed images (or a quoted glob pattern such as 'frames/*.tif',
+expanded in natural order) -o is a folder: one OUTDIR/<image stem>.npz per image and
+OUTDIR/sequence.json, each image against the reference (--reference-mode fixed), the
+previous image (incremental) or a reference refreshed every N images (every:N), the
+fields always relative to REFERENCE.
 """
 
 from __future__ import annotations
 
+import glob
+import json
+import re
 import time
 from pathlib import Path
 from typing import Annotated, Optional
@@ -19,6 +28,46 @@ from dicpipe.correlate.interp import DEFAULT_INTERPOLATION, INTERPOLATIONS
 from dicpipe.correlate.pipeline import (DEFAULT_SEARCH_RADIUS, DEFAULT_STEP, DEFAULT_SUBSET_SIZE,
                                         DEFAULT_ZNCC_THRESHOLD, INITIAL_GUESSES)
 from dicpipe.errors import ParameterError
+
+SUMMARY_NAME = "sequence.json"
+_GLOB_CHARACTERS = re.compile(r"[*?\[]")
+
+
+def _natural_key(path: Path):
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", str(path))]
+
+
+def expand_images(arguments: list[Path]) -> tuple[list[Path], bool]:
+    """The deformed images: glob patterns expanded (natural order), literal paths kept.
+
+    Returns the paths and whether any argument was a pattern.
+    """
+    images: list[Path] = []
+    pattern_given = False
+    for argument in arguments:
+        text = str(argument)
+        if _GLOB_CHARACTERS.search(text) and not Path(text).exists():
+            pattern_given = True
+            matches = sorted((Path(m) for m in glob.glob(text) if Path(m).is_file()), key=_natural_key)
+            if not matches:
+                msg = f"The pattern {text!r} matches no file; quote it so that dicpipe expands it, and check the folder."
+                raise ParameterError(msg)
+            images.extend(matches)
+        else:
+            images.append(Path(text))
+    return images, pattern_given
+
+
+class _ImageLoader:
+    """Reads one image when called (picklable, for worker processes)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def __call__(self):
+        from dicpipe.io.images import read_image
+
+        return read_image(self.path).data
 
 
 def _numbers(text: str | None, option: str, count: int, kind: type):
@@ -51,8 +100,11 @@ def _tolerance(text: str | None):
 @handle_errors
 def command(
     reference: Annotated[Path, typer.Argument(help="Reference image (TIFF 8/16-bit/float, PNG, BMP, JPEG).")],
-    deformed: Annotated[Path, typer.Argument(help="Deformed image, same size as the reference.")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Result file to write (.npz).")],
+    deformed: Annotated[list[Path], typer.Argument(
+        help="Deformed image(s), same size as the reference, or a quoted glob pattern ('frames/*.tif').")],
+    output: Annotated[Path, typer.Option("--output", "-o", help=(
+        "Result file to write (.npz) for one deformed image; a folder for several (one <stem>.npz per "
+        "image and sequence.json)."))],
     method: Annotated[str, typer.Option(help="basic or extended.")] = "extended",
     subset_size: Annotated[int, typer.Option(help="Side of the square subset, odd, px.")] = DEFAULT_SUBSET_SIZE,
     step: Annotated[int, typer.Option(help="Distance between points of interest, px.")] = DEFAULT_STEP,
@@ -81,15 +133,21 @@ def command(
         help="Points with a lower ZNCC are flagged LOW_CORRELATION.")] = DEFAULT_ZNCC_THRESHOLD,
     initial_guess: Annotated[str, typer.Option(
         help=f"One of {', '.join(INITIAL_GUESSES)}. auto: search around zero, falling back to "
-             "seeded when the search fails at more than 10 % of the points; search: only the "
-             "search; seeded: a global seed search and reliability-guided propagation.")] = "auto",
+             "seeded when the search fails at more than 10 % of the points, and to features when "
+             "the seeded path leaves more than half of the points unsolved; search: only the "
+             "search; seeded: a global seed search and reliability-guided propagation; features: "
+             "one affine map from matched ORB keypoints (large rotations).")] = "auto",
+    reference_mode: Annotated[str, typer.Option(
+        help="Sequences: fixed (each image against REFERENCE), incremental (each against the previous "
+             "image, accumulated back to REFERENCE) or every:N (reference refreshed every N images).")
+    ] = "fixed",
+    jobs: Annotated[int, typer.Option(
+        help="Sequences in fixed mode: images measured in N worker processes (other modes run in "
+             "order, since each image depends on the previous one).")] = 1,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
-    from dicpipe.correlate.pipeline import CorrelateOptions, correlate_pair
-    from dicpipe.io.atomic import check_outputs
-    from dicpipe.io.fieldfiles import save_result
-    from dicpipe.io.images import read_image
+    from dicpipe.correlate.pipeline import CorrelateOptions
 
     options = CorrelateOptions(
         method=method, subset_size=subset_size, step=step, roi=_numbers(roi, "--roi", 4, int),
@@ -97,6 +155,25 @@ def command(
         max_iterations=max_iterations, tolerance=_tolerance(tolerance), shape_function=shape_function,
         seed_point=_numbers(seed_point, "--seed-point", 2, float), zncc_threshold=zncc_threshold,
         initial_guess=initial_guess)
+    images, pattern_given = expand_images(list(deformed))
+    if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
+        _pair(reference, images[0], output, options, mask=mask, overwrite=overwrite, quiet=quiet)
+        return
+    if output.suffix.lower() == ".npz":
+        msg = (f"With {len(images)} deformed images -o must be a folder (one <image stem>.npz per image), "
+               f"not the file name {output}.")
+        raise ParameterError(msg)
+    _sequence(reference, images, output, options, mask=mask, reference_mode=reference_mode, jobs=jobs,
+              overwrite=overwrite, quiet=quiet)
+
+
+def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path | None, overwrite: bool,
+          quiet: bool) -> None:
+    from dicpipe.correlate.pipeline import correlate_pair
+    from dicpipe.io.atomic import check_outputs
+    from dicpipe.io.fieldfiles import save_result
+    from dicpipe.io.images import read_image
+
     check_outputs([output], overwrite=overwrite)
     started = time.perf_counter()
     reference_image = read_image(reference)
@@ -132,3 +209,99 @@ def command(
         stderr_console().print(
             f"{output}: {meta['method']} DIC, {meta['n_valid']} of {meta['n_points']} points valid "
             f"({meta['n_measurable']} measurable), {meta['timings']['total']:.2f} s")
+
+
+def _read_mask(mask: Path | None, shape) -> object:
+    from dicpipe.io.images import read_image
+
+    if mask is None:
+        return None
+    mask_image = read_image(mask)
+    if mask_image.shape != shape:
+        msg = (f"Mask {mask} is {mask_image.shape[1]} x {mask_image.shape[0]} px but the images are "
+               f"{shape[1]} x {shape[0]} px; they must be the same size.")
+        raise ParameterError(msg)
+    if not mask_image.data.any():
+        msg = f"Mask {mask} is empty (no non-zero pixel), so there is nothing to measure."
+        raise ParameterError(msg)
+    return mask_image
+
+
+def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mask: Path | None,
+              reference_mode: str, jobs: int, overwrite: bool, quiet: bool) -> None:
+    from dicpipe.cli._common import fail
+    from dicpipe.correlate.sequence import correlate_sequence, parse_reference_mode
+    from dicpipe.io.atomic import atomic_outputs, check_outputs
+    from dicpipe.io.fieldfiles import save_result
+    from dicpipe.io.images import read_image, sha256_file
+
+    parse_reference_mode(reference_mode)
+    if folder.exists() and not folder.is_dir():
+        msg = f"Output {folder} is a file; with several deformed images -o must be a folder."
+        raise ParameterError(msg)
+    outputs = [folder / f"{image.stem}.npz" for image in images]
+    seen: dict[Path, Path] = {}
+    for image, output in zip(images, outputs):
+        if output in seen:
+            msg = (f"Images {seen[output]} and {image} would both be written to {output}; "
+                   f"give images with different names.")
+            raise ParameterError(msg)
+        seen[output] = image
+    summary_path = folder / SUMMARY_NAME
+    check_outputs([*outputs, summary_path], overwrite=overwrite)
+    reference_image = read_image(reference)
+    mask_image = _read_mask(mask, reference_image.shape)
+    console = None if quiet else stderr_console()
+    rows: list[dict] = []
+    failures: list[str] = []
+
+    def write(result) -> None:
+        image, output = images[result.index], outputs[result.index]
+        row = {"image": str(image), "file": str(output), "reference": (str(reference) if result.reference < 0
+                                                                       else str(images[result.reference])),
+               "seconds": round(result.seconds, 4)}
+        if result.field is None:
+            row.update(status="error", error=result.error, n_valid=0, n_points=0, mean_iterations=None)
+            failures.append(str(image))
+            sys_stderr(f"{image}: {result.error}.")
+        else:
+            field = result.field
+            try:
+                digest = sha256_file(image)
+            except OSError:
+                digest = None
+            field.meta["inputs"] = {
+                "reference": {"path": str(reference), "sha256": reference_image.sha256,
+                              "bit_depth": reference_image.bit_depth},
+                "deformed": {"path": str(image), "sha256": digest},
+                "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
+            }
+            save_result(output, field)
+            n_valid = int(field.meta["n_valid"])
+            row.update(status="ok", n_valid=n_valid, n_points=int(field.valid.size),
+                       mean_iterations=round(float(field.meta.get("mean_iterations", 0.0)), 3),
+                       strategy=field.meta.get("initial_guess_strategy"))
+            if console is not None:
+                console.print(f"{output}: {n_valid} of {field.valid.size} points valid, {result.seconds:.2f} s")
+        rows.append(row)
+
+    started = time.perf_counter()
+    with progress_bar(f"correlate ({options.method}, {len(images)} images)", quiet=quiet) as callback:
+        correlate_sequence(reference_image.data, [_ImageLoader(path) for path in images], options,
+                           reference_mode=reference_mode, mask=None if mask_image is None else mask_image.data,
+                           jobs=jobs, on_result=write, progress=callback)
+    summary = {"reference": str(reference), "reference_mode": reference_mode, "jobs": jobs,
+               "n_images": len(images), "n_failed": len(failures),
+               "seconds": round(time.perf_counter() - started, 3), "images": rows}
+    with atomic_outputs([summary_path]) as (temporary,):
+        temporary.write_text(json.dumps(summary, indent=2) + "\n")
+    if failures:
+        fail(f"{len(failures)} of {len(images)} images could not be measured (listed above); "
+             f"the other results are in {folder}.")
+
+
+def sys_stderr(line: str) -> None:
+    import sys
+
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()

@@ -44,7 +44,7 @@ from dicpipe.fields import GRADIENT_NAMES, DisplacementField, Status
 
 METHODS = ("basic", "extended")
 SHAPE_FUNCTIONS = ("affine", "quadratic")
-INITIAL_GUESSES = ("auto", "search", "seeded")
+INITIAL_GUESSES = ("auto", "search", "seeded", "features")
 
 DEFAULT_SUBSET_SIZE = 31
 DEFAULT_STEP = 5
@@ -62,6 +62,12 @@ _SEED_TRIES = 5
 # Extended DIC must reach this: unrelated speckle images reach 0.87 (integer) and 0.98 (IC-GN,
 # subset 21, a degenerate warp) at single points (bench_correlate --section threshold).
 SEED_MIN_ZNCC = 0.9
+# An initial field (the previous image's solution) is kept when at least this fraction of
+# the points it gives a guess for are solved from it; otherwise the normal strategy runs.
+INITIAL_FIELD_MIN_FRACTION = 0.5
+# auto: the feature-based affine guess is tried when the seeded path leaves more than this
+# fraction of the measurable points unsolved (bench_correlate.py --section features).
+FEATURES_FALLBACK_FRACTION = 0.5
 
 
 def _default_interpolation() -> str:
@@ -107,9 +113,13 @@ class CorrelateOptions:
         ``(x, y)`` of the seed for propagation; None chooses one near the ROI centre.
     zncc_threshold : float
         Points whose ZNCC is below it are ``LOW_CORRELATION``.
-    initial_guess : {"auto", "search", "seeded"}
-        "search": Basic DIC around zero; "seeded": global seed + propagation; "auto":
-        search, falling back to seeded when it fails at more than ``fallback_fraction``.
+    initial_guess : {"auto", "search", "seeded", "features"}
+        "search": Basic DIC around zero; "seeded": global seed + propagation; "features":
+        one affine map from matched ORB keypoints (:mod:`dicpipe.correlate.features`) for
+        every point, then propagation into the points it misses; "auto": search, falling
+        back to seeded when it fails at more than ``fallback_fraction``, and to features
+        when the seeded path leaves more than half of the points unsolved (the result with
+        more valid points is kept).
     search_method : {"auto", "box", "template"}
         How the integer search is computed (same numbers; see :mod:`zncc`).
     texture_threshold : float
@@ -141,7 +151,7 @@ class CorrelateOptions:
     shape_function: Literal["affine", "quadratic"] = "affine"
     seed_point: tuple[float, float] | None = None
     zncc_threshold: float = DEFAULT_ZNCC_THRESHOLD
-    initial_guess: Literal["auto", "search", "seeded"] = "auto"
+    initial_guess: Literal["auto", "search", "seeded", "features"] = "auto"
     search_method: Literal["auto", "box", "template"] = "auto"
     texture_threshold: float = DEFAULT_TEXTURE_THRESHOLD
     min_mask_fraction: float = DEFAULT_MIN_MASK_FRACTION
@@ -271,7 +281,7 @@ class _Progress:
 
 
 def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: CorrelateOptions | None = None,
-                   *, mask: np.ndarray | None = None,
+                   *, mask: np.ndarray | None = None, initial_field: DisplacementField | None = None,
                    progress: Callable[[int, int], None] | None = None) -> DisplacementField:
     """Measure the displacement field between two images (Basic or Extended DIC).
 
@@ -283,6 +293,12 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         Defaults: Extended DIC, subset 31 px, step 5 px, whole image.
     mask : ndarray, shape (H, W), optional
         Non-zero where the specimen is to be measured.
+    initial_field : DisplacementField, optional
+        An initial guess (e.g. the previous image's solution in a sequence), on any
+        regular grid: interpolated bilinearly at the points (u, v and the gradients),
+        used instead of the search; points it lacks are reached by propagation from the
+        solved ones. If fewer than half of the points it covers are solved from it, the
+        normal ``initial_guess`` strategy runs instead.
     progress : callable, optional
         ``progress(done, total)``, called as the work advances.
 
@@ -486,9 +502,77 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
             timings["refinement"] += time.perf_counter() - tick
         return True
 
+    def reset_candidates() -> None:
+        flat_status[candidate_index] = Status.NO_INITIAL_GUESS
+        flat_zncc[candidate_index] = np.nan
+        flat_params[candidate_index] = np.nan
+        iterations.ravel()[candidate_index] = 0
+
+    def guess_stage(index: np.ndarray, initial: np.ndarray) -> None:
+        """Solve the points ``index`` from the given initial parameters (all others unsolved)."""
+        tick = time.perf_counter()
+        reset_candidates()
+        if index.size:
+            p, z, s, it = solve(index, initial, tracker.stage(0))
+            flat_params[index], flat_zncc[index], flat_status[index] = p, z, s
+            iterations.ravel()[index] = it
+        timings["refinement"] += time.perf_counter() - tick
+
+    def guesses_from(values: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        index = candidate_index[ok]
+        initial = np.zeros((index.size, n_params))
+        initial[:, :min(6, n_params)] = values[ok][:, :min(6, n_params)]
+        return index, initial
+
+    initial_info = None
+    features_info = None
+    if initial_field is not None:
+        from dicpipe.correlate.sequence import sample_field
+
+        sampled, sampled_ok, _ = sample_field(initial_field, flat_x[candidate_index], flat_y[candidate_index])
+        index, initial = guesses_from(sampled, sampled_ok)
+        if index.size:
+            guess_stage(index, initial)
+        solved_fraction = float(np.mean(flat_status[index] == Status.OK)) if index.size else 0.0
+        initial_info = {"n_guessed": int(index.size), "solved_fraction": solved_fraction, "used": False}
+        if index.size and solved_fraction >= INITIAL_FIELD_MIN_FRACTION:
+            initial_info["used"] = True
+            strategy = "initial_field"
+        else:
+            reset_candidates()
+
+    def features_stage() -> None:
+        nonlocal features_info
+        from dicpipe.correlate.features import feature_affine
+
+        tick = time.perf_counter()
+        region = np.zeros(reference.shape, bool)
+        region[y0:y1, x0:x1] = True
+        if mask is not None:
+            region &= mask != 0
+        affine = feature_affine(reference, deformed, reference_mask=region)
+        features_info = affine.as_meta()
+        features_info["seconds"] = time.perf_counter() - tick
+        timings["features"] = timings.get("features", 0.0) + features_info["seconds"]
+        if not affine.ok:
+            reset_candidates()
+            return
+        values = affine.params_at(flat_x[candidate_index], flat_y[candidate_index])
+        if not extended:
+            values[:, 2:] = 0.0
+        index, initial = guesses_from(values, np.ones(candidate_index.size, bool))
+        guess_stage(index, initial)
+
     # Stage: Basic DIC search around zero.
     solved = np.zeros(grid.shape, bool)
     attempted = ~candidates
+    if strategy == "features":
+        features_stage()
+        solved = status == Status.OK
+        attempted = ~candidates | solved
+    elif strategy == "initial_field":
+        solved = status == Status.OK
+        attempted = ~candidates | solved
     if strategy in ("auto", "search"):
         strategy = "search" if search_stage(0, 0, force=strategy == "search") else "seeded"
         if strategy == "search":
@@ -547,15 +631,31 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
             attempted = ~candidates | solved
 
     # Stage: reliability-guided propagation into the points still unsolved.
-    tick = time.perf_counter()
-    waves = 0
-    if solved.any():
-        stage = tracker.stage(1)
-        waves = propagate(grid.x, grid.y, candidates=candidates, solved=solved, attempted=attempted,
-                          params=params, zncc=zncc, status=status, iterations=iterations,
-                          solve=solve, layers=options.propagation_layers or (3 if extended else 1),
-                          progress=stage)
-    timings["propagation"] = time.perf_counter() - tick
+    def propagation_stage(solved: np.ndarray, attempted: np.ndarray) -> int:
+        tick = time.perf_counter()
+        waves = 0
+        if solved.any():
+            waves = propagate(grid.x, grid.y, candidates=candidates, solved=solved, attempted=attempted,
+                              params=params, zncc=zncc, status=status, iterations=iterations,
+                              solve=solve, layers=options.propagation_layers or (3 if extended else 1),
+                              progress=tracker.stage(1))
+        timings["propagation"] = timings.get("propagation", 0.0) + time.perf_counter() - tick
+        return waves
+
+    waves = propagation_stage(solved, attempted)
+    n_solved = int(np.count_nonzero(status == Status.OK))
+    if (options.initial_guess == "auto" and strategy == "seeded"
+            and n_solved < (1.0 - FEATURES_FALLBACK_FRACTION) * n_candidates):
+        # The search and the seeded path failed (e.g. a large rotation): try one affine
+        # map from matched features; keep whichever result has more valid points.
+        kept = (params.copy(), zncc.copy(), status.copy(), iterations.copy())
+        features_stage()
+        solved = status == Status.OK
+        feature_waves = propagation_stage(solved, ~candidates | solved)
+        if int(np.count_nonzero(status == Status.OK)) > n_solved:
+            strategy, waves = "features", feature_waves
+        else:
+            params[...], zncc[...], status[...], iterations[...] = kept
     tracker.finish()
 
     valid = status == Status.OK
@@ -587,6 +687,8 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         "initial_guess_strategy": strategy,
         "search": search_info,
         "seed": seed_info,
+        "initial_field": initial_info,
+        "features": features_info,
         "propagation_waves": waves,
         "mean_iterations": float(np.mean(iterations[valid])) if extended and valid.any() else 0.0,
         "texture_floor": texture_floor,

@@ -1,0 +1,534 @@
+"""Image sequences: one reference, many deformed images, three reference modes.
+
+:func:`correlate_sequence` measures every image of a sequence and calls back with one
+:class:`~dicpipe.fields.DisplacementField` per image, all of them on the grid of the
+first reference image and relative to it (Lagrangian, CONVENTIONS.md):
+
+- ``fixed``: each image against the reference;
+- ``incremental``: each image against the previous one, the increments accumulated
+  back to the first reference (:func:`accumulate`);
+- ``every:N``: the reference is refreshed every N images; in between each image is
+  measured against the current reference, and accumulated likewise.
+
+Accumulation (updated-reference DIC, e.g. Pan et al. 2012; Zhou et al. 2015). Let
+``u_prev`` be the total displacement of the material point ``X`` up to the current
+reference image, and ``u_inc`` the displacement measured from the current reference
+to the new image, on a grid of points of the current reference. Then
+
+    ``u_total(X) = u_prev(X) + u_inc(X + u_prev(X))``  (likewise ``v``),
+
+with ``u_inc`` interpolated bilinearly on its grid at the displaced position, and the
+deformation gradients composed by the chain rule, ``F_total = F_inc(x) F_prev(X)``
+with ``F = I + grad u``. A point whose displaced position falls outside the measured
+area of the increment (or next to an invalid point of it) is invalid in the total.
+Bilinear interpolation reproduces affine fields exactly, so two affine steps compose
+to the exact product (tested).
+
+Seeding: each image starts from the previous image's solution (``initial_field`` of
+:func:`~dicpipe.correlate.pipeline.correlate_pair`): in fixed mode the previous total,
+in the other modes the previous measurement against the same reference or, right after
+a refresh, the previous increment. When that guess fails at most points the normal
+strategy runs instead.
+
+References
+----------
+B. Pan, D. Wu, Y. Xia, "Incremental calculation for large deformation measurement using
+reliability-guided digital image correlation", Optics and Lasers in Engineering 50 (2012)
+586-592, doi:10.1016/j.optlaseng.2011.05.005.
+Y. Zhou, C. Sun, J. Chen, "Adaptive subset offset for systematic error reduction in
+incremental digital image correlation", Optics and Lasers in Engineering 55 (2014) 5-11,
+doi:10.1016/j.optlaseng.2013.10.014.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from typing import Callable, Sequence
+
+import numpy as np
+
+from dicpipe.errors import DicpipeError, ParameterError
+from dicpipe.fields import GRADIENT_NAMES, DisplacementField, Status
+
+REFERENCE_MODES_HELP = "fixed, incremental or every:N"
+
+# A frame loader returns the image as a 2-D array; it raises DicpipeError for a bad file.
+FrameLoader = Callable[[], np.ndarray]
+
+
+def parse_reference_mode(text: str) -> int | None:
+    """The refresh interval of a ``--reference-mode``: None (fixed), 1 (incremental) or N.
+
+    Raises
+    ------
+    ParameterError
+        For anything but ``fixed``, ``incremental`` or ``every:N`` with N >= 1.
+    """
+    value = str(text).strip().lower()
+    if value == "fixed":
+        return None
+    if value == "incremental":
+        return 1
+    if value.startswith("every:"):
+        number = value[len("every:"):]
+        if number.isdigit() and int(number) >= 1:
+            return int(number)
+    msg = f"--reference-mode must be {REFERENCE_MODES_HELP} (N a whole number >= 1), not {text!r}."
+    raise ParameterError(msg)
+
+
+def _grid_axes(field: DisplacementField) -> tuple[float, float, float, float]:
+    """Origin and spacing ``(x0, dx, y0, dy)`` of a field's regular grid."""
+    x, y = np.asarray(field.x, float), np.asarray(field.y, float)
+    dx = float(x[0, 1] - x[0, 0]) if x.shape[1] > 1 else 1.0
+    dy = float(y[1, 0] - y[0, 0]) if y.shape[0] > 1 else 1.0
+    return float(x[0, 0]), dx, float(y[0, 0]), dy
+
+
+def field_params(field: DisplacementField) -> np.ndarray:
+    """``[u, v, dudx, dudy, dvdx, dvdy]`` per grid point, shape (n_rows, n_cols, 6).
+
+    Gradients are 0 when the field has none (Basic DIC); NaN wherever ``valid`` is False.
+    """
+    params = np.zeros(field.u.shape + (6,))
+    params[..., 0] = field.u
+    params[..., 1] = field.v
+    if field.gradients is not None:
+        for k, name in enumerate(GRADIENT_NAMES):
+            params[..., 2 + k] = field.gradients[name]
+    params[~np.asarray(field.valid, bool)] = np.nan
+    return params
+
+
+def sample_field(field: DisplacementField, x: np.ndarray, y: np.ndarray, *, reach: float = 0.0
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Interpolate a field bilinearly on its regular grid at positions ``(x, y)``.
+
+    A position that coincides with a grid line uses only the nodes on that line, so a
+    node's own value is returned exactly at the node. Where a corner of the position's
+    grid cell is invalid, the nearest valid corner within ``reach`` px (in x and in y)
+    gives the value by its own first-order shape function,
+    ``u = u_node + dudx (x - x_node) + dudy (y - y_node)`` (likewise ``v``): with ``reach``
+    = half the subset this stays inside the area that the node's subset measured.
+
+    Parameters
+    ----------
+    field : DisplacementField
+        On a regular grid (as :func:`~dicpipe.correlate.pipeline.correlate_pair` makes).
+    x, y : ndarray
+        Positions (px), any shape.
+    reach : float
+        See above; 0 (default) uses only complete cells.
+
+    Returns
+    -------
+    params : ndarray, shape (K, 6)
+        ``[u, v, dudx, dudy, dvdx, dvdy]`` (gradients 0 for a field without them); NaN
+        where ``ok`` is False.
+    ok : ndarray of bool, shape (K,)
+        The position lies inside the grid and every node it needs is valid.
+    status : ndarray of int8, shape (K,)
+        OK; LEFT_IMAGE outside the grid; else the status of an invalid node it needs.
+    """
+    x = np.asarray(x, float).ravel()
+    y = np.asarray(y, float).ravel()
+    n_rows, n_cols = field.shape
+    x0, dx, y0, dy = _grid_axes(field)
+    params = field_params(field).reshape(-1, 6)
+    field_status = np.asarray(field.status, np.int8).ravel()
+    fx = (x - x0) / dx
+    fy = (y - y0) / dy
+    finite = np.isfinite(fx) & np.isfinite(fy)
+    inside = finite & (fx >= 0) & (fx <= n_cols - 1) & (fy >= 0) & (fy <= n_rows - 1)
+    fx = np.where(inside, fx, 0.0)
+    fy = np.where(inside, fy, 0.0)
+    col0 = np.minimum(np.floor(fx).astype(np.int64), n_cols - 1)
+    row0 = np.minimum(np.floor(fy).astype(np.int64), n_rows - 1)
+    tx = fx - col0
+    ty = fy - row0
+    col1 = np.where(tx > 0, np.minimum(col0 + 1, n_cols - 1), col0)
+    row1 = np.where(ty > 0, np.minimum(row0 + 1, n_rows - 1), row0)
+    corners = [(row0, col0, (1 - tx) * (1 - ty)), (row0, col1, tx * (1 - ty)),
+               (row1, col0, (1 - tx) * ty), (row1, col1, tx * ty)]
+    result = np.zeros((x.size, 6))
+    ok = inside.copy()
+    status = np.where(inside, int(Status.OK), int(Status.LEFT_IMAGE)).astype(np.int8)
+    for row, col, weight in corners:
+        index = row * n_cols + col
+        node = params[index]
+        node_ok = np.isfinite(node[:, 0])
+        bad = ok & ~node_ok
+        status[bad] = field_status[index[bad]]
+        ok &= node_ok
+        result += weight[:, None] * np.where(node_ok[:, None], node, 0.0)
+    if reach > 0 and not ok.all():
+        # first-order extrapolation from the nearest valid corner whose subset holds the position
+        best = np.full(x.size, np.inf)
+        best_index = np.full(x.size, -1, np.int64)
+        for row, col, _ in corners:
+            index = row * n_cols + col
+            node_ok = np.isfinite(params[index, 0])
+            distance_x = np.abs(x - (x0 + col * dx))
+            distance_y = np.abs(y - (y0 + row * dy))
+            near = inside & ~ok & node_ok & (distance_x <= reach) & (distance_y <= reach)
+            distance = np.hypot(distance_x, distance_y)
+            better = near & (distance < best)
+            best[better] = distance[better]
+            best_index[better] = index[better]
+        use = best_index >= 0
+        if use.any():
+            node = params[best_index[use]]
+            offset_x = x[use] - (x0 + (best_index[use] % n_cols) * dx)
+            offset_y = y[use] - (y0 + (best_index[use] // n_cols) * dy)
+            extrapolated = node.copy()
+            extrapolated[:, 0] += node[:, 2] * offset_x + node[:, 3] * offset_y
+            extrapolated[:, 1] += node[:, 4] * offset_x + node[:, 5] * offset_y
+            result[use] = extrapolated
+            ok[use] = True
+    status[ok] = Status.OK
+    status[~ok & (status == Status.OK)] = Status.NO_INITIAL_GUESS
+    result[~ok] = np.nan
+    return result, ok, status
+
+
+def accumulate(previous: DisplacementField, increment: DisplacementField, *, reach: float | None = None
+               ) -> DisplacementField:
+    """Compose a total field with an increment measured from the displaced configuration.
+
+    ``u_total(X) = u_prev(X) + u_inc(X + u_prev(X))`` (likewise ``v``), the increment
+    interpolated bilinearly on its grid (:func:`sample_field`); gradients by the chain
+    rule ``F_total = F_inc(x) F_prev(X)``, ``F = I + grad u``.
+
+    Parameters
+    ----------
+    previous : DisplacementField
+        Total displacement from the first reference to the current reference image, on
+        the first reference's grid.
+    increment : DisplacementField
+        Displacement from the current reference image to the new image, on a grid of
+        the current reference image.
+    reach : float, optional
+        Passed to :func:`sample_field`: where a cell of the increment has an invalid
+        corner, a valid corner within ``reach`` px gives the value by its shape function.
+        None: half the increment's subset (``meta["options"]["subset_size"]``), else 0.
+
+    Returns
+    -------
+    DisplacementField
+        On ``previous``'s grid. Invalid where ``previous`` is, and where the displaced
+        position is outside the increment's grid (``LEFT_IMAGE``) or needs an invalid
+        increment node (that node's status). ``zncc`` and ``iterations`` are the
+        increment's at the nearest node. Gradients are present only when both have them.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> x, y = np.meshgrid(np.arange(0.0, 50, 10), np.arange(0.0, 50, 10))
+    >>> def affine(f11, c):
+    ...     g = {"dudx": np.full(x.shape, f11 - 1), "dudy": np.zeros(x.shape),
+    ...          "dvdx": np.zeros(x.shape), "dvdy": np.zeros(x.shape)}
+    ...     return DisplacementField(x=x, y=y, u=(f11 - 1) * x + c, v=np.zeros(x.shape),
+    ...                              valid=np.ones(x.shape, bool), status=np.zeros(x.shape, np.int8),
+    ...                              zncc=np.ones(x.shape), iterations=np.zeros(x.shape, np.int16),
+    ...                              gradients=g)
+    >>> total = accumulate(affine(1.1, 1.0), affine(0.5, 0.0))
+    >>> float(total.u[0, 2]), float(total.gradients["dudx"][0, 2])   # x' = 0.5 (1.1 X + 1)
+    (-9.5, -0.45)
+    """
+    prev_params = field_params(previous).reshape(-1, 6)
+    prev_ok = np.isfinite(prev_params[:, 0])
+    px = np.asarray(previous.x, float).ravel()
+    py = np.asarray(previous.y, float).ravel()
+    sx = np.where(prev_ok, px + prev_params[:, 0], np.nan)
+    sy = np.where(prev_ok, py + prev_params[:, 1], np.nan)
+    if reach is None:
+        subset_size = (increment.meta.get("options") or {}).get("subset_size")
+        reach = float(subset_size // 2) if subset_size else 0.0
+    inc, inc_ok, inc_status = sample_field(increment, sx, sy, reach=reach)
+    ok = prev_ok & inc_ok
+    status = np.asarray(previous.status, np.int8).ravel().copy()
+    status[prev_ok] = inc_status[prev_ok]
+    shape = previous.shape
+    u = np.where(ok, prev_params[:, 0] + inc[:, 0], np.nan).reshape(shape)
+    v = np.where(ok, prev_params[:, 1] + inc[:, 1], np.nan).reshape(shape)
+    gradients = None
+    if previous.gradients is not None and increment.gradients is not None:
+        f_prev = np.eye(2) + prev_params[:, 2:].reshape(-1, 2, 2)
+        f_inc = np.eye(2) + inc[:, 2:].reshape(-1, 2, 2)
+        g_total = (f_inc @ f_prev - np.eye(2)).reshape(-1, 4)
+        gradients = {name: np.where(ok, g_total[:, k], np.nan).reshape(shape)
+                     for k, name in enumerate(GRADIENT_NAMES)}
+    # nearest node of the increment for the diagnostics
+    x0, dx, y0, dy = _grid_axes(increment)
+    n_rows, n_cols = increment.shape
+    col = np.clip(np.rint((np.nan_to_num(sx) - x0) / dx), 0, n_cols - 1).astype(np.int64)
+    row = np.clip(np.rint((np.nan_to_num(sy) - y0) / dy), 0, n_rows - 1).astype(np.int64)
+    nearest = row * n_cols + col
+    zncc = np.where(prev_ok, np.asarray(increment.zncc, float).ravel()[nearest], np.nan).reshape(shape)
+    iterations = np.where(prev_ok, np.asarray(increment.iterations).ravel()[nearest], 0).astype(np.int16)
+    return DisplacementField(x=np.asarray(previous.x, float), y=np.asarray(previous.y, float), u=u, v=v,
+                             valid=ok.reshape(shape), status=status.reshape(shape), zncc=zncc,
+                             iterations=iterations.reshape(shape), gradients=gradients,
+                             meta=dict(increment.meta))
+
+
+def _displaced_roi(total: DisplacementField, image_shape: tuple[int, int], *, subset_size: int,
+                   step: int) -> tuple[int, int, int, int] | None:
+    """The ROI of the next increment: the box around the valid displaced points, with a margin."""
+    valid = np.asarray(total.valid, bool)
+    if not valid.any():
+        return None
+    xs = (total.x + total.u)[valid]
+    ys = (total.y + total.v)[valid]
+    half = subset_size // 2
+    height, width = image_shape
+    # A grid line through the first displaced point (its subset inside the box), so that
+    # the outermost material points lie on or next to a node.
+    layers = -(-half // step)
+
+    def start(first: float) -> int:
+        first = int(math.floor(first))
+        origin = first - layers * step
+        return origin if origin >= 0 else first % step
+
+    x0, y0 = start(xs.min()), start(ys.min())
+    x1 = min(int(math.ceil(xs.max())) + half + step + 1, width)
+    y1 = min(int(math.ceil(ys.max())) + half + step + 1, height)
+    if x1 - x0 < subset_size or y1 - y0 < subset_size:
+        return None
+    return (x0, y0, x1, y1)
+
+
+def _material_mask(total: DisplacementField, image_shape: tuple[int, int], *, subset_size: int) -> np.ndarray:
+    """Where the measured material of the first reference lies in the current reference.
+
+    The union of the displaced grid cells whose four corners are valid (and of squares of
+    one step around isolated valid points), widened by half a subset: the first reference's
+    subsets reach that far beyond its outermost points.
+    """
+    import cv2
+
+    height, width = image_shape
+    mask = np.zeros((height, width), np.uint8)
+    valid = np.asarray(total.valid, bool)
+    xs = np.asarray(total.x + np.nan_to_num(total.u), float)
+    ys = np.asarray(total.y + np.nan_to_num(total.v), float)
+    cell = valid[:-1, :-1] & valid[1:, :-1] & valid[1:, 1:] & valid[:-1, 1:]
+    rows, cols = np.nonzero(cell)
+    if rows.size:
+        quads = np.stack([np.stack([xs[rows, cols], ys[rows, cols]], -1),
+                          np.stack([xs[rows, cols + 1], ys[rows, cols + 1]], -1),
+                          np.stack([xs[rows + 1, cols + 1], ys[rows + 1, cols + 1]], -1),
+                          np.stack([xs[rows + 1, cols], ys[rows + 1, cols]], -1)], axis=1)
+        cv2.fillPoly(mask, list(np.rint(quads).astype(np.int32)), 1)
+    points_x = np.clip(np.rint(xs[valid]).astype(np.int64), 0, width - 1)
+    points_y = np.clip(np.rint(ys[valid]).astype(np.int64), 0, height - 1)
+    mask[points_y, points_x] = 1
+    half = subset_size // 2
+    kernel = np.ones((2 * half + 1, 2 * half + 1), np.uint8)
+    return cv2.dilate(mask, kernel) != 0
+
+
+@dataclass
+class FrameResult:
+    """The outcome for one image of a sequence.
+
+    Attributes
+    ----------
+    index : int
+        Position of the image in the sequence (0 = first deformed image).
+    field : DisplacementField or None
+        Total displacement relative to the first reference (None on error).
+    error : str or None
+        One sentence: why the image could not be measured.
+    reference : int
+        Index of the image used as its reference (-1: the first reference).
+    seconds : float
+        Wall time for the image (loading included).
+    """
+
+    index: int
+    field: DisplacementField | None
+    error: str | None
+    reference: int
+    seconds: float
+
+
+def _load(loader: FrameLoader, shape: tuple[int, int]) -> np.ndarray:
+    image = np.asarray(loader())
+    if image.shape != tuple(shape):
+        msg = (f"is {image.shape[1] if image.ndim > 1 else '?'} x {image.shape[0]} px but the reference "
+               f"is {shape[1]} x {shape[0]} px; all images of a sequence must be the same size")
+        raise ParameterError(msg)
+    return image
+
+
+def _init_worker() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _fixed_worker(reference: np.ndarray, loader: FrameLoader, options, mask) -> tuple:
+    from dicpipe.correlate.pipeline import correlate_pair
+
+    started = time.perf_counter()
+    try:
+        image = _load(loader, reference.shape)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            field = correlate_pair(reference, image, options, mask=mask)
+        return field, None, time.perf_counter() - started
+    except DicpipeError as exc:
+        return None, str(exc).rstrip("."), time.perf_counter() - started
+
+
+def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], options=None, *,
+                       reference_mode: str = "fixed", mask: np.ndarray | None = None, jobs: int = 1,
+                       on_result: Callable[[FrameResult], None] | None = None,
+                       progress: Callable[[int, int], None] | None = None) -> list[FrameResult]:
+    """Measure a sequence of images against a reference (fixed, incremental or every:N).
+
+    Parameters
+    ----------
+    reference : ndarray, shape (H, W)
+        The first reference image.
+    frames : sequence of callables
+        ``frames[k]()`` returns image k (a 2-D array); it may raise
+        :class:`~dicpipe.errors.DicpipeError` (an unreadable file), which is reported in
+        that image's :class:`FrameResult` and the sequence goes on.
+    options : CorrelateOptions, optional
+        As for :func:`~dicpipe.correlate.pipeline.correlate_pair`. Its ROI and ``mask``
+        apply to the first reference; later references (incremental, every:N) are
+        measured in the box around the displaced points of the first reference's grid.
+    reference_mode : str
+        ``fixed``, ``incremental`` or ``every:N``.
+    mask : ndarray, optional
+        Mask of the first reference image.
+    jobs : int
+        Worker processes (fixed mode only; each worker runs OpenCV on one thread). In
+        the other modes the images depend on each other and run one after another (a
+        warning says so). With ``jobs > 1`` the images are independent, so none is seeded
+        by its predecessor.
+    on_result : callable, optional
+        Called with each :class:`FrameResult` as soon as it is known (to write it).
+    progress : callable, optional
+        ``progress(done, total)`` over images and points.
+
+    Returns
+    -------
+    list of FrameResult
+        In the order of ``frames``.
+    """
+    from dicpipe.correlate.pipeline import CorrelateOptions, _check_image, correlate_pair
+
+    options = CorrelateOptions() if options is None else options
+    refresh = parse_reference_mode(reference_mode)
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        msg = f"--jobs must be a whole number >= 1, not {jobs!r}."
+        raise ParameterError(msg)
+    if len(frames) == 0:
+        msg = "The sequence has no deformed image."
+        raise ParameterError(msg)
+    reference = _check_image("reference", reference)
+    n_frames = len(frames)
+    scale = 1000
+    total_work = n_frames * scale
+    results: list[FrameResult] = []
+
+    def emit(result: FrameResult) -> None:
+        results.append(result)
+        if on_result is not None:
+            on_result(result)
+
+    def frame_progress(index: int):
+        if progress is None:
+            return None
+
+        def report(done: int, total: int) -> None:
+            fraction = done / total if total else 1.0
+            progress(index * scale + int(round(fraction * (scale - 1))), total_work)
+
+        return report
+
+    if refresh is None and jobs > 1 and n_frames > 1:
+        with ProcessPoolExecutor(max_workers=int(jobs), initializer=_init_worker) as pool:
+            futures = [pool.submit(_fixed_worker, reference, loader, options, mask) for loader in frames]
+            for index, future in enumerate(futures):
+                field, error, seconds = future.result()
+                if field is not None:
+                    field.meta["sequence"] = {"index": index, "reference_mode": "fixed", "reference": -1,
+                                              "seeded_from_previous": False}
+                emit(FrameResult(index=index, field=field, error=error, reference=-1, seconds=seconds))
+                if progress is not None:
+                    progress((index + 1) * scale, total_work)
+        return results
+    if jobs > 1 and refresh is not None:
+        warnings.warn(f"--jobs {jobs} is ignored in {reference_mode} mode: each image depends on the "
+                      f"previous one, so the images are measured one after another.", stacklevel=2)
+
+    current_image = reference          # the current reference image
+    current_index = -1                 # its index (-1: the first reference)
+    current_total: DisplacementField | None = None   # its total field (None for the first reference)
+    current_mask: np.ndarray | None = None           # where the measured material lies in it
+    since_refresh = 0
+    last_relative: DisplacementField | None = None   # previous measurement against the current reference
+    last_increment: DisplacementField | None = None  # previous measurement, any reference
+    last_total: DisplacementField | None = None
+    for index, loader in enumerate(frames):
+        started = time.perf_counter()
+        try:
+            image = _load(loader, reference.shape)
+            if current_total is None:
+                frame_options, frame_mask = options, mask
+                guess = last_total if refresh is None else last_relative
+            else:
+                roi = _displaced_roi(current_total, reference.shape, subset_size=options.subset_size,
+                                     step=options.step)
+                if roi is None:
+                    msg = "no valid point of the reference grid is left to follow"
+                    raise ParameterError(msg)
+                frame_options = replace(options, roi=roi, seed_point=None)
+                frame_mask = current_mask
+                guess = last_relative if last_relative is not None else (last_increment if refresh == 1 else None)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                relative = correlate_pair(current_image, image, frame_options, mask=frame_mask,
+                                          progress=frame_progress(index), initial_field=guess)
+            field = relative if current_total is None else accumulate(current_total, relative)
+        except DicpipeError as exc:
+            emit(FrameResult(index=index, field=None, error=str(exc).rstrip("."), reference=current_index,
+                             seconds=time.perf_counter() - started))
+            continue
+        finally:
+            if progress is not None:
+                progress((index + 1) * scale, total_work)
+        if current_total is not None:
+            meta = field.meta
+            meta["n_valid"] = int(np.count_nonzero(field.valid))
+            meta["status_counts"] = {Status(code).name: int(np.count_nonzero(field.status == code))
+                                     for code in Status}
+            meta["mean_iterations"] = (float(np.mean(field.iterations[field.valid]))
+                                       if field.valid.any() else 0.0)
+            meta["accumulation"] = {"method": "bilinear", "increment_roi": list(relative.meta["roi"]),
+                                    "increment_n_valid": relative.meta["n_valid"]}
+        field.meta["sequence"] = {"index": index, "reference_mode": reference_mode,
+                                  "reference": current_index, "seeded_from_previous": guess is not None}
+        emit(FrameResult(index=index, field=field, error=None, reference=current_index,
+                         seconds=time.perf_counter() - started))
+        last_total = field
+        last_increment = relative
+        last_relative = relative
+        since_refresh += 1
+        if refresh is not None and since_refresh >= refresh:
+            current_image = _check_image("deformed", image)
+            current_index = index
+            current_total = field
+            current_mask = _material_mask(field, reference.shape, subset_size=options.subset_size)
+            since_refresh = 0
+            last_relative = None
+    return results
