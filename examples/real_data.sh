@@ -145,6 +145,19 @@ d="$R/dicchallenge2_star6_strain_large_noisy"
 pair star6 "$d/DIC_Challenge_Star_Strain_Noise_Ref.tif" "$d/DIC_Challenge_Star_Strain_Noise_Def.tif" "$star_strain_large" star-strain - \
     --subset-size 21 --step 5 --roi $band_large
 
+# the strain Stars again, scored on the raw Extended DIC gradients (dv/dy of each subset) instead of the
+# window strain file: the same results, no --strain
+for star in star3 star4 star6; do
+    case $star in
+        star6) truth=$star_strain_large ;;
+        *) truth=$star_strain ;;
+    esac
+    if [ -f "$work/$star.npz" ]; then
+        log "$star-gradients" score score "$work/$star.npz" --truth "$truth" --challenge star-strain \
+            -o "$work/$star-gradients.json" --overwrite || true
+    fi
+done
+
 # ---------------------------------------------------------------- other codes' test images
 d="$R/dice_integer_pixel_shift"
 for k in 1 2 5 10 15; do

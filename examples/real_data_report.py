@@ -48,6 +48,8 @@ def report(work: Path, name: str) -> dict | None:
 
 
 def correlate_options(runs, name) -> str:
+    if name.endswith("-gradients"):  # a second score of another run's result
+        return correlate_options(runs, name[: -len("-gradients")])
     for run in runs.get(name, []):
         if run["stage"] == "correlate":
             words = run["command"].split(" -o ")[1].split()
@@ -288,7 +290,8 @@ def main() -> None:
     sample5 = ["sample5-000", "sample5-001"]
     c1 = sample3 + sample5 + [f"sample14-{L}" for L in ("L1", "L3", "L5")] + [f"sample15-{K}" for K in
                                                                               ("K50", "K200", "K400")]
-    stars = ["star1"] + [f"star2-s{s}" for s in (15, 21, 31, 41)] + ["star3", "star4", "star5", "star6"]
+    stars = (["star1"] + [f"star2-s{s}" for s in (15, 21, 31, 41)] +
+             ["star3", "star3-gradients", "star4", "star4-gradients", "star5", "star6", "star6-gradients"])
     others = [f"dice-shift-{k}" for k in (1, 2, 5, 10, 15)] + [
         f"opencorr-pattern{p}-{kind}" for p in (1, 10) for kind in ("Translation", "Tension", "Shear")] + [
         "opencorr-tension-30", "opencorr-tension-45", "opencorr-rotation"]
@@ -353,7 +356,8 @@ def main() -> None:
         "std of the fit residual over the columns with p >= 0.8 p_max (for noise-free Stars 1 and 3 this is "
         "the model error, not noise). MEI = noise floor x spatial resolution (displacement), noise floor x "
         "spatial resolution^2 (strain), both in px^2. For the strain Stars the scored dv/dy is the `window` "
-        "strain file's eyy (the first `--strain` given).")
+        "strain file's eyy (the first `--strain` given), or, in the `-gradients` rows (the same results scored "
+        "without `--strain`), the raw Extended DIC gradient dv/dy of each subset.")
     add("")
     out.extend(star_table(work, runs, stars))
     add("")
