@@ -10,7 +10,8 @@
 # reports (DIR/*.json) and writes docs/real-data.md with the tables, and copies a few maps, shrunk, to
 # docs/img/real/.
 #
-# Sequences: each deformed frame is correlated against the reference frame (frame-by-frame pairs).
+# Sequences: each deformed frame is correlated against the reference frame (pairs); the OpenCorr tension,
+# Sample 12 and the muDIC dog-bone are also run as one incremental sequence (--reference-mode incremental).
 # The Stars are measured on a band of rows around the centre row y = 250 (ROI 0,190,W,311), which is
 # where the Challenge reads its spatial resolution.
 #
@@ -57,17 +58,17 @@ with_maps=$(echo $with_maps)
 
 # log NAME STAGE ARGS...: run one dicpipe command, record it (with $R for the realdata folder)
 log() {
-    name=$1; stage=$2; shift 2
+    log_name=$1; log_stage=$2; shift 2
     line=$(printf '%s ' "$@" | sed "s|$R|\$R|g; s|$work/||g")
     start=$(date +%s)
-    if "$DICPIPE" "$@" > /dev/null 2> "$work/$name.$stage.log"; then
+    if "$DICPIPE" "$@" > /dev/null 2> "$work/$log_name.$log_stage.log"; then
         status=ok
     else
         status=failed
         failed=1
     fi
     end=$(date +%s)
-    printf '%s\t%s\t%s\t%s\t%s\n' "$name" "$stage" "$status" "$((end - start))" "dicpipe ${line% }" >> "$commands"
+    printf '%s\t%s\t%s\t%s\t%s\n' "$log_name" "$log_stage" "$status" "$((end - start))" "dicpipe ${line% }" >> "$commands"
     [ "$status" = ok ]
 }
 
@@ -86,6 +87,29 @@ pair() {
     if [ "$challenge" != - ]; then set -- "$@" --challenge "$challenge"; fi
     if [ "$noise_pair" != - ]; then set -- "$@" --noise-floor "$noise_pair"; fi
     log "$name" score "$@" || true
+}
+
+# sequence NAME MODE TRUTH REF FRAME... -- [correlate options...]: one dicpipe correlate over the frames
+# (--reference-mode MODE, results in DIR/NAME/<stem>.npz), then strain and score of each frame as NAME-<stem>
+sequence() {
+    seq=$1; mode=$2; truth=$3; ref=$4; shift 4
+    frames=""
+    for arg in "$@"; do
+        shift
+        [ "$arg" = -- ] && break
+        frames="$frames $arg"  # no spaces in these file names
+    done
+    # shellcheck disable=SC2086
+    log "$seq" correlate correlate "$ref" $frames -o "$work/$seq" --reference-mode "$mode" --overwrite -q "$@" \
+        || return 0
+    for frame in $frames; do
+        stem=$(basename "$frame"); stem=${stem%.*}
+        result="$work/$seq/$stem.npz"
+        log "$seq-$stem" strain strain "$result" -o "$work/$seq-$stem.strain.npz" --method window --overwrite -q \
+            || continue
+        log "$seq-$stem" score score "$result" --truth "$truth" --strain "$work/$seq-$stem.strain.npz" \
+            -o "$work/$seq-$stem.json" --overwrite || true
+    done
 }
 
 # ---------------------------------------------------------------- DIC Challenge 1.0
@@ -180,17 +204,28 @@ d="$R/opencorr_rotation_170deg"
 pair opencorr-rotation "$d/rotation_000.tif" "$d/rotation_170.tif" "rotation:angle=190,x0=256,y0=256" - - \
     --subset-size 31 --step 16
 
+# the same frames as one incremental sequence (each frame against the previous one, fields accumulated)
+sequence opencorr-tension-incremental incremental "table:$d/ground_truth.csv" "$d/utn_00.bmp" "$d/utn_30.bmp" \
+    "$d/utn_45.bmp" -- --subset-size 31 --step 40
+
 # ---------------------------------------------------------------- real experiments (no truth)
 d="$R/dicchallenge1_sample12_openhole_cfrp"
 for k in 01 03 05 07 09 11; do
     pair "sample12-$k" "$d/oht_cfrp_00.tiff" "$d/oht_cfrp_$k.tiff" none - - \
         --subset-size 27 --step 10 --mask "$d/roi_mask_from_ncorr.png"
 done
+frames=""
+for k in 01 02 03 04 05 06 07 08 09 10 11; do frames="$frames $d/oht_cfrp_$k.tiff"; done
+# shellcheck disable=SC2086
+sequence sample12-incremental incremental none "$d/oht_cfrp_00.tiff" $frames -- --subset-size 27 --step 10 \
+    --mask "$d/roi_mask_from_ncorr.png"
 d="$R/mudic_tensile_dogbone"
 for k in 170 190; do
     pair "mudic-$k" "$d/ut_151.tif" "$d/ut_$k.tif" none - - \
         --subset-size 31 --step 10 --roi 316,209,524,1056
 done
+sequence mudic-incremental incremental none "$d/ut_151.tif" "$d/ut_170.tif" "$d/ut_190.tif" -- --subset-size 31 \
+    --step 10 --roi 316,209,524,1056
 d="$R/pyxel_openhole_composite"
 pair pyxel-openhole "$d/zoom-0053_1.tif" "$d/zoom-0070_1.tif" none - - \
     --subset-size 31 --step 10

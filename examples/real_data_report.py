@@ -50,6 +50,8 @@ def report(work: Path, name: str) -> dict | None:
 def correlate_options(runs, name) -> str:
     if name.endswith("-gradients"):  # a second score of another run's result
         return correlate_options(runs, name[: -len("-gradients")])
+    if not any(run["stage"] == "correlate" for run in runs.get(name, [])) and "-" in name:
+        return correlate_options(runs, name.rsplit("-", 1)[0])  # a frame of a sequence run
     for run in runs.get(name, []):
         if run["stage"] == "correlate":
             words = run["command"].split(" -o ")[1].split()
@@ -69,6 +71,9 @@ def seconds(runs, name, stage="correlate"):
     for run in runs.get(name, []):
         if run["stage"] == stage:
             return run["seconds"]
+    if "-" in name:  # a frame of a sequence: the seconds of the whole sequence
+        whole = seconds(runs, name.rsplit("-", 1)[0], stage)
+        return None if whole is None else f"{whole} (sequence)"
     return None
 
 
@@ -236,15 +241,19 @@ def sample_grid(npz: Path, names: tuple[str, ...], x: np.ndarray, y: np.ndarray)
 
 
 def dice_table(work, realdata, frames) -> list[str]:
+    """Rows for (label, result name, DICe frame) triples, or plain frame numbers (the pairs)."""
     lines = ["| frame | points compared | u: dicpipe - DICe mean / rms (px) | v: mean / rms (px) | "
              "v range DICe / dicpipe (px) | eyy mean DICe VSG / dicpipe window |", "|---|---|---|---|---|---|"]
     folder = realdata / "dicchallenge1_sample12_openhole_cfrp" / "reference_results_dice"
-    for k in frames:
+    for item in frames:
+        label, name, k = item if isinstance(item, tuple) else (item, f"sample12-{item}", item)
         dice_file = folder / f"DICe_solution_{k}.txt"
-        ours = work / f"sample12-{k}.npz"
-        strain = work / f"sample12-{k}.strain.npz"
+        ours = work / f"{name}.npz"
+        if name.startswith("sample12-incremental-"):
+            ours = work / "sample12-incremental" / f"{name.rsplit('-', 1)[1]}.npz"
+        strain = work / f"{name}.strain.npz"
         if not dice_file.is_file() or not ours.is_file():
-            lines.append(f"| {k} | missing | | | | |")
+            lines.append(f"| {label} | missing | | | | |")
             continue
         dice = read_dice(dice_file)
         x, y = dice["COORDINATE_X"], dice["COORDINATE_Y"]
@@ -255,7 +264,7 @@ def dice_table(work, realdata, frames) -> list[str]:
         dv = mine["v"][both] - dice["DISPLACEMENT_Y"][both]
         ok_e = both & np.isfinite(eyy)
         lines.append(
-            f"| {k} | {int(both.sum())} of {x.size} | {fmt(du.mean())} / {fmt(np.sqrt(np.mean(du ** 2)))} | "
+            f"| {label} | {int(both.sum())} of {x.size} | {fmt(du.mean())} / {fmt(np.sqrt(np.mean(du ** 2)))} | "
             f"{fmt(dv.mean())} / {fmt(np.sqrt(np.mean(dv ** 2)))} | "
             f"[{fmt(dice['DISPLACEMENT_Y'][both].min())}, {fmt(dice['DISPLACEMENT_Y'][both].max())}] / "
             f"[{fmt(mine['v'][both].min())}, {fmt(mine['v'][both].max())}] | "
@@ -294,9 +303,12 @@ def main() -> None:
              ["star3", "star3-gradients", "star4", "star4-gradients", "star5", "star6", "star6-gradients"])
     others = [f"dice-shift-{k}" for k in (1, 2, 5, 10, 15)] + [
         f"opencorr-pattern{p}-{kind}" for p in (1, 10) for kind in ("Translation", "Tension", "Shear")] + [
-        "opencorr-tension-30", "opencorr-tension-45", "opencorr-rotation"]
+        "opencorr-tension-30", "opencorr-tension-45", "opencorr-tension-incremental-utn_30",
+        "opencorr-tension-incremental-utn_45", "opencorr-rotation"]
     frames12 = ["01", "03", "05", "07", "09", "11"]
-    experiments = [f"sample12-{k}" for k in frames12] + ["mudic-170", "mudic-190", "pyxel-openhole", "openpiv-exp1"]
+    experiments = ([f"sample12-{k}" for k in frames12] + ["sample12-incremental-oht_cfrp_11", "mudic-170",
+                   "mudic-190", "mudic-incremental-ut_170", "mudic-incremental-ut_190", "pyxel-openhole",
+                   "openpiv-exp1"])
 
     out: list[str] = []
     add = out.append
@@ -382,11 +394,14 @@ def main() -> None:
     add("")
     out.extend(truth_table(work, runs, others))
     add("")
-    add("The OpenCorr 170-degree rotation moves points by up to about 1.99 r px (r = distance from the "
-        "centre): the row above says what dicpipe's seeded search made of it; no feature-based seed exists "
-        "in `dicpipe correlate`, so a failure there is expected and is reported as it is, not hidden. "
-        "The 30 % and 45 % tensions are correlated directly against the undeformed frame (the seeded path: "
-        "no incremental mode was needed).")
+    rotation = result_meta(work, "opencorr-rotation")
+    add(f"The OpenCorr 170-degree rotation moves points by up to about 1.99 r px (r = distance from the "
+        f"centre); dicpipe's initial-guess path for it was `{rotation.get('initial_guess_strategy', '-')}` "
+        f"(`--initial-guess auto` falls back to a feature-based affine seed from matched ORB keypoints when the "
+        f"seeded search leaves most points unsolved). The 30 % and 45 % tensions are correlated directly "
+        f"against the undeformed frame (pairs), and as one incremental sequence (`--reference-mode "
+        f"incremental`: each frame against the previous one, the fields accumulated), whose 45 % frame carries "
+        f"the accumulated error of two steps.")
     add("")
     pics = []
     picture(work, docs, "opencorr-tension-45", "u", "OpenCorr tension 45 %: u", pics)
@@ -404,7 +419,8 @@ def main() -> None:
         "mask) are interpolated bilinearly at DICe's points; eyy compares DICe's VSG strain with dicpipe's "
         "`window` strain, whose window is much smaller, so only the means are comparable:")
     add("")
-    out.extend(dice_table(work, args.realdata, frames12))
+    out.extend(dice_table(work, args.realdata, frames12 + [
+        (f"{k} (incremental sequence)", f"sample12-incremental-oht_cfrp_{k}", k) for k in ("05", "11")]))
     add("")
     pics = []
     picture(work, docs, "sample12-11", "v", "Sample 12 frame 11: v", pics)
@@ -415,14 +431,13 @@ def main() -> None:
     add("")
     add("## Limits of this run")
     add("")
-    add("- Sequences (Sample 3, Sample 12, muDIC, the OpenCorr tensions) are run as pairs against the reference "
-        "frame; incremental correlation along a sequence is not used here.")
+    add("- Sequences are run as pairs against the reference frame, and for the OpenCorr tension, Sample 12 and "
+        "the muDIC dog-bone also as one incremental sequence; Sample 3's shifts are pairs only.")
     add("- The Stars are measured on the band of rows 200-300 only (ROI 0,190,W,311), which is all the "
         "spatial-resolution reading needs; the Star 5/6 runs (4000 px) use the same band.")
     add("- A row that says \"nothing measured\" is what dicpipe did with its defaults: the seeded search accepts a "
-        "seed only at ZNCC >= 0.9, which the OpenPIV particle pair (out-of-plane particle loss) and the OpenCorr "
-        "170-degree rotation (the seed search matches unrotated subsets by translation, and a subset turned by "
-        "170 degrees does not resemble its reference; a feature-based seed would be needed) do not reach. The seed tries' ZNCC are read from each result's meta.")
+        "seed only at ZNCC >= 0.9, which the OpenPIV particle pair does not reach (the seed tries' ZNCC, read "
+        "from the result's meta, are in its row).")
     add("- Seconds are wall-clock on a 2-core machine shared with three other engineers' jobs: pessimistic.")
     add("")
     add("## Every command")
