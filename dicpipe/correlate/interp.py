@@ -24,8 +24,8 @@ see ``docs/extended-dic.md``):
     each pair of neighbouring taps along an axis is one linear fetch at a shifted position
     (Sigg & Hadwiger 2005), so a cubic B-spline is 2 x 2 = 4 bilinear ``cv2.remap`` fetches
     and a quintic one 3 x 3 = 9, plus the weight arithmetic in NumPy (bias at most 5.7e-4 px
-    for the cubic, 3.8e-5 px for the quintic B-spline; about 14 times slower than the
-    up-sampled grids).
+    for the cubic, 3.8e-5 px for the quintic B-spline; 4-6 times slower than the up-sampled
+    grids).
 ``"linear"``, ``"cubic"``
     Plain ``cv2.remap`` ``INTER_LINEAR`` and ``INTER_CUBIC`` (Keys' kernel with a = -0.75,
     which does not reproduce quadratics and biases sub-pixel positions; kept for
