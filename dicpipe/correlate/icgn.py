@@ -632,7 +632,8 @@ class _Context:
         f_norm, jac, inverse, constant, no_texture, ill, usable = self._precompute(x, y)
         out_status[no_texture] = Status.NO_TEXTURE
         out_status[ill] = Status.ILL_CONDITIONED
-        matrices = _warp_matrices(init, quadratic)
+        with np.errstate(over="ignore", invalid="ignore"):
+            matrices = _warp_matrices(init, quadratic)
         active = np.flatnonzero(usable)
         # Working copies restricted to the active set, compacted whenever points finish.
         work = _Active(active, x, y, f_norm, jac, inverse, constant)
@@ -643,7 +644,9 @@ class _Context:
             if work.size == 0:
                 break
             idx = work.index
-            map_x, map_y = self._maps(work.x, work.y, matrices[idx])
+            with np.errstate(over="ignore", invalid="ignore"):
+                # an absurd guess or a diverging warp overflows float32 here: LEFT_IMAGE below
+                map_x, map_y = self._maps(work.x, work.y, matrices[idx])
             inside = self._inside(map_x, map_y)
             if not np.all(inside):
                 left = idx[~inside]
@@ -668,10 +671,11 @@ class _Context:
             step = scaled_step * inv_scales  # parameter increments (unscaled)
             # inverse-compositional update: M <- M(p) M(dp)^-1; an increment that is not
             # finite or whose warp cannot be inverted (a fold) means divergence
-            inverse_step, invertible = _invert_warps(_warp_matrices(step, quadratic))
-            failed |= ~invertible
-            good = np.flatnonzero(invertible)
-            matrices[idx[good]] = np.matmul(matrices[idx[good]], inverse_step[good])
+            with np.errstate(over="ignore", invalid="ignore"):
+                inverse_step, invertible = _invert_warps(_warp_matrices(step, quadratic))
+                failed |= ~invertible
+                good = np.flatnonzero(invertible)
+                matrices[idx[good]] = np.matmul(matrices[idx[good]], inverse_step[good])
             out_iter[idx] = iteration
             out_zncc[idx] = correlation
             step_norm = np.sqrt(np.einsum("kp,kp->k", scaled_step, scaled_step))
@@ -693,7 +697,8 @@ class _Context:
         # points still active after the last iteration did not converge
         if work.size:
             out_status[work.index] = Status.NOT_CONVERGED
-        params = _params_from_matrices(matrices, quadratic)
+        with np.errstate(over="ignore", invalid="ignore"):
+            params = _params_from_matrices(matrices, quadratic)
         return params, out_zncc, out_iter, out_status
 
 

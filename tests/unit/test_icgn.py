@@ -318,3 +318,17 @@ def test_blocked_product_equals_the_plain_product(monkeypatch):
     right = rng.normal(size=(6, 40)).astype(np.float32)
     monkeypatch.setattr(icgn, "_BLAS_BLOCK", 6 * 40 * 7)  # blocks of 7 rows
     np.testing.assert_allclose(icgn._product_in_blocks(left, right), left @ right, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("shape_function, n_params", [("affine", 6), ("quadratic", 12)])
+def test_absurd_finite_guesses_leave_the_image_without_warnings(pairs, shape_function, n_params):
+    import warnings
+
+    reference, deformed, _ = pairs["translation"]
+    initial = np.zeros((4, n_params))
+    initial[0, 0], initial[1, 0], initial[2, 2], initial[3, n_params - 1] = 1e40, 5e5, -1e300, 1e20
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = refine_points(reference, deformed, np.full(4, 80.0), np.full(4, 80.0), initial,
+                               IcgnOptions(subset_size=31, shape_function=shape_function))
+    np.testing.assert_array_equal(result.status, [Status.LEFT_IMAGE] * 4)
