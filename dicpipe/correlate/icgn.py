@@ -78,7 +78,7 @@ PAPER_CORRELATION_CHANGE = 1e-8
 # has reached the precision floor and counts as converged.
 PAPER_FLOOR_START = 1e-4
 PAPER_STALL_RATIO = 0.5
-DEFAULT_CHUNK_POINTS = 256  # speed flat from 64 to 256, slower at 512 (bench_icgn.py --section speed)
+DEFAULT_CHUNK_POINTS = 256  # 64-256 within the run-to-run noise, 512 slower (bench_icgn.py --section speed)
 
 # A reference subset whose grey-level standard deviation is below this fraction of the whole
 # image's is NO_TEXTURE; one whose Gauss-Newton Hessian (px-scaled parameters) has a condition number
