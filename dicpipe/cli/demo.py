@@ -69,7 +69,7 @@ def _run(input_folder, output, subset_size, step, *, overwrite, quiet):
     reference, deformed, truth = (pair_folder / name for name in PAIR_FILES)
     result = folder / "result.npz"
     say(f"2/4 correlate: Extended DIC, subset {subset_size} px, step {step} px -> {result}")
-    correlate_cli.command(reference=reference, deformed=deformed, output=result, subset_size=subset_size,
+    correlate_cli.command(reference=reference, deformed=[deformed], output=result, subset_size=subset_size,
                           step=step, overwrite=overwrite, quiet=True)
     strain = folder / "strain.npz"
     say(f"3/4 strain: from the Extended DIC gradients -> {strain}")
