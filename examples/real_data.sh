@@ -205,6 +205,7 @@ pair opencorr-rotation "$d/rotation_000.tif" "$d/rotation_170.tif" "rotation:ang
     --subset-size 31 --step 16
 
 # the same frames as one incremental sequence (each frame against the previous one, fields accumulated)
+d="$R/opencorr_boolean_tension_large_strain"
 sequence opencorr-tension-incremental incremental "table:$d/ground_truth.csv" "$d/utn_00.bmp" "$d/utn_30.bmp" \
     "$d/utn_45.bmp" -- --subset-size 31 --step 40
 
