@@ -313,13 +313,13 @@ if [ "$figures" = 1 ]; then
     for variant in $variants; do
         t="$work/tables/$variant.csv"
         plot "$t" -o "$figs/e2e-$variant.png" --x subset_size --y e2e_mean --yerr e2e_std --by image_width \
-            --title "$variant: mean end-to-end error"
+            --logy --title "$variant: mean end-to-end error"
         plot "$t" -o "$figs/u-$variant.png" --x subset_size --y displacement.u.mae --yerr displacement.u.std \
-            --by image_width --title "$variant: mean absolute error of u"
+            --by image_width --logy --title "$variant: mean absolute error of u"
         plot "$t" -o "$figs/v-$variant.png" --x subset_size --y displacement.v.mae --yerr displacement.v.std \
-            --by image_width --title "$variant: mean absolute error of v"
+            --by image_width --logy --title "$variant: mean absolute error of v"
         plot "$t" -o "$figs/time-$variant.png" --x subset_size --y cost.seconds_per_subset --by image_width \
-            --title "$variant: time per subset (whole correlation / points)"
+            --logy --title "$variant: time per subset (whole correlation / points)"
         case "$variant" in
             extended*)
                 plot "$t" -o "$figs/iterations-$variant.png" --x subset_size --y cost.mean_iterations \
@@ -333,13 +333,18 @@ if [ "$figures" = 1 ]; then
         plot "$t" -o "$figs/time-$size.png" --x subset_size --y cost.seconds_per_subset --by variant --logy \
             --title "$size x $size px: time per subset of every variant"
     done
+    # strain: one figure per variant, image size and component, one line per strain method
     for variant in basic extended extended-dense; do
-        t="$work/tables/strain-$variant.csv"
-        awk -F, -v v="$variant" 'NR == 1 || $1 == v' "$strain_table" > "$t.part" && mv "$t.part" "$t"
-        [ "$(wc -l < "$t")" -gt 1 ] || continue
-        for comp in exx eyy gxy; do
-            plot "$t" -o "$figs/strain-$comp-$variant.png" --x subset_size --y "${comp}_mae_microstrain" \
-                --by method_size --logy --title "$variant: mean absolute error of $comp (microstrain)"
+        for size in $sizes; do
+            t="$work/tables/strain-$variant-$size.csv"
+            awk -F, -v v="$variant" -v w="$size" 'NR == 1 || ($1 == v && $2 == w)' "$strain_table" > "$t.part"
+            mv "$t.part" "$t"
+            [ "$(wc -l < "$t")" -gt 1 ] || continue
+            for comp in exx eyy gxy; do
+                plot "$t" -o "$figs/strain-$comp-$variant-$size.png" --x subset_size \
+                    --y "${comp}_mae_microstrain" --by strain_method --logy \
+                    --title "$variant, $size px: mean absolute error of $comp (microstrain)"
+            done
         done
     done
     echo "figures in $figs" >&2

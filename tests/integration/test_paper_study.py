@@ -112,7 +112,7 @@ def test_quick_run_draws_the_papers_figures(quick_run):
     for variant in ("basic", "extended", "extended-cubic"):
         for kind in ("e2e", "u", "v", "time"):
             assert (figures / f"{kind}-{variant}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    for name in ("iterations-extended.png", "e2e-500.png", "strain-exx-extended.png", "strain-gxy-basic.png"):
+    for name in ("iterations-extended.png", "e2e-500.png", "strain-exx-extended-500.png", "strain-gxy-basic-500.png"):
         assert (figures / name).stat().st_size > 1000
     assert not (figures / "iterations-basic.png").exists()
 
