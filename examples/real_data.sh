@@ -52,7 +52,7 @@ else
 fi
 echo "$commit" > "$work/commit.txt"
 failed=0
-with_maps="sample14-L5 sample15-K200 star2-s21 star4 star6 opencorr-tension-45 sample12-11
+with_maps="sample14-L5 sample15-K200 star2-s21 star4 star6 opencorr-tension-45 opencorr-rotation sample12-11
 mudic-190 pyxel-openhole"
 with_maps=$(echo $with_maps)
 

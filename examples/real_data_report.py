@@ -405,6 +405,7 @@ def main() -> None:
     add("")
     pics = []
     picture(work, docs, "opencorr-tension-45", "u", "OpenCorr tension 45 %: u", pics)
+    picture(work, docs, "opencorr-rotation", "error_e2e", "OpenCorr rotation 170 degrees: end-to-end error", pics)
     out.extend(pics)
     add("")
     add("## Real experiments without ground truth")
