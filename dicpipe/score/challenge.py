@@ -604,7 +604,35 @@ def score_challenge(spec: str, result: DisplacementField, *, truth=None, strains
         errors = displacement_errors(result, truth)
         return noise_floor_block(errors["eu"][errors["scored"]], errors["ev"][errors["scored"]])
     strain_list = list(strains)
-    return star_challenge(result, star, strain=strain_list[0] if strain_list else None, noise_result=noise_result)
+    block = star_challenge(result, star, strain=strain_list[0] if strain_list else None, noise_result=noise_result)
+    if truth is not None:
+        difference = _truth_difference(truth, result, star)
+        block["truth_difference"] = difference
+        if difference is None:
+            block["notes"].append(f"the --truth gives no {'v' if star.kind == 'displacement' else 'dv/dy'} to "
+                                  f"compare with the star's law; the challenge uses the law ({block['period_law']})")
+        elif difference > 1e-6 * abs(star.amplitude):
+            block["notes"].append(f"the --truth differs from the star's law ({block['period_law']}, amplitude "
+                                  f"{star.amplitude:g}) by up to {difference:.3g} at the result's points: check the "
+                                  f"--challenge settings")
+    return block
+
+
+def _truth_difference(truth, result: DisplacementField, star: StarSpec) -> float | None:
+    """Largest |truth - star law| of the scored quantity over the result's finite points (None if unknown)."""
+    finite = np.isfinite(result.x) & np.isfinite(result.y)
+    if not finite.any():
+        return None
+    x, y = result.x[finite], result.y[finite]
+    values = truth.evaluate(x, y)
+    if star.kind == "displacement":
+        quantity = values.v
+    elif values.gradients is not None and "dvdy" in values.gradients:
+        quantity = values.gradients["dvdy"]
+    else:
+        return None
+    difference = np.abs(np.asarray(quantity, float) - star.truth(x, y))
+    return float(np.nanmax(difference)) if np.isfinite(difference).any() else None
 
 
 __all__ = ["CHALLENGE_NAMES", "MEI_DEFINITIONS", "STAR_PERIOD_LAWS", "StarSpec", "noise_floor_block",

@@ -227,3 +227,25 @@ def test_cli_challenge_errors_are_one_sentence(tmp_path):
         lines = [line for line in res.output.splitlines() if line.strip()]
         assert len(lines) == 1 and lines[0].startswith("Error: ") and fragment in res.output, res.output
         assert not out.exists()
+
+
+def test_score_challenge_checks_the_truth_against_the_star_law():
+    from dicpipe.score.truth import read_truth
+
+    x, y = star_grid(step_x=20, rows=np.arange(230.0, 271.0, 5.0))
+    field = make_field(x, y, moving_average_of_truth(STAR, x, y, 21))
+    right = read_truth("expression:u=0,v=0.5*cos(2*pi*(y-250)/(10+0.07*x))", image_size=(2000, 501))
+    block = score_challenge("star-displacement", field, truth=right)
+    assert block["truth_difference"] < 1e-9 and not block["notes"]
+    wrong = read_truth("expression:u=0,v=0.5*cos(2*pi*(y-250)/(10+0.0725*x))", image_size=(2000, 501))
+    block = score_challenge("star-displacement", field, truth=wrong)
+    # measured 0.0515 px (periods 150 vs 155 px at x = 2000, rows 230-270)
+    assert block["truth_difference"] > 0.02 and "differs from the star's law" in block["notes"][0]
+    strain_truth = read_truth("expression:u=0,v=(0.05*(10+0.07*x)/(2*pi))*sin(2*pi*(y-250)/(10+0.07*x))",
+                              image_size=(2000, 501))
+    gradients = {k: np.zeros(x.shape) for k in ("dudx", "dudy", "dvdx")}
+    gradients["dvdy"] = moving_average_of_truth(StarSpec(kind="strain", amplitude=0.05), x, y, 21)
+    strain_field = make_field(x, y, np.zeros(x.shape), gradients=gradients)
+    block = score_challenge("star-strain", strain_field, truth=strain_truth)
+    # the expression truth's dv/dy against the law: measured 4.5e-17
+    assert block["truth_difference"] < 1e-9 and not block["notes"]
