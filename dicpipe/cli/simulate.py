@@ -84,6 +84,13 @@ def command(
     bit_depth: Annotated[int, typer.Option("--bit-depth", help="8 or 16.")] = 16,
     blur_sigma: Annotated[float, typer.Option(
         "--blur-sigma", help="Gaussian optics blur sigma, px (0 = none).")] = 0.0,
+    blur_method: Annotated[str, typer.Option(
+        "--blur-method", help="continuous: the PSF acts on the continuous pattern, integrated over each pixel "
+                              "(exact cell coverage, f x f cells per pixel); discrete: a Gaussian filter of the "
+                              "pixel-sampled coverage (aliased; the first method, for comparison).")] = "continuous",
+    blur_oversample: Annotated[int, typer.Option(
+        "--blur-oversample", help="Cells per pixel side of the continuous blur (0 = from sigma: "
+                                  "clip(ceil(4/sigma), 8, 32)).")] = 0,
     noise_sigma: Annotated[float, typer.Option(
         "--noise-sigma", help="Gaussian read noise sigma, grey levels of the output bit depth.")] = 0.0,
     shot_noise: Annotated[float, typer.Option(
@@ -114,7 +121,8 @@ def command(
                                  speckle_size=speckle_size, speckle_spacing=speckle_spacing,
                                  speckle_size_jitter=speckle_size_jitter, speckle_motion=speckle_motion,
                                  background=background, speckle_grey=speckle_grey, bit_depth=bit_depth,
-                                 blur_sigma=blur_sigma, noise_sigma=noise_sigma, shot_noise=shot_noise,
+                                 blur_sigma=blur_sigma, blur_method=blur_method, blur_oversample=blur_oversample,
+                                 noise_sigma=noise_sigma, shot_noise=shot_noise,
                                  brightness=brightness, contrast=contrast, seed=seed, with_dense_truth=dense_truth,
                                  progress=callback)
         written = write_simulation(output, pair, overwrite=overwrite)

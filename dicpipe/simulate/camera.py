@@ -5,13 +5,19 @@ rounding to grey levels). In order, for each image:
 
 1. ``intensity = background + (speckle - background) * coverage`` (fractions of
    full scale; the coverage is the area fraction of :mod:`dicpipe.simulate.render`).
-2. Optics blur (``blur_sigma`` px): :func:`scipy.ndimage.gaussian_filter` with
-   ``truncate = 4`` applied to the coverage rendered over the image *plus a margin of
-   ``ceil(4 sigma) + 1`` px*, with ``mode = "nearest"``, then cropped to the image. The
-   margin is at least the kernel's radius, so the cropped image is exactly the
-   truncated Gaussian convolution of the true (unbounded) coverage: the edge mode
-   never reaches the image. Blur is applied to the coverage before step 1 (they
-   commute, both being linear).
+2. Optics blur (``blur_sigma`` px), one of two methods (``blur_method``):
+
+   - ``continuous`` (default): the Gaussian PSF acts on the continuous pattern and the
+     result is integrated over each square pixel, computed from exact coverage of
+     ``f x f`` cells per pixel (:mod:`dicpipe.simulate.optics`; ``blur_oversample`` = f,
+     0 = chosen from sigma). The coverage handed to :func:`expose` is already blurred.
+   - ``discrete`` (the simulator's first method, kept for comparison):
+     :func:`scipy.ndimage.gaussian_filter` with ``truncate = 4`` applied to the
+     *pixel-sampled* coverage rendered over the image plus a margin of ``ceil(4 sigma) + 1``
+     px, with ``mode = "nearest"``, then cropped to the image (the edge mode never reaches
+     the image). It keeps the aliasing of the pixel-sampled hard edges.
+
+   Blur is applied to the coverage before step 1 (they commute, both being linear).
 3. Lighting change of the deformed image only: ``intensity' = brightness + contrast *
    intensity`` (fractions of full scale).
 4. Shot noise (``full_well`` electrons at full scale; 0 = off): the expected charge
@@ -36,6 +42,7 @@ import numpy as np
 from dicpipe.errors import ParameterError
 
 BLUR_TRUNCATE = 4.0
+BLUR_METHODS = ("continuous", "discrete")
 
 
 @dataclass(frozen=True)
@@ -58,6 +65,11 @@ class Camera:
         Electrons at full scale for Poisson shot noise; 0 = no shot noise.
     brightness, contrast : float
         Lighting change of the deformed image: ``brightness + contrast * intensity``.
+    blur_method : {"continuous", "discrete"}
+        How the blur is computed (module notes).
+    blur_oversample : int
+        Cells per pixel side of the continuous blur; 0 = chosen from ``blur_sigma``
+        (:func:`dicpipe.simulate.optics.choose_oversample`).
     """
 
     bit_depth: int = 16
@@ -68,8 +80,18 @@ class Camera:
     full_well: float = 0.0
     brightness: float = 0.0
     contrast: float = 1.0
+    blur_method: str = "continuous"
+    blur_oversample: int = 0
 
     def __post_init__(self) -> None:
+        if self.blur_method not in BLUR_METHODS:
+            msg = f"--blur-method must be continuous or discrete, not {self.blur_method!r}."
+            raise ParameterError(msg)
+        if (isinstance(self.blur_oversample, bool) or not isinstance(self.blur_oversample, (int, np.integer))
+                or not 0 <= self.blur_oversample <= 64):
+            msg = (f"--blur-oversample must be a whole number of cells per pixel from 1 to 64 (0 = automatic), "
+                   f"not {self.blur_oversample!r}.")
+            raise ParameterError(msg)
         if self.bit_depth not in (8, 16):
             msg = f"--bit-depth must be 8 or 16, not {self.bit_depth}."
             raise ParameterError(msg)
@@ -97,16 +119,40 @@ class Camera:
         return (1 << self.bit_depth) - 1
 
     def blur_margin(self) -> int:
-        """Extra pixels rendered around the image so that the blur sees no edge."""
+        """Extra pixels of pattern around the image that the blur reads: ``ceil(4 sigma) + 1``."""
         if self.blur_sigma == 0:
             return 0
         return int(math.ceil(BLUR_TRUNCATE * self.blur_sigma)) + 1
+
+    @property
+    def continuous_blur(self) -> bool:
+        """True when the blur is computed on the continuous pattern (the coverage comes blurred)."""
+        return self.blur_sigma > 0 and self.blur_method == "continuous"
+
+    def oversample(self) -> int:
+        """Cells per pixel side of the continuous blur (0 when there is none)."""
+        if not self.continuous_blur:
+            return 0
+        from dicpipe.simulate.optics import choose_oversample
+
+        return int(self.blur_oversample) or choose_oversample(self.blur_sigma)
 
     def to_dict(self) -> dict:
         """The parameters, with the derived blur settings, for the sidecar."""
         record = asdict(self)
         record["blur_truncate"] = BLUR_TRUNCATE
         record["blur_margin_px"] = self.blur_margin()
+        record["blur_oversample"] = self.oversample()
+        if self.continuous_blur:
+            record["blur_description"] = (
+                "Gaussian PSF on the continuous pattern integrated over each square pixel: I(n) = sum over "
+                "f x f cells per pixel of the exact cell coverage times the cell integral of K(x, y) = k(x) k(y), "
+                "k(t) = [erf((t + 1/2)/(s sqrt 2)) - erf((t - 1/2)/(s sqrt 2))]/2, weights normalised to 1 over "
+                "+-(blur_margin_px + 1/2) px; f = blur_oversample")
+        elif self.blur_sigma > 0:
+            record["blur_description"] = (
+                "scipy.ndimage.gaussian_filter(truncate = blur_truncate) of the pixel-sampled coverage "
+                "rendered with blur_margin_px around the image")
         record["full_scale"] = self.full_scale
         return record
 
@@ -117,7 +163,9 @@ def expose(coverage: np.ndarray, camera: Camera, *, rng: np.random.Generator, de
     Parameters
     ----------
     coverage : ndarray of float64
-        Coverage over the image plus ``camera.blur_margin()`` px on every side.
+        With the ``discrete`` blur: the coverage over the image plus ``camera.blur_margin()`` px
+        on every side. Otherwise the image's coverage, already blurred when the camera's blur
+        is ``continuous`` (:func:`dicpipe.simulate.optics.render_blurred`).
     camera : Camera
     rng : numpy.random.Generator
         Generator of this image's noise.
@@ -128,8 +176,8 @@ def expose(coverage: np.ndarray, camera: Camera, *, rng: np.random.Generator, de
     -------
     ndarray of uint8 or uint16
     """
-    margin = camera.blur_margin()
-    if camera.blur_sigma > 0:
+    if camera.blur_sigma > 0 and not camera.continuous_blur:
+        margin = camera.blur_margin()
         from scipy.ndimage import gaussian_filter
 
         coverage = gaussian_filter(coverage, camera.blur_sigma, mode="nearest", truncate=BLUR_TRUNCATE)

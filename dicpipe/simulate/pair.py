@@ -24,6 +24,7 @@ import numpy as np
 from dicpipe.errors import ParameterError
 from dicpipe.simulate.camera import Camera, expose
 from dicpipe.simulate.fields import make_field
+from dicpipe.simulate.optics import render_blurred
 from dicpipe.simulate.presets import resolve_preset
 from dicpipe.simulate.render import render_coverage
 from dicpipe.simulate.speckle import Speckles, check_pattern, deformed_speckles, make_speckles
@@ -145,8 +146,8 @@ def simulate_pair(*, preset: str | None = None, width: int | None = None, height
                   speckle_size_jitter: float = 0.0, speckle_motion: str = "rigid",
                   background: float = 0.1, speckle_grey: float = 0.9, bit_depth: int = 16,
                   blur_sigma: float = 0.0, noise_sigma: float = 0.0, shot_noise: float = 0.0,
-                  brightness: float = 0.0, contrast: float = 1.0, seed: int = 0,
-                  with_dense_truth: bool = False, progress: Optional[ProgressCallback] = None) -> SimulatedPair:
+                  brightness: float = 0.0, contrast: float = 1.0, blur_method: str = "continuous",
+                  blur_oversample: int = 0, seed: int = 0, with_dense_truth: bool = False, progress: Optional[ProgressCallback] = None) -> SimulatedPair:
     """Render a reference and a deformed speckle image and describe their exact truth.
 
     Parameters
@@ -175,6 +176,14 @@ def simulate_pair(*, preset: str | None = None, width: int | None = None, height
     blur_sigma, noise_sigma, shot_noise, brightness, contrast : float
         The camera model (:class:`~dicpipe.simulate.camera.Camera`); ``shot_noise`` is
         the full-well capacity in electrons (0 = off).
+    blur_method : {"continuous", "discrete"}
+        ``continuous`` (default): the Gaussian PSF acts on the continuous pattern and is
+        integrated over each pixel (:mod:`~dicpipe.simulate.optics`); ``discrete``: the
+        first method, a Gaussian filter of the pixel-sampled coverage (aliased; kept for
+        comparison).
+    blur_oversample : int
+        Cells per pixel side of the continuous blur; 0 (default) chooses it from
+        ``blur_sigma`` (:func:`~dicpipe.simulate.optics.choose_oversample`).
     seed : int
         Seed (>= 0) of the speckle geometry and of the noise.
     with_dense_truth : bool
@@ -220,7 +229,8 @@ def simulate_pair(*, preset: str | None = None, width: int | None = None, height
     check_pattern(width=width, speckle_size=speckle_size, speckle_spacing=speckle_spacing,
                   size_jitter=speckle_size_jitter)
     camera = Camera(bit_depth=bit_depth, background=background, speckle=speckle_grey, blur_sigma=blur_sigma,
-                    noise_sigma=noise_sigma, full_well=shot_noise, brightness=brightness, contrast=contrast)
+                    noise_sigma=noise_sigma, full_well=shot_noise, brightness=brightness, contrast=contrast,
+                    blur_method=blur_method, blur_oversample=blur_oversample)
     if isinstance(field, str) or field is None:
         model = make_field(options["field"], field_params or {}, width=width, height=height)
     else:
@@ -241,9 +251,23 @@ def simulate_pair(*, preset: str | None = None, width: int | None = None, height
             return None
         return lambda done, _total: progress(offset + done, total)
 
-    region = {"width": width + 2 * margin, "height": height + 2 * margin, "x_start": -margin, "y_start": -margin}
-    coverage_reference = render_coverage(reference_speckles, progress=stage(0), **region)
-    coverage_deformed = render_coverage(moved_speckles, progress=stage(len(reference_speckles)), **region)
+    if camera.continuous_blur:
+        def strips(offset, count):
+            if progress is None:
+                return None
+            return lambda done, of: progress(offset + (count * done) // of, total)
+
+        optics = {"width": width, "height": height, "blur_sigma": camera.blur_sigma,
+                  "oversample": camera.oversample()}
+        coverage_reference = render_blurred(reference_speckles, progress=strips(0, len(reference_speckles)),
+                                            **optics)
+        coverage_deformed = render_blurred(moved_speckles, progress=strips(len(reference_speckles),
+                                                                           len(moved_speckles)), **optics)
+    else:
+        region = {"width": width + 2 * margin, "height": height + 2 * margin, "x_start": -margin,
+                  "y_start": -margin}
+        coverage_reference = render_coverage(reference_speckles, progress=stage(0), **region)
+        coverage_deformed = render_coverage(moved_speckles, progress=stage(len(reference_speckles)), **region)
     noise = np.random.SeedSequence([int(seed), 2]).spawn(2)
     reference = expose(coverage_reference, camera, rng=np.random.default_rng(noise[0]), deformed=False)
     deformed = expose(coverage_deformed, camera, rng=np.random.default_rng(noise[1]), deformed=True)
@@ -307,7 +331,8 @@ def _sidecar(model, camera: Camera, *, width, height, preset, speckle_size, spec
         },
         "rendering": ("exact area fraction of each pixel covered by the union of the speckles (closed-form "
                       "disc/square areas; exact integration along y with breakpoints where several "
-                      "boundaries cut a pixel); both images rendered from the geometry, none interpolated"),
+                      "boundaries cut a pixel); both images rendered from the geometry, none interpolated; "
+                      "with blur, see camera.blur_description"),
         "camera": camera.to_dict(),
         "seed": seed,
         "ss_min": minimum_subset_size(width=width, height=height, speckle_size=speckle_size,

@@ -19,7 +19,7 @@ def test_demo_on_sample_data_writes_every_stage_and_a_summary(tmp_path):
         assert (tmp_path / name).is_file()
     assert any((tmp_path / "maps").glob("*.png"))
     report = json.loads((tmp_path / "report.json").read_text())
-    # Measured on sample_data (256 px cantilever, blur 0.8, subset 31, step 4): mean e2e 0.0040 px.
+    # Measured on sample_data (256 px cantilever, continuous blur 0.8, subset 31, step 4): mean e2e 0.0030 px.
     assert report["displacement"]["e2e"]["mean"] < 0.008
     assert "demo done" in outcome.stdout and "mean end-to-end error" in outcome.stdout
 

@@ -113,3 +113,18 @@ def test_output_folder_reported_not_writable(tmp_path, monkeypatch):
     result = _run("-o", str(tmp_path), *SMALL)
     assert result.exit_code == 2 and "is not writable" in result.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_blur_method_option_reaches_the_sidecar_and_bad_values_are_refused(tmp_path):
+    result = _run("-o", str(tmp_path / "c"), *SMALL, "--blur-sigma", "0.9", "--quiet")
+    assert result.exit_code == 0, result.output
+    camera = json.loads((tmp_path / "c" / "truth.json").read_text())["camera"]
+    assert camera["blur_method"] == "continuous" and camera["blur_oversample"] == 8
+    result = _run("-o", str(tmp_path / "d"), *SMALL, "--blur-sigma", "0.9", "--blur-method", "discrete",
+                  "--quiet")
+    assert result.exit_code == 0, result.output
+    camera = json.loads((tmp_path / "d" / "truth.json").read_text())["camera"]
+    assert camera["blur_method"] == "discrete" and camera["blur_oversample"] == 0
+    result = _run("-o", str(tmp_path / "e"), *SMALL, "--blur-sigma", "0.9", "--blur-method", "fft")
+    assert result.exit_code == 2 and "--blur-method must be continuous or discrete" in result.output
+    assert "Traceback" not in result.output and not (tmp_path / "e").exists()

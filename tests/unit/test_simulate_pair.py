@@ -78,6 +78,7 @@ def test_sidecar_content_and_round_trip(tmp_path):
     paper = sidecar["field"]["paper_strain"]
     np.testing.assert_allclose(paper["paper_over_truth"], 3 * 175 / (2 * 25.0**3), rtol=1e-15, atol=0)
     assert sidecar["camera"]["blur_sigma"] == 0.5 and sidecar["camera"]["blur_margin_px"] == 3
+    assert sidecar["camera"]["blur_method"] == "continuous" and sidecar["camera"]["blur_oversample"] == 8
     written = write_simulation(tmp_path, pair)
     assert [p.name for p in written] == ["reference.tif", "deformed.tif", "truth.json"]
     back = read_sidecar(tmp_path / "truth.json")
@@ -146,10 +147,10 @@ def test_read_and_shot_noise_have_the_stated_size():
     assert abs(fraction.mean() - 0.5) < 4 * math.sqrt(0.5 / 1000 / 7680)
 
 
-def test_blur_is_the_gaussian_of_the_unbounded_rendering():
+def test_discrete_blur_is_the_gaussian_filter_of_the_unbounded_rendering():
     from scipy.ndimage import gaussian_filter
 
-    pair = simulate_pair(**SMALL, blur_sigma=1.2, seed=9)
+    pair = simulate_pair(**SMALL, blur_sigma=1.2, blur_method="discrete", seed=9)
     wide = render_coverage(pair.reference_speckles, width=96 + 40, height=80 + 40, x_start=-20, y_start=-20)
     blurred = gaussian_filter(wide, 1.2, mode="constant", truncate=4.0)[20:100, 20:116]
     expected = np.clip(np.rint((0.1 + 0.8 * blurred) * 65535), 0, 65535)
@@ -198,6 +199,9 @@ def test_sample_data_is_what_its_readme_command_makes():
                          seed=1)
     sidecar = read_sidecar(folder / "truth.json")
     assert sidecar["field"] == json.loads(json.dumps(pair.sidecar["field"]))
+    # The camera block names the blur method and its oversampling (continuous, f = 8 at sigma 0.8).
+    assert sidecar["camera"] == json.loads(json.dumps(pair.sidecar["camera"]))
+    assert sidecar["camera"]["blur_method"] == "continuous" and sidecar["camera"]["blur_oversample"] == 8
     for name, image in (("reference.tif", pair.reference), ("deformed.tif", pair.deformed)):
         stored = read_image(folder / name).data
         # Identical on the machine that made them; another libm may round a tie differently.
