@@ -220,8 +220,9 @@ def accumulate(previous: DisplacementField, increment: DisplacementField, *, rea
     -------
     DisplacementField
         On ``previous``'s grid. Invalid where ``previous`` is, and where the displaced
-        position is outside the increment's grid (``LEFT_IMAGE``) or needs an invalid
-        increment node (that node's status). ``zncc`` and ``iterations`` are the
+        position is outside the increment's grid or needs an increment node that was not
+        measured (outside its mask or ROI, no texture): ``LEFT_IMAGE``; or needs an
+        increment node that failed (that node's status). ``zncc`` and ``iterations`` are the
         increment's at the nearest node. Gradients are present only when both have them.
 
     Examples
@@ -251,6 +252,10 @@ def accumulate(previous: DisplacementField, increment: DisplacementField, *, rea
     inc, inc_ok, inc_status = sample_field(increment, sx, sy, reach=reach)
     ok = prev_ok & inc_ok
     status = np.asarray(previous.status, np.int8).ravel().copy()
+    # an increment node that was never measured (outside its mask or ROI, no texture) means the
+    # point left the measured area
+    inc_status = np.where(np.isin(inc_status, (Status.OUTSIDE_MASK, Status.SUBSET_OUTSIDE_IMAGE,
+                                               Status.NO_TEXTURE)), np.int8(Status.LEFT_IMAGE), inc_status)
     status[prev_ok] = inc_status[prev_ok]
     shape = previous.shape
     u = np.where(ok, prev_params[:, 0] + inc[:, 0], np.nan).reshape(shape)
@@ -456,7 +461,12 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
         return report
 
     if refresh is None and jobs > 1 and n_frames > 1:
-        with ProcessPoolExecutor(max_workers=int(jobs), initializer=_init_worker) as pool:
+        import multiprocessing
+
+        # spawn, not fork: a forked child of a process whose OpenCV / BLAS threads hold locks
+        # can deadlock (seen here with the fork start method)
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=int(jobs), initializer=_init_worker, mp_context=context) as pool:
             futures = [pool.submit(_fixed_worker, reference, loader, options, mask) for loader in frames]
             for index, future in enumerate(futures):
                 field, error, seconds = future.result()
@@ -515,7 +525,15 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
             meta["mean_iterations"] = (float(np.mean(field.iterations[field.valid]))
                                        if field.valid.any() else 0.0)
             meta["accumulation"] = {"method": "bilinear", "increment_roi": list(relative.meta["roi"]),
-                                    "increment_n_valid": relative.meta["n_valid"]}
+                                    "increment_grid_shape": relative.meta["grid_shape"],
+                                    "increment_n_measurable": relative.meta["n_measurable"],
+                                    "increment_n_valid": relative.meta["n_valid"],
+                                    "increment_initial_guess_strategy": relative.meta["initial_guess_strategy"]}
+            # the counts and the grid are the first reference's
+            meta["n_points"] = int(field.valid.size)
+            meta["n_measurable"] = int(current_total.meta["n_measurable"])
+            meta["grid_shape"] = [int(n) for n in field.shape]
+            meta["roi"] = list(current_total.meta.get("roi", meta["roi"]))
         field.meta["sequence"] = {"index": index, "reference_mode": reference_mode,
                                   "reference": current_index, "seeded_from_previous": guess is not None}
         emit(FrameResult(index=index, field=field, error=None, reference=current_index,
