@@ -1,9 +1,10 @@
 """Speed of ``simulate``: the paper's presets, rigid and deform speckles, and where the time goes.
 
-Run: ``python benchmarks/bench_simulate.py [--repeats N] [--accuracy]``. Prints a table (stdout)
-of wall times: minimum and median over the repeats; ``--accuracy`` adds the coverage's accuracy
-(union areas against the two-disc lens formula, and the disc and ellipse code paths against each
-other on the paper-500 pattern). The target is the paper-2000 pair (both images
+Run: ``python benchmarks/bench_simulate.py [--repeats N] [--accuracy] [--blur-accuracy]``. Prints a
+table (stdout) of wall times: minimum and median over the repeats (the continuous-blur cases run
+``max(1, N // 5)`` times); ``--accuracy`` adds the coverage's accuracy (union areas against the
+two-disc lens formula, and the disc and ellipse code paths against each other on the paper-500
+pattern); ``--blur-accuracy`` the continuous blur's quadrature error against a finer one. The target is the paper-2000 pair (both images
 rendered, rigid discs) in <= 2 s on a 2-core machine. Timings depend on what else runs on the
 machine; the figures in the README were measured while other jobs shared its two cores, so they
 are pessimistic.
@@ -38,9 +39,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--accuracy", action="store_true", help="Also measure the coverage's accuracy.")
+    parser.add_argument("--blur-accuracy", action="store_true",
+                        help="Also measure the continuous blur's error against a finer quadrature.")
     args = parser.parse_args()
     if args.accuracy:
         accuracy()
+    if args.blur_accuracy:
+        blur_accuracy()
     print(f"# dicpipe simulate benchmark: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"numpy {np.__version__}, repeats {args.repeats}")
     print(f"{'case':<52} {'min s':>8} {'median s':>9}")
@@ -48,14 +53,28 @@ def main() -> None:
         ("paper-500 pair (cantilever, rigid)", dict(preset="paper-500")),
         ("paper-1000 pair (cantilever, rigid)", dict(preset="paper-1000")),
         ("paper-2000 pair (cantilever, rigid)  [target <= 2 s]", dict(preset="paper-2000")),
-        ("paper-2000 pair, blur 1 + read + shot noise", dict(preset="paper-2000", blur_sigma=1.0, noise_sigma=2.0,
-                                                              shot_noise=20000.0)),
+        ("paper-2000 pair, discrete blur 1 + read + shot noise", dict(
+            preset="paper-2000", blur_sigma=1.0, blur_method="discrete", noise_sigma=2.0, shot_noise=20000.0)),
         ("paper-2000 pair, deform (ellipses)", dict(preset="paper-2000", speckle_motion="deform")),
         ("paper-500 pair, deform (ellipses)", dict(preset="paper-500", speckle_motion="deform")),
     ]
+    slow = [
+        ("paper-500 pair, continuous blur 0.8 (f 8)", dict(preset="paper-500", blur_sigma=0.8)),
+        ("paper-500 pair, continuous blur 1 (f 8)", dict(preset="paper-500", blur_sigma=1.0)),
+        ("paper-500 pair, continuous blur 1, deform", dict(preset="paper-500", blur_sigma=1.0,
+                                                           speckle_motion="deform")),
+        ("paper-2000 pair, continuous blur 1 (f 8)", dict(preset="paper-2000", blur_sigma=1.0)),
+        ("paper-2000 pair, continuous blur 1 (f 8), peak MB", dict(preset="paper-2000", blur_sigma=1.0)),
+    ]
     for name, options in cases:
         low, mid = _time(lambda: simulate_pair(**options), args.repeats)
-        print(f"{name:<52} {low:8.3f} {mid:9.3f}")
+        print(f"{name:<52} {low:8.3f} {mid:9.3f}", flush=True)
+    for name, options in slow:
+        if name.endswith("peak MB"):
+            print(f"{name:<52} {_peak_megabytes(options):8.0f}", flush=True)
+            continue
+        low, mid = _time(lambda: simulate_pair(**options), max(1, args.repeats // 5))
+        print(f"{name:<52} {low:8.3f} {mid:9.3f}", flush=True)
     # Where the time goes for paper-2000.
     width = height = 2000
     print("# paper-2000 stages")
@@ -80,6 +99,37 @@ def main() -> None:
     edge = (coverage > 0) & (coverage < 1)
     print(f"# paper-2000: {len(speckles)} discs, {edge.mean():.1%} of pixels partly covered, "
           f"mean coverage {coverage.mean():.3f}")
+
+
+def _peak_megabytes(options) -> float:
+    """Peak resident memory (VmHWM) of a fresh process that simulates one pair, MB."""
+    import subprocess
+    import sys
+
+    code = ("from dicpipe.simulate import simulate_pair\n"
+            f"simulate_pair(**{options!r})\n"
+            "print([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1])")
+    output = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    return int(output.split()[-1]) / 1024
+
+
+def blur_accuracy() -> None:
+    """The continuous blur's quadrature error against f = 32 (and f = 32 against 48, its own error)."""
+    from dicpipe.simulate.optics import choose_oversample, render_blurred
+
+    speckles = make_speckles(width=64, height=64, speckle_size=0.1, speckle_spacing=0.1, margin=12.0, seed=3)
+    print("# continuous blur: 64 x 64 px region, 6.4 px discs at 6.4 px spacing (seed 3); error in fractions of "
+          "the full speckle contrast, max / RMS over the pixels, against f = 32")
+    print(f"# {'sigma':>5} {'auto f':>6} {'f = 4':>17} {'f = 8':>17} {'f = 16':>17} {'32 vs 48 max':>13}")
+    for sigma in (0.25, 0.5, 0.8, 1.0, 1.5, 2.0):
+        reference = render_blurred(speckles, width=64, height=64, blur_sigma=sigma, oversample=32)
+        cells = []
+        for oversample in (4, 8, 16):
+            error = render_blurred(speckles, width=64, height=64, blur_sigma=sigma, oversample=oversample) - reference
+            cells.append(f"{np.max(np.abs(error)):.1e} / {np.sqrt(np.mean(error ** 2)):.1e}")
+        finer = render_blurred(speckles, width=64, height=64, blur_sigma=sigma, oversample=48)
+        print(f"# {sigma:5.2f} {choose_oversample(sigma):6d} {cells[0]:>17} {cells[1]:>17} {cells[2]:>17} "
+              f"{np.max(np.abs(finer - reference)):13.1e}", flush=True)
 
 
 def accuracy() -> None:

@@ -58,7 +58,7 @@ MIN_OVERSAMPLE = 8
 MAX_OVERSAMPLE = 32
 # Fine cells (float64) rendered at once; bounds the strip's memory (about 8 bytes each, plus
 # the renderer's own chunks).
-_FINE_CELLS_PER_STRIP = 6_000_000
+_FINE_CELLS_PER_STRIP = 12_000_000
 
 
 def blur_halo(blur_sigma: float) -> int:
