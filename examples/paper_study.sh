@@ -17,6 +17,7 @@
 #                   (5, 10, 20 px for the three sizes)
 #   extended-bspline3  Extended DIC with the paper's bicubic spline and dicpipe's tolerance (to tell
 #                   the interpolation's effect from that of the paper's convergence criteria)
+#   basic-8bit, extended-8bit  the same on 8-bit images (256 grey levels, as the paper's)
 # Strain by the paper's methods (differentiate, smooth-differentiate, gradients, gradients-smoothed)
 # for the 500 and 1000 px sets (Extended DIC with the defaults and dense, the first two for Basic DIC).
 #
@@ -25,7 +26,7 @@
 # (extended-dense checks that a 3-6 times finer grid gives the same displacement errors).
 # The search radius covers the largest displacement (1 % of the width) plus 3 px.
 #
-# Outputs in DIR (default study-work): images-SIZE/, results/ (one .npz, .json report and one-row
+# Outputs in DIR (default study-work): images-SIZE/ (and images-SIZE-8bit/), results/ (one .npz, .json report and one-row
 # .csv per case), study.csv (every case, one row each, with a leading 'variant' column), strain.csv
 # (one row per case and strain method), tables/VARIANT.csv, figures/*.png, cases.log (seconds per case).
 # A rerun skips the cases whose one-row .csv exists already; the tables and figures are remade.
@@ -69,7 +70,7 @@ else
     sizes="500 1000 2000"
     subsets="21 31 41 51 61 71 81 91 101"
     variants="basic extended extended-cubic extended-paper extended-dense extended-quadratic extended-small"
-    variants="$variants extended-bspline3"
+    variants="$variants extended-bspline3 basic-8bit extended-8bit"
 fi
 if [ -n "$only_variants" ]; then
     for name in $only_variants; do
@@ -113,6 +114,8 @@ options_for() {
         extended-paper) echo "--method extended --interpolation bspline3 --tolerance paper" ;;
         extended-dense|extended-small) echo "--method extended" ;;
         extended-bspline3) echo "--method extended --interpolation bspline3" ;;
+        basic-8bit) echo "--method basic" ;;
+        extended-8bit) echo "--method extended" ;;
         extended-quadratic) echo "--method extended --shape-function quadratic" ;;
     esac
 }
@@ -131,14 +134,24 @@ log="$work/cases.log"
 failed=0
 start=$(date +%s)
 
-for size in $sizes; do
-    images="$work/images-$size"
-    if [ ! -f "$images/truth.json" ] || [ ! -f "$images/reference.tif" ] || [ ! -f "$images/deformed.tif" ]; then
-        "$DICPIPE" simulate --preset "paper-$size" -o "$images" --overwrite --quiet >/dev/null
+# images_for SIZE VARIANT: the folder of the image set (simulated on first use); the *-8bit variants
+# use the same pattern and field quantised to 8 bits (256 grey levels, as the paper's images)
+images_for() {
+    case "$2" in
+        *-8bit) folder="$work/images-$1-8bit"; depth=8 ;;
+        *) folder="$work/images-$1"; depth=16 ;;
+    esac
+    if [ ! -f "$folder/truth.json" ] || [ ! -f "$folder/reference.tif" ] || [ ! -f "$folder/deformed.tif" ]; then
+        "$DICPIPE" simulate --preset "paper-$1" --bit-depth "$depth" -o "$folder" --overwrite --quiet >/dev/null
     fi
+    echo "$folder"
+}
+
+for size in $sizes; do
     radius=$(radius_for "$size")
     for variant in $variants; do
         case " $(sizes_for "$variant") " in *" $size "*) ;; *) continue ;; esac
+        images=$(images_for "$size" "$variant")
         step=$(step_for "$size" "$variant")
         for subset in $(subsets_for "$variant"); do
             case_id="$size-s$step-$subset-$variant"
