@@ -3,8 +3,9 @@
 Run ``python benchmarks/bench_sequence.py [--section NAME ...]``; each section prints a
 table on stdout. Sections:
 
-- ``sample3``: DIC Challenge Sample 3 (11 frames, 0 to 1 px): fixed mode with and without
-  seeding from the previous frame, and ``--jobs 2``; largest |mean error| and wall time.
+- ``sample3``: DIC Challenge Sample 3 (11 frames, 0 to 1 px): fixed mode seeded from the
+  previous frames, ``--jobs 2`` (not seeded) and 11 independent pairs; largest |mean error|,
+  mean IC-GN iterations and wall time.
 - ``tension``: OpenCorr Boolean tension, utn_00 -> utn_30 -> utn_45 (30 % and 45 % strain),
   the whole strip at step 40: fixed and incremental mode, mean strain errors and valid points.
 - ``rotation``: OpenCorr's 170 degree rotation (central 241 x 241 px, step 20): every
@@ -58,7 +59,7 @@ def section_sample3() -> None:
     rows = []
     for step in (25, 5):
         options = CorrelateOptions(step=step)
-        for label, jobs in (("fixed, seeded from the previous frame", 1), ("fixed, --jobs 2 (not seeded)", 2)):
+        for label, jobs in (("fixed, seeded from the two previous frames", 1), ("fixed, --jobs 2 (not seeded)", 2)):
             tick = time.perf_counter()
             results = correlate_sequence(reference, frames, options, reference_mode="fixed", jobs=jobs)
             seconds = time.perf_counter() - tick

@@ -281,6 +281,21 @@ def accumulate(previous: DisplacementField, increment: DisplacementField, *, rea
                              meta=dict(increment.meta))
 
 
+def extrapolate(older: DisplacementField, newer: DisplacementField) -> DisplacementField:
+    """A guess for the next image: ``2 newer - older`` (constant rate), on the same grid.
+
+    Where ``older`` is not valid, ``newer`` itself. Used as an initial field only (the
+    normal strategy runs if it fails), so a wrong extrapolation costs time, not accuracy.
+    """
+    if older.shape != newer.shape or not np.array_equal(older.x, newer.x) or not np.array_equal(older.y, newer.y):
+        return newer
+    new, old = field_params(newer), field_params(older)
+    both = np.isfinite(old[..., 0])
+    params = np.where(both[..., None], 2.0 * new - old, new)
+    gradients = {name: params[..., 2 + k] for k, name in enumerate(GRADIENT_NAMES)}
+    return replace(newer, u=params[..., 0], v=params[..., 1], gradients=gradients, meta={})
+
+
 def _displaced_roi(total: DisplacementField, image_shape: tuple[int, int], *, subset_size: int,
                    step: int) -> tuple[int, int, int, int] | None:
     """The ROI of the next increment: the box around the valid displaced points, with a margin."""
@@ -489,6 +504,7 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
     last_relative: DisplacementField | None = None   # previous measurement against the current reference
     last_increment: DisplacementField | None = None  # previous measurement, any reference
     last_total: DisplacementField | None = None
+    before_last: DisplacementField | None = None      # the one before it, against the same reference
     for index, loader in enumerate(frames):
         started = time.perf_counter()
         try:
@@ -496,6 +512,8 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
             if current_total is None:
                 frame_options, frame_mask = options, mask
                 guess = last_total if refresh is None else last_relative
+                if guess is not None and before_last is not None:
+                    guess = extrapolate(before_last, guess)
             else:
                 roi = _displaced_roi(current_total, reference.shape, subset_size=options.subset_size,
                                      step=options.step)
@@ -538,6 +556,7 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
                                   "reference": current_index, "seeded_from_previous": guess is not None}
         emit(FrameResult(index=index, field=field, error=None, reference=current_index,
                          seconds=time.perf_counter() - started))
+        before_last = last_relative if current_total is None and last_relative is not None else None
         last_total = field
         last_increment = relative
         last_relative = relative

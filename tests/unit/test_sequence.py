@@ -7,7 +7,7 @@ import pytest
 
 from dicpipe.correlate import CorrelateOptions, correlate_pair
 from dicpipe.correlate.features import feature_affine
-from dicpipe.correlate.sequence import (accumulate, correlate_sequence, parse_reference_mode,
+from dicpipe.correlate.sequence import (accumulate, correlate_sequence, extrapolate, parse_reference_mode,
                                         sample_field)
 from dicpipe.errors import InputFileError, ParameterError
 from dicpipe.fields import GRADIENT_NAMES, DisplacementField, Status
@@ -82,6 +82,18 @@ def test_sample_field_returns_node_values_exactly_next_to_invalid_nodes():
     np.testing.assert_array_equal(values[:, 0], [1.0, 1.0])
     _, ok, status = sample_field(field, np.array([15.0, 100.0]), np.array([15.0, 5.0]))
     assert not ok.any() and status[1] == Status.LEFT_IMAGE
+
+
+def test_extrapolation_at_a_constant_rate():
+    older = affine_field(np.array([[1.01, 0.0], [0.0, 0.99]]), [0.5, -0.25], shape=(3, 4))
+    newer = affine_field(np.array([[1.02, 0.0], [0.0, 0.98]]), [1.0, -0.5], shape=(3, 4))
+    older.valid[0, 0] = False
+    older.u[0, 0] = np.nan
+    guess = extrapolate(older, newer)
+    expected = affine_field(np.array([[1.03, 0.0], [0.0, 0.97]]), [1.5, -0.75], shape=(3, 4))
+    np.testing.assert_allclose(guess.u.ravel()[1:], expected.u.ravel()[1:], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(guess.gradients["dvdy"].ravel()[1:], -0.03, rtol=0, atol=1e-12)
+    assert guess.u[0, 0] == newer.u[0, 0]  # no older value: the newer one
 
 
 @pytest.mark.parametrize("text, expected", [("fixed", None), ("incremental", 1), ("every:3", 3),
