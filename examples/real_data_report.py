@@ -328,7 +328,8 @@ def main() -> None:
                                                                 "tolerance", "zncc_threshold") if key in options)
     add(f"Unless a row says otherwise: dicpipe correlate's defaults ({settings or 'see the result meta'}, as "
         "recorded in the results' meta), strain by `dicpipe strain --method window` (its default window), and "
-        "`dicpipe score` (with `--maps` for the runs pictured). Sequences are run frame by frame against the reference frame (pairs). "
+        "`dicpipe score` (with `--maps` for the runs pictured). Sequences are run frame by frame against the reference frame (pairs), and some also as incremental "
+        "sequences (the rows named `...-incremental-<frame>`). "
         "Errors are measured - true; bias = mean error, rms, max = largest absolute error.")
     add("")
     add("## DIC Challenge 1.0 (Samples 3, 5, 14, 15)")
@@ -378,10 +379,18 @@ def main() -> None:
     if series:
         meis = ", ".join(f"{fmt(b['mei'])} (subset {name.split('-s')[1]})" for name, b in series if b["mei"])
         noise = ", ".join(f"{fmt(b['noise_floor'])}" for _, b in series)
+        with_mei = [b for _, b in series if b["mei"]]
+        spread = ""
+        if len(with_mei) >= 2:
+            nf = [b["noise_floor"] for b in with_mei]
+            sr = [b["spatial_resolution_px"] for b in with_mei]
+            mei = [b["mei"] for b in with_mei]
+            spread = (f" Over these subsets the noise floor changes by a factor {max(nf) / min(nf):.2g} and the "
+                      f"resolution by {max(sr) / min(sr):.2g}, their product by {max(mei) / min(mei):.2g}.")
         add(f"On Star 2 the noise floor falls with the subset ({noise} px for subsets "
             f"{', '.join(name.split('-s')[1] for name, _ in series)}) while the spatial resolution grows, and "
-            f"the MEI stays nearly constant: {meis} px^2, as the MEI is meant to (it rates the method, not the "
-            f"subset). A subset so large that the amplitude is below 90 % already at the Star's largest period "
+            f"the MEI changes much less: {meis} px^2; it is meant to rate the method rather than the subset."
+            f"{spread} A subset so large that the amplitude is below 90 % already at the Star's largest period "
             f"has no spatial resolution on these images (null, with a note in the report).")
         add("")
     pics = []
@@ -422,6 +431,19 @@ def main() -> None:
     add("")
     out.extend(dice_table(work, args.realdata, frames12 + [
         (f"{k} (incremental sequence)", f"sample12-incremental-oht_cfrp_{k}", k) for k in ("05", "11")]))
+    dice_11 = work / "sample12-11.strain.npz"
+    dice_file = args.realdata / "dicchallenge1_sample12_openhole_cfrp" / "reference_results_dice" / "DICe_solution_11.txt"
+    if dice_11.is_file() and dice_file.is_file():
+        dice = read_dice(dice_file)
+        eyy = sample_grid(dice_11, ("eyy",), dice["COORDINATE_X"], dice["COORDINATE_Y"])["eyy"]
+        ok = np.isfinite(eyy)
+        with np.load(dice_11) as data:
+            window = json.loads(str(data["meta"])).get("window") if "meta" in data else None
+        add("")
+        add(f"At frame 11 dicpipe's mean eyy differs from DICe's by "
+            f"{100 * (eyy[ok].mean() / dice['VSG_STRAIN_YY'][ok].mean() - 1):+.1f} % at the same {int(ok.sum())} points, with very different strain windows (DICe's VSG 360 px, "
+            f"dicpipe's `window` of {window} grid points at step 10 px); the displacements agree to the RMS figures "
+            f"above.")
     add("")
     pics = []
     picture(work, docs, "sample12-11", "v", "Sample 12 frame 11: v", pics)
@@ -439,6 +461,10 @@ def main() -> None:
     add("- A row that says \"nothing measured\" is what dicpipe did with its defaults: the seeded search accepts a "
         "seed only at ZNCC >= 0.9, which the OpenPIV particle pair does not reach (the seed tries' ZNCC, read "
         "from the result's meta, are in its row).")
+    add("- MEI: the definition implemented is noise floor x spatial resolution (displacement) and noise floor x "
+        "spatial resolution^2 (strain), after Grédiac, Blaysat & Sur (Exp. Mech. 57, 2017, "
+        "doi:10.1007/s11340-017-0279-x) as adopted by the DIC Challenge 2.0; the Challenge paper's own text could "
+        "not be consulted here, so its exact normalisation and noise image handling are not checked against it.")
     add("- Seconds are wall-clock on a 2-core machine shared with three other engineers' jobs: pessimistic.")
     add("")
     add("## Every command")

@@ -41,7 +41,7 @@ What is computed here (:func:`star_amplitude_curve`, :func:`spatial_resolution`,
   subset or window size for a given method and images (the displacement noise of a
   subset of side d falls as 1/d, the strain noise as 1/d^2, and the resolution grows as
   d), so a smaller MEI means a better compromise between noise and resolution
-  (Grédiac, Blaysat & Sur, Exp. Mech. 57 (2017) 871, doi:10.1007/s11340-017-0271-2;
+  (Grédiac, Blaysat & Sur, Exp. Mech. 57 (2017) 871, doi:10.1007/s11340-017-0279-x;
   adopted by the DIC Challenge 2.0). This is the definition implemented; the
   Challenge's own processing (which noise image, which rows) may differ in detail.
 
@@ -351,7 +351,7 @@ def star_challenge(result: DisplacementField, star: StarSpec, *, strain: StrainF
     References
     ----------
     Reu et al., Exp. Mech. 62 (2022) 639, doi:10.1007/s11340-021-00806-6; Grédiac, Blaysat
-    & Sur, Exp. Mech. 57 (2017) 871, doi:10.1007/s11340-017-0271-2.
+    & Sur, Exp. Mech. 57 (2017) 871, doi:10.1007/s11340-017-0279-x.
     """
     values, valid, quantity = _star_quantity(result, star, strain)
     grid_x = strain.x if (strain is not None and star.kind == "strain") else result.x
