@@ -5,6 +5,9 @@
 - :mod:`~dicpipe.correlate.interp` and :mod:`~dicpipe.correlate.icgn`: Extended DIC;
 - :mod:`~dicpipe.correlate.seeds`: initial guesses (global seed, reliability-guided propagation);
 - :mod:`~dicpipe.correlate.pipeline`: :func:`correlate_pair`, all of it from two arrays.
+- :mod:`~dicpipe.correlate.features`: a global affine initial guess from matched ORB keypoints;
+- :mod:`~dicpipe.correlate.sequence`: :func:`correlate_sequence` (fixed, incremental, every:N) and
+  :func:`accumulate` (increments composed back to the first reference).
 """
 
 from dicpipe.correlate.pipeline import CorrelateOptions, correlate_pair
