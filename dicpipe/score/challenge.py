@@ -180,7 +180,7 @@ def parse_challenge(spec: str, *, image_width: int | None = None) -> tuple[str, 
     return name, star
 
 
-def _columns(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
+def _columns(x: np.ndarray) -> np.ndarray:
     """Distinct column positions of a grid (median x of each grid column)."""
     x = np.asarray(x, float)
     if x.ndim == 2:
@@ -223,7 +223,7 @@ def star_amplitude_curve(x: np.ndarray, y: np.ndarray, values: np.ndarray, valid
     if x.ndim != 2:
         msg = "star_amplitude_curve needs grid arrays (n_rows, n_cols) of x, y and values."
         raise ParameterError(msg)
-    columns = _columns(x, ok)
+    columns = _columns(x)
     period = star.period(columns)
     phase = 2.0 * np.pi * (y - star.centre_row) / star.period(x)
     basis = np.cos(phase)
