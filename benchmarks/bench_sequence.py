@@ -10,7 +10,8 @@ table on stdout. Sections:
   the whole strip at step 40: fixed and incremental mode, mean strain errors and valid points.
 - ``rotation``: OpenCorr's 170 degree rotation (central 241 x 241 px, step 20): every
   ``--initial-guess`` strategy, valid points, errors and time; the feature map's inliers.
-- ``features``: the cost of the feature step on pairs where auto does not need it.
+- ``features``: the cost of the feature step on pairs where auto does not need it, and what
+  auto does on an unrelated pair (the features must find 12 RANSAC inliers).
 
 Timings are wall-clock on whatever machine runs this; on the development machine
 (2 cores, shared with three other engineers' jobs) they are pessimistic.
@@ -160,7 +161,21 @@ def section_features() -> None:
         rows.append([f"{folder}/{def_name}", field.meta["initial_guess_strategy"], int(field.valid.sum()),
                      field.meta["timings"]["total"], affine.n_inliers,
                      f"{affine.matrix[0, 0]:.4f}, {affine.matrix[1, 1]:.4f}" if affine.ok else "-", feature_seconds])
-    table("auto on pairs that do not need the features; what the feature step would cost",
+    unrelated = [("Sample 3 reference vs rotation_000 (unrelated)",
+                  REALDATA / "dicchallenge1_sample3_translation" / "Sample3 Reference.tif",
+                  REALDATA / "opencorr_rotation_170deg" / "rotation_000.tif")]
+    for label, ref_path, def_path in unrelated:
+        reference, deformed = read_image(ref_path).data, read_image(def_path).data
+        tick = time.perf_counter()
+        affine = feature_affine(reference, deformed)
+        feature_seconds = time.perf_counter() - tick
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            field = correlate_pair(reference, deformed, CorrelateOptions(step=25))
+        rows.append([label, field.meta["initial_guess_strategy"], int(field.valid.sum()),
+                     field.meta["timings"]["total"], affine.n_inliers, "-" if not affine.ok else "ok",
+                     feature_seconds])
+    table("auto on pairs that do not need the features (and on an unrelated pair); the feature step's cost",
           ["pair", "auto used", "valid", "pipeline time (s)", "feature inliers", "feature F11, F22",
            "feature time (s)"], rows)
 
