@@ -552,6 +552,10 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
             meta["n_measurable"] = int(current_total.meta["n_measurable"])
             meta["grid_shape"] = [int(n) for n in field.shape]
             meta["roi"] = list(current_total.meta.get("roi", meta["roi"]))
+            # the options as given (each increment's own ROI is under "accumulation")
+            meta["options"] = dict(current_total.meta.get("options", meta["options"]))
+            meta["mask"] = bool(current_total.meta.get("mask", False))
+            meta["accumulation"]["increment_material_mask"] = True
         field.meta["sequence"] = {"index": index, "reference_mode": reference_mode,
                                   "reference": current_index, "seeded_from_previous": guess is not None}
         emit(FrameResult(index=index, field=field, error=None, reference=current_index,
