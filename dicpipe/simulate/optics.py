@@ -183,7 +183,7 @@ def render_blurred(speckles: Speckles, *, width: int, height: int, blur_sigma: f
         index = np.flatnonzero(across & (speckles.y + extent_y > y_origin - 0.5)
                                & (speckles.y - extent_y < y_origin + count + 2 * halo - 0.5))
         fine = render_coverage(_scaled(speckles, index, f, x_origin, y_origin), width=fine_width,
-                               height=(count + 2 * halo) * f)
+                               height=(count + 2 * halo) * f, row_intervals=True)
         if count not in row_matrices:
             row_matrices[count] = _decimation_matrix(weights, f, count)
         rows = row_matrices[count] @ fine  # (count, fine_width): out[j] = sum_d w_d fine[f j + d]

@@ -43,6 +43,7 @@ ProgressCallback = Callable[[int, int], None]
 
 _PAIRS_PER_CHUNK = 1_500_000  # (speckle, pixel) pairs classified at once
 _ELEMENTS_PER_CHUNK = 2_000_000  # sub-interval x slot x slot elements integrated at once
+_ROWS_PER_CHUNK = 1_000_000  # (disc, pixel row) intervals classified at once (row_intervals)
 
 
 # --------------------------------------------------------------------------------------
@@ -243,8 +244,78 @@ def _union_coverage(cx, cy, slope, kappa, rho, crossings) -> np.ndarray:
 # The image
 
 
+def _spans(starts: np.ndarray, stops: np.ndarray) -> np.ndarray:
+    """Concatenated ``arange(start, stop)`` of every interval (empty where stop <= start)."""
+    lengths = np.maximum(stops - starts, 0)
+    total = int(lengths.sum())
+    offsets = np.repeat(starts - np.cumsum(lengths) + lengths, lengths)
+    return offsets + np.arange(total)
+
+
+def _classify_discs_by_rows(px, py, radius, index, *, width, height, progress):
+    """Full and edge pixels of discs from their row intervals (no dense bounding-box stencil).
+
+    In pixel row ``r`` (``dy0 = r - 1/2 - c_y``, ``dy1 = dy0 + 1``) the pixels with all four corners
+    inside the disc are the columns with ``|x - c_x| +- 1/2 <= a``, ``a = sqrt(rho^2 - max(dy0^2, dy1^2))``;
+    those whose nearest point is inside are ``|x - c_x| - 1/2 < b`` with ``b = sqrt(rho^2 - d^2)``, ``d``
+    the row's nearest distance to ``c_y``. The same classes as the stencil, up to rounding at
+    the interval ends (where the exact area is computed anyway, or differs from 0 or 1 by rounding).
+    Full pixels are marked by a difference array along each row; cost grows with the perimeter.
+    """
+    full_count = np.zeros(height * (width + 1), dtype=np.int64)
+    edge_pixels: list[np.ndarray] = []
+    edge_speckles: list[np.ndarray] = []
+    done = 0
+    rows_total = np.cumsum(np.floor(2 * radius[index] + 2))
+    start = 0
+    while start < index.size:
+        before = rows_total[start - 1] if start else 0.0
+        count = max(1, int(np.searchsorted(rows_total, before + _ROWS_PER_CHUNK)) - start)
+        chunk = index[start:start + count]
+        start += count
+        cx, cy, r = px[chunk], py[chunk], radius[chunk]
+        row_first = np.maximum(np.floor(cy - r + 0.5).astype(np.int64), 0)
+        row_last = np.minimum(np.floor(cy + r + 0.5).astype(np.int64), height - 1)
+        n_rows = np.maximum(row_last - row_first + 1, 0)
+        owner = np.repeat(np.arange(chunk.size), n_rows)
+        rows = _spans(row_first, row_last + 1)
+        cx, cy, r2 = cx[owner], cy[owner], (r * r)[owner]
+        dy0 = rows - 0.5 - cy
+        dy1 = dy0 + 1.0
+        far_y2 = np.maximum(dy0 * dy0, dy1 * dy1)
+        near_y = np.maximum(np.maximum(dy0, -dy1), 0.0)
+        with np.errstate(invalid="ignore"):
+            a = np.sqrt(np.where(r2 >= far_y2, r2 - far_y2, np.nan))
+            b = np.sqrt(np.where(r2 > near_y * near_y, r2 - near_y * near_y, np.nan))
+        touch_lo = np.where(np.isfinite(b), np.floor(cx - b - 0.5) + 1, 0).astype(np.int64)
+        touch_hi = np.where(np.isfinite(b), np.ceil(cx + b + 0.5) - 1, -1).astype(np.int64)
+        touch_lo = np.maximum(touch_lo, 0)
+        touch_hi = np.minimum(touch_hi, width - 1)
+        full_lo = np.where(np.isfinite(a), np.ceil(cx - a + 0.5), 1).astype(np.int64)
+        full_hi = np.where(np.isfinite(a), np.floor(cx + a - 0.5), 0).astype(np.int64)
+        full_lo = np.maximum(full_lo, touch_lo)
+        full_hi = np.minimum(full_hi, touch_hi)
+        has_full = full_hi >= full_lo
+        base = rows * (width + 1)
+        full_count += np.bincount(base[has_full] + full_lo[has_full], minlength=full_count.size)
+        full_count -= np.bincount(base[has_full] + full_hi[has_full] + 1, minlength=full_count.size)
+        # Edge intervals: left of the full span and right of it (or the whole touching span).
+        left_hi = np.where(has_full, full_lo - 1, touch_hi)
+        right_lo = np.where(has_full, full_hi + 1, touch_hi + 1)
+        for lo, hi in ((touch_lo, left_hi), (right_lo, touch_hi)):
+            lengths = np.maximum(hi - lo + 1, 0)
+            columns = _spans(lo, hi + 1)
+            edge_pixels.append(np.repeat(rows, lengths) * width + columns)
+            edge_speckles.append(np.repeat(chunk[owner], lengths))
+        done += chunk.size
+        if progress is not None:
+            progress(done, index.size)
+    full = np.cumsum(full_count.reshape(height, width + 1), axis=1)[:, :width] > 0
+    return full.ravel(), edge_pixels, edge_speckles
+
+
 def render_coverage(speckles: Speckles, *, width: int, height: int, x_start: int = 0, y_start: int = 0,
-                    progress: Optional[ProgressCallback] = None) -> np.ndarray:
+                    row_intervals: bool = False, progress: Optional[ProgressCallback] = None) -> np.ndarray:
     """Fraction of each pixel's area covered by the union of the speckles.
 
     Parameters
@@ -258,6 +329,12 @@ def render_coverage(speckles: Speckles, *, width: int, height: int, x_start: int
         render a margin around an image).
     progress : callable, optional
         ``progress(done, total)`` over the speckles classified.
+    row_intervals : bool
+        Classify discs (not ellipses) from their row intervals instead of a dense stencil over
+        each bounding box: the same coverage up to rounding, with a cost that grows with the
+        discs' perimeters rather than their areas (used by the optics blur's fine grids, where
+        discs are tens of cells wide). Off by default, so that images rendered without blur keep
+        their bytes.
 
     Returns
     -------
@@ -285,7 +362,11 @@ def render_coverage(speckles: Speckles, *, width: int, height: int, x_start: int
     edge_speckles: list[np.ndarray] = []
     done = 0
     start = 0
-    while start < index.size:
+    by_rows = row_intervals and not is_ellipse
+    if by_rows:
+        full, edge_pixels, edge_speckles = _classify_discs_by_rows(px, py, speckles.radius, index, width=width,
+                                                                    height=height, progress=progress)
+    while start < index.size and not by_rows:
         # A chunk of speckles of similar size, so that the stencil fits them all.
         biggest = max(extent_x[index[start]], extent_y[index[start]])
         per = int(np.floor(2 * biggest)) + 2

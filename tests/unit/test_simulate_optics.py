@@ -129,3 +129,18 @@ def test_simulated_pair_uses_the_continuous_blur_and_records_it():
 def test_bad_blur_options_raise_parameter_error(options, match):
     with pytest.raises(ParameterError, match=match):
         simulate_pair(**SMALL, **options)
+
+
+def test_row_interval_classification_gives_the_stencils_coverage():
+    from dicpipe.simulate.render import render_coverage
+
+    # Discs of 1-80 px (jittered), cut by all four region edges, at a sub-pixel offset.
+    for width, size, scale in ((150, 0.04, 1.0), (60, 0.1, 8.0)):
+        discs = make_speckles(width=width, height=width, speckle_size=size, speckle_spacing=0.8 * size,
+                              size_jitter=0.3, margin=10, seed=2)
+        discs = Speckles(x=discs.x * scale + 0.123, y=discs.y * scale - 0.37, radius=discs.radius * scale)
+        size_px = int(width * scale)
+        region = {"width": size_px, "height": size_px - 7, "x_start": -3, "y_start": 5}
+        stencil = render_coverage(discs, **region)
+        rows = render_coverage(discs, row_intervals=True, **region)
+        np.testing.assert_allclose(rows, stencil, rtol=0, atol=1e-12)  # measured: identical
