@@ -109,11 +109,24 @@ def _print_challenge(block: dict, console) -> None:
         console.print(f"  note: {note}")
 
 
+def _write_maps(pictures: dict, folder: Path, *, overwrite: bool) -> str:
+    """Write each picture as ``folder/<name>.png`` atomically; return what was written."""
+    from dicpipe.io.atomic import atomic_outputs, check_outputs
+    from dicpipe.score.maps import write_png
+
+    targets = [folder / f"{name}.png" for name in pictures]
+    check_outputs(targets, overwrite=overwrite)
+    with atomic_outputs(targets) as temporaries:
+        for picture, tmp in zip(pictures.values(), temporaries):
+            write_png(tmp, picture)
+    return f"{len(targets)} maps in {folder}"
+
+
 def _without_truth(result_path, field, strains, reference, image_source, image_notes, *, output, maps,
                    json_output, overwrite, quiet, challenge) -> None:
     """--truth none: statistics of the measured values and maps of the fields, nothing scored."""
     from dicpipe.errors import ParameterError
-    from dicpipe.io.atomic import atomic_outputs, check_outputs
+    from dicpipe.io.atomic import atomic_outputs
     from dicpipe.io.images import sha256_file
     from dicpipe.score.report import report_to_json, summarise_field
 
@@ -129,16 +142,11 @@ def _without_truth(result_path, field, strains, reference, image_source, image_n
     text = report_to_json(report)
     written = []
     if maps is not None:
-        from dicpipe.score.maps import render_field_maps, write_png
+        from dicpipe.score.maps import render_field_maps
 
         pictures = render_field_maps(field, strains=strains,
                                      reference_image=reference.data if reference is not None else None)
-        targets = {name: maps / f"{name}.png" for name in pictures}
-        check_outputs(list(targets.values()), overwrite=overwrite)
-        with atomic_outputs(list(targets.values())) as temporaries:
-            for (name, picture), tmp in zip(pictures.items(), temporaries):
-                write_png(tmp, picture)
-        written.append(f"{len(targets)} maps in {maps}")
+        written.append(_write_maps(pictures, maps, overwrite=overwrite))
     if output is not None:
         with atomic_outputs([output]) as (tmp,):
             tmp.write_text(text, encoding="utf-8")
@@ -232,7 +240,7 @@ def command(
     text = report_to_json(report)
     written = []
     if maps is not None:
-        from dicpipe.score.maps import render_score_maps, write_png
+        from dicpipe.score.maps import render_score_maps
 
         pictures = render_score_maps(field, truth_model, strains=strains,
                                      reference_image=reference.data if reference is not None else None)
@@ -240,12 +248,7 @@ def command(
             from dicpipe.score.challenge import render_star_curve
 
             pictures["challenge_star"] = render_star_curve(report["challenge"])
-        targets = {name: maps / f"{name}.png" for name in pictures}
-        check_outputs(list(targets.values()), overwrite=overwrite)
-        with atomic_outputs(list(targets.values())) as temporaries:
-            for (name, picture), tmp in zip(pictures.items(), temporaries):
-                write_png(tmp, picture)
-        written.append(f"{len(targets)} maps in {maps}")
+        written.append(_write_maps(pictures, maps, overwrite=overwrite))
     if output is not None:
         with atomic_outputs([output]) as (tmp,):
             tmp.write_text(text, encoding="utf-8")

@@ -11,19 +11,12 @@ from dicpipe.cli.main import app
 from dicpipe.fields import Status
 from dicpipe.io.fieldfiles import load_result
 from dicpipe.io.images import sha256_file
+from tests._patterns import blob_pattern
 
 
 def blob_image(shape, *, shift=(0.0, 0.0), seed=0, sigma=2.0, density=0.05):
     """Closed-form Gaussian-blob speckle, 16-bit scale; ``shift`` moves every blob (exact)."""
-    rng = np.random.default_rng(seed)
-    height, width = shape
-    count = int(density * (height + 60) * (width + 60))
-    cx = rng.uniform(-30, width + 30, count) + shift[0]
-    cy = rng.uniform(-30, height + 30, count) + shift[1]
-    amplitude = rng.uniform(0.5, 1.0, count)
-    ex = np.exp(-(np.arange(width)[None, :] - cx[:, None]) ** 2 / (2 * sigma ** 2))
-    ey = np.exp(-(np.arange(height)[None, :] - cy[:, None]) ** 2 / (2 * sigma ** 2))
-    image = ey.T @ (amplitude[:, None] * ex)
+    image = blob_pattern(shape, shift=shift, seed=seed, sigma=sigma, density=density)
     return 2000.0 + 40000.0 * image / image.max()
 
 

@@ -6,19 +6,12 @@ import numpy as np
 
 from dicpipe.correlate.seeds import choose_seed_candidates, global_seed, propagate
 from dicpipe.fields import Status
+from tests._patterns import blob_pattern
 
 
 def blob_image(shape, *, shift=(0.0, 0.0), seed=0, sigma=2.0, density=0.05):
     """Closed-form Gaussian-blob speckle; ``shift`` moves every blob by (u, v) px (exact)."""
-    rng = np.random.default_rng(seed)
-    height, width = shape
-    count = int(density * (height + 60) * (width + 60))
-    cx = rng.uniform(-30, width + 30, count) + shift[0]
-    cy = rng.uniform(-30, height + 30, count) + shift[1]
-    amplitude = rng.uniform(0.5, 1.0, count)
-    ex = np.exp(-(np.arange(width)[None, :] - cx[:, None]) ** 2 / (2 * sigma ** 2))
-    ey = np.exp(-(np.arange(height)[None, :] - cy[:, None]) ** 2 / (2 * sigma ** 2))
-    return (ey.T @ (amplitude[:, None] * ex)).astype(np.float32)
+    return blob_pattern(shape, shift=shift, seed=seed, sigma=sigma, density=density).astype(np.float32)
 
 
 def test_seed_candidates_prefer_a_given_point_then_texture_near_the_centre():

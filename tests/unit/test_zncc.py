@@ -8,23 +8,12 @@ import pytest
 from dicpipe.correlate.zncc import (_scores_box, _scores_template, _deformed_statistics, basic_dic,
                                     fit_peak, subset_std, zncc_search)
 from dicpipe.fields import Status
+from tests._patterns import blob_pattern
 
 
 def blob_image(shape, *, shift=(0.0, 0.0), seed=0, sigma=2.0, density=0.05):
-    """Sum of Gaussian blobs in closed form; ``shift`` moves every blob by (u, v) px.
-
-    The deformed image g(x) = f(x - u) is exact (no interpolation): a material point at
-    x in the reference is at x + u in the deformed image (CONVENTIONS.md).
-    """
-    rng = np.random.default_rng(seed)
-    height, width = shape
-    count = int(density * (height + 20) * (width + 20))
-    cx = rng.uniform(-10, width + 10, count) + shift[0]
-    cy = rng.uniform(-10, height + 10, count) + shift[1]
-    amplitude = rng.uniform(0.5, 1.0, count)
-    ex = np.exp(-(np.arange(width)[None, :] - cx[:, None]) ** 2 / (2 * sigma ** 2))
-    ey = np.exp(-(np.arange(height)[None, :] - cy[:, None]) ** 2 / (2 * sigma ** 2))
-    image = ey.T @ (amplitude[:, None] * ex)
+    """Closed-form Gaussian-blob speckle scaled to 0..1000; ``shift`` moves every blob by (u, v) px."""
+    image = blob_pattern(shape, shift=shift, seed=seed, sigma=sigma, density=density, margin=10)
     return (1000.0 * image / image.max()).astype(np.float32)
 
 
