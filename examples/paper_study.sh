@@ -273,11 +273,13 @@ for variant in $variants; do
     awk -F, -v v="$variant" 'NR == 1 || $1 == v' "$table" > "$work/tables/$variant.csv.part"
     mv "$work/tables/$variant.csv.part" "$work/tables/$variant.csv"
 done
-# and one per image size, to compare the variants (one line per variant); the columns before
+# and one per image size, to compare the variants (one line per variant; the 8-bit, dense and small
+# variants, which repeat others or use other subsets, have their own figures); the columns before
 # image_width hold no comma, so -F, finds it
 for size in $sizes; do
     awk -F, -v w="$size" 'NR == 1 { for (i = 1; i <= NF; i++) if ($i == "image_width") c = i; print; next }
-                         $c == w' "$table" > "$work/tables/size-$size.csv.part"
+                         $c == w && $1 !~ /-8bit$/ && $1 != "extended-dense" && $1 != "extended-small"' \
+        "$table" > "$work/tables/size-$size.csv.part"
     mv "$work/tables/size-$size.csv.part" "$work/tables/size-$size.csv"
 done
 
