@@ -133,3 +133,11 @@ def test_unknown_option_is_one_sentence(tmp_path):
     assert outcome.returncode == 2
     assert outcome.stderr.strip() == "Error: unknown option --fast (use --quick, --work DIR, --variants LIST or --no-figures)."
     assert not (tmp_path / "w").exists()
+
+
+def test_unknown_variant_is_one_sentence(tmp_path):
+    outcome = _run("--quick", "--variants", "basic,fast", "--work", str(tmp_path / "w"))
+    assert outcome.returncode == 2
+    assert outcome.stderr.startswith("Error: --variants: fast is not a variant of this run (choose from: basic ")
+    assert len(outcome.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "w").exists()
