@@ -14,7 +14,7 @@ How it is computed here:
 
 1. Each pixel is split into ``f x f`` square cells and the *exact* area fraction of every
    cell covered by the speckles is rendered (:func:`dicpipe.simulate.render.render_coverage`
-   on the geometry scaled by ``f``).
+   on the geometry scaled by ``f``, discs classified by row intervals).
 2. The integral is the sum over cells of the cell's coverage times the integral of ``K``
    over the cell. ``K`` is separable and the cells are rectangles, so the integral of ``K``
    over a cell is the product of 1-D cell integrals of ``k``, in closed form with
