@@ -2,7 +2,8 @@
 
 Like the figures of the DISTRESS paper (mean end-to-end error against subset size,
 one line per image size, error bars from the std): one line per value of the
-``by`` column, points sorted along ``x``, optional error bars from a std column.
+``by`` column or combination of columns (e.g. image width and label), points sorted
+along ``x``, optional error bars from a std column.
 matplotlib is an optional dependency (``pip install dicpipe[plot]``).
 """
 
@@ -12,6 +13,7 @@ import csv
 import math
 import os
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -26,6 +28,7 @@ class Series:
     x: np.ndarray
     y: np.ndarray
     yerr: np.ndarray | None
+    grouped: bool = False  # the label names a group (--by), so a single line still gets a legend
 
 
 def read_table(path: str | os.PathLike) -> dict[str, list[str]]:
@@ -64,9 +67,32 @@ def _numbers(columns: dict[str, list[str]], name: str, option: str) -> np.ndarra
     return np.array(values)
 
 
+def _group_label(names: tuple[str, ...], values: tuple[str, ...]) -> str:
+    """``image width = 500, extended``: each grouping column by its axis label, a text label by its value."""
+    parts = []
+    for name, value in zip(names, values):
+        if name in TEXT_COLUMNS:
+            parts.append(value if value != "" else f"(no {name})")
+        else:
+            parts.append(f"{axis_label(name).split(' (')[0]} = {value}")
+    return ", ".join(parts)
+
+
 def group_series(columns: dict[str, list[str]], *, x: str, y: str, yerr: str | None = None,
-                 by: str | None = None) -> list[Series]:
-    """Split a table into lines: one per value of ``by``; mean of repeated x values.
+                 by: str | Sequence[str] | None = None) -> list[Series]:
+    """Split a table into lines: one per value (combination of values) of ``by``; mean of repeated x values.
+
+    Parameters
+    ----------
+    columns : dict
+        The table, as read by :func:`read_table`.
+    x, y : str
+        Columns of the horizontal and vertical axes (numbers).
+    yerr : str, optional
+        Column of the error bars.
+    by : str or sequence of str, optional
+        Grouping column(s): one line per distinct combination of their cells, labelled by the
+        combination (e.g. ``("image_width", "label")`` -> "image width = 500, extended").
 
     Rows with a missing x or y are left out. Repeated (group, x) rows (repeated
     runs) are averaged; their error is the mean of their ``yerr``.
@@ -74,13 +100,18 @@ def group_series(columns: dict[str, list[str]], *, x: str, y: str, yerr: str | N
     xs = _numbers(columns, x, "--x")
     ys = _numbers(columns, y, "--y")
     errs = _numbers(columns, yerr, "--yerr") if yerr else None
-    if by is not None and by not in columns:
-        msg = f"--by {by!r} is not a column of the table (it has {', '.join(list(columns)[:12])}, ...)."
+    names: tuple[str, ...] = () if by is None else (by,) if isinstance(by, str) else tuple(by)
+    if len(set(names)) != len(names):
+        msg = f"--by names a column twice ({', '.join(names)}); give each grouping column once."
         raise ParameterError(msg)
-    groups = columns[by] if by else [""] * xs.size
+    for name in names:
+        if name not in columns:
+            msg = f"--by {name!r} is not a column of the table (it has {', '.join(list(columns)[:12])}, ...)."
+            raise ParameterError(msg)
+    groups = list(zip(*(columns[name] for name in names))) if names else [()] * xs.size
     series = []
-    for label in sorted(set(groups), key=lambda g: (_as_float(g), g)):
-        pick = np.array([g == label for g in groups]) & np.isfinite(xs) & np.isfinite(ys)
+    for group in sorted(set(groups), key=lambda g: tuple((_as_float(v), v) for v in g)):
+        pick = np.array([g == group for g in groups]) & np.isfinite(xs) & np.isfinite(ys)
         if not pick.any():
             continue
         unique_x = np.unique(xs[pick])
@@ -89,8 +120,8 @@ def group_series(columns: dict[str, list[str]], *, x: str, y: str, yerr: str | N
         if errs is not None:
             mean_err = np.array([np.nanmean(errs[pick & (xs == ux)]) if np.isfinite(errs[pick & (xs == ux)]).any()
                                  else np.nan for ux in unique_x])
-        name = f"{axis_label(by).split(' (')[0]} = {label}" if by else y
-        series.append(Series(label=name, x=unique_x, y=mean_y, yerr=mean_err))
+        name = _group_label(names, group) if names else y
+        series.append(Series(label=name, x=unique_x, y=mean_y, yerr=mean_err, grouped=bool(names)))
     if not series:
         msg = f"No row of the table has numbers in both {x!r} and {y!r}."
         raise ParameterError(msg)
@@ -105,6 +136,9 @@ def _as_float(text: str) -> float:
 
 
 FIGURE_FORMATS = ("png", "pdf", "svg")
+
+#: Grouping columns of free text, shown by their value alone in a legend.
+TEXT_COLUMNS = ("label", "variant", "method", "interpolation", "strain_method")
 
 #: Axis labels for the usual columns of a score table (others are shown by name).
 LABELS = {
@@ -165,7 +199,7 @@ def plot_series(series: list[Series], *, x_label: str, y_label: str, title: str 
     if title:
         ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    if len(series) > 1 or " = " in series[0].label:
+    if len(series) > 1 or series[0].grouped:
         ax.legend(frameon=False)
     fig.tight_layout()
     return fig

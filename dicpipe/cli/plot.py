@@ -1,6 +1,6 @@
 """Plot a metric against a parameter from a score --append table, one line per group.
 
-Example: dicpipe plot runs.csv -o fig.png --x subset_size --y e2e_mean --yerr e2e_std --by image_width.
+Example: dicpipe plot runs.csv -o fig.png --x subset_size --y e2e_mean --yerr e2e_std --by image_width,label.
 
 Needs matplotlib (pip install 'dicpipe[plot]').
 """
@@ -22,7 +22,8 @@ def command(
     x: Annotated[str, typer.Option("--x", help="Column along the horizontal axis.")] = "subset_size",
     y: Annotated[str, typer.Option("--y", help="Column along the vertical axis.")] = "e2e_mean",
     yerr: Annotated[Optional[str], typer.Option("--yerr", help="Column of error bars (e.g. e2e_std).")] = None,
-    by: Annotated[Optional[str], typer.Option("--by", help="One line per value of this column.")] = None,
+    by: Annotated[Optional[str], typer.Option(
+        "--by", help="One line per value of this column, or per combination of several: --by image_width,label.")] = None,
     logy: Annotated[bool, typer.Option("--logy", help="Logarithmic vertical axis.")] = False,
     title: Annotated[Optional[str], typer.Option("--title", help="Figure title.")] = None,
     overwrite: OverwriteOption = False,
@@ -33,7 +34,8 @@ def command(
 
     kind = figure_format(output.suffix)
     check_outputs([output], overwrite=overwrite)
-    series = group_series(read_table(table), x=x, y=y, yerr=yerr, by=by)
+    by_columns = None if by is None else [name.strip() for name in by.split(",")]
+    series = group_series(read_table(table), x=x, y=y, yerr=yerr, by=by_columns)
     figure = plot_series(series, x_label=axis_label(x), y_label=axis_label(y), title=title, log_y=logy)
     with atomic_outputs([output]) as (tmp,):
         figure.savefig(tmp, format=kind)

@@ -175,7 +175,10 @@ def command(
     output: Annotated[Optional[Path], typer.Option("--output", "-o", help="Report to write (JSON).")] = None,
     strain: Annotated[Optional[list[Path]], typer.Option("--strain", "-s",
                                                          help="Strain file(s) to score (repeatable).")] = None,
-    append: Annotated[Optional[Path], typer.Option("--append", help="Add one row to this CSV table.")] = None,
+    append: Annotated[Optional[Path], typer.Option(
+        "--append", help="Add one row to this CSV table (fixed columns for every method; see README).")] = None,
+    label: Annotated[Optional[str], typer.Option(
+        "--label", help="Free text for the row's label column with --append (e.g. a study's variant).")] = None,
     maps: Annotated[Optional[Path], typer.Option("--maps", help="Folder for PNG maps of fields and errors.")] = None,
     images: Annotated[Optional[tuple[Path, Path]], typer.Option(
         "--images", help="Reference and deformed images (default: the paths in the result's meta).")] = None,
@@ -193,11 +196,18 @@ def command(
     from dicpipe.io.atomic import atomic_outputs, check_outputs
     from dicpipe.io.fieldfiles import load_result, load_strain
     from dicpipe.io.images import sha256_file
-    from dicpipe.score.report import append_row, flatten_report, report_to_json, score_field
+    from dicpipe.score.report import append_row, check_table, flatten_report, report_to_json, score_field
     from dicpipe.score.truth import read_truth
 
     if output is not None:
         check_outputs([output], overwrite=overwrite)
+    if label is not None and append is None:
+        from dicpipe.errors import ParameterError
+
+        msg = "--label tags a row of a table: give it with --append TABLE.csv."
+        raise ParameterError(msg)
+    if append is not None:
+        check_table(append)
     field = load_result(result)
     strains = [load_strain(path) for path in strain or []]
     reference, deformed, image_source, image_notes = _find_images(result, field.meta, images)
@@ -238,6 +248,7 @@ def command(
                     "deformed": deformed.path if deformed is not None else None} if reference is not None else None),
     }
     text = report_to_json(report)
+    row = flatten_report(report, label=label) if append is not None else None  # its errors before any file
     written = []
     if maps is not None:
         from dicpipe.score.maps import render_score_maps
@@ -254,7 +265,7 @@ def command(
             tmp.write_text(text, encoding="utf-8")
         written.append(str(output))
     if append is not None:
-        append_row(append, flatten_report(report))
+        append_row(append, row)
         written.append(f"a row in {append}")
     if json_output:
         typer.echo(text, nl=False)

@@ -9,6 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from dicpipe.cli.main import app
+from dicpipe.errors import ParameterError
 from dicpipe.fields import DisplacementField
 from dicpipe.io.fieldfiles import load_strain, save_result
 
@@ -102,6 +103,78 @@ def test_plot_from_an_appended_table(tmp_path):
     assert (tmp_path / "fig.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert_user_error(invoke(["plot", table, "-o", tmp_path / "f2.png", "--y", "nope"]), "nope")
     assert_user_error(invoke(["plot", table, "-o", tmp_path / "f.gif"]), ".gif")
+
+
+def _basic_result(tmp_path, name, seed):
+    """A Basic DIC result (no gradients) on the points of make_result."""
+    from dicpipe.io.fieldfiles import load_result
+
+    path = make_result(tmp_path, name=name, seed=seed)
+    field = load_result(path)
+    field.gradients = None
+    field.meta["method"] = "basic"
+    save_result(path, field)
+    return path
+
+
+def test_one_table_mixes_methods_strain_files_and_labels(tmp_path):
+    import csv
+
+    table = tmp_path / "batch.csv"
+    extended = make_result(tmp_path, name="e.npz")
+    basic = _basic_result(tmp_path, "b.npz", 1)
+    strain = tmp_path / "b-diff.npz"
+    assert invoke(["strain", basic, "-o", strain, "--method", "differentiate", "-q"]).exit_code == 0
+    for result, extra, label in ((extended, [], "extended, defaults"), (basic, ["--strain", strain], "basic"),
+                                 (basic, [], None)):
+        res = invoke(["score", result, "--truth", "translation:u=0.5,v=0.25", "--append", table, "-q", *extra]
+                     + (["--label", label] if label else []))
+        assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader(open(table, newline="", encoding="utf-8")))
+    assert [(r["label"], r["method"]) for r in rows] == [("extended, defaults", "extended"), ("basic", "basic"),
+                                                         ("", "basic")]
+    assert rows[0]["strain.gradients.exx.mae"] != "" and rows[1]["strain.gradients.exx.mae"] == ""
+    assert rows[1]["strain.differentiate.exx.mae"] != "" and rows[0]["strain.differentiate.exx.mae"] == ""
+    # --label without --append, and a table of another header: one sentence, nothing written
+    assert_user_error(invoke(["score", basic, "--truth", "translation:u=0.5,v=0.25", "--label", "x"]), "--append")
+    old = tmp_path / "old.csv"
+    old.write_text("image_width,e2e_mean\n100,0.1\n")
+    res = invoke(["score", basic, "--truth", "translation:u=0.5,v=0.25", "--append", old,
+                  "-o", tmp_path / "rep.json"])
+    assert_user_error(res, "old.csv", "dicpipe.table/2", "new table")
+    assert old.read_text() == "image_width,e2e_mean\n100,0.1\n" and not (tmp_path / "rep.json").exists()
+
+
+def test_plot_by_two_columns_draws_one_line_per_combination(tmp_path):
+    from dicpipe.plot import group_series, read_table
+
+    table = tmp_path / "runs.csv"
+    k = 0
+    for size in (120, 160):
+        for label in ("basic", "extended"):
+            for step in (10, 20):  # two x values per line
+                result = make_result(tmp_path, image_shape=(size, size), name=f"r{k}.npz", seed=k)
+                res = invoke(["score", result, "--truth", "translation:u=0.5,v=0.25", "--append", table, "-q",
+                              "--label", label])
+                assert res.exit_code == 0, res.output
+                k += 1
+    columns = read_table(table)
+    columns["step"] = [str(s) for s in (10, 20) * 4]  # vary x along each line
+    series = group_series(columns, x="step", y="e2e_mean", by=["image_width", "label"])
+    assert [line.label for line in series] == ["image width = 120, basic", "image width = 120, extended",
+                                               "image width = 160, basic", "image width = 160, extended"]
+    assert all(line.x.tolist() == [10.0, 20.0] for line in series)
+    e2e = [float(c) for c in columns["e2e_mean"]]
+    np.testing.assert_allclose(series[3].y, e2e[6:8], rtol=0, atol=0)
+    with pytest.raises(ParameterError, match="twice"):
+        group_series(columns, x="step", y="e2e_mean", by=["label", "label"])
+    pytest.importorskip("matplotlib")
+    res = invoke(["plot", table, "-o", tmp_path / "fig.png", "--x", "n_valid", "--y", "e2e_mean",
+                  "--by", "image_width,label"])
+    assert res.exit_code == 0, res.output
+    assert "4 line(s)" in res.output
+    assert (tmp_path / "fig.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert_user_error(invoke(["plot", table, "-o", tmp_path / "f3.png", "--by", "image_width,nope"]), "nope")
 
 
 def test_sizes_that_differ_are_an_error(tmp_path):

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import csv
 import math
 
 import numpy as np
 import pytest
 
-from dicpipe.errors import OutputError, SidecarError
+from dicpipe.errors import OutputError, ParameterError, SidecarError
 from dicpipe.fields import DisplacementField, Status, StrainField
 from dicpipe.score.metrics import end_to_end_statistics, error_statistics, status_counts
-from dicpipe.score.report import append_row, flatten_report, score_field
+from dicpipe.score.report import TABLE_COLUMNS, append_row, check_table, flatten_report, score_field
 from dicpipe.score.truth import affine_truth
+from dicpipe.strain import compute_strain
 
 
 def test_error_statistics_by_hand():
@@ -138,11 +140,67 @@ def test_append_writes_the_header_once_and_refuses_another_header(tmp_path):
     append_row(table, row)
     append_row(table, row)
     lines = table.read_text().splitlines()
-    assert len(lines) == 3 and lines[0].startswith("image_width,")
-    data = np.genfromtxt(table, delimiter=",", names=True, dtype=None, encoding="utf-8")
-    np.testing.assert_allclose(data["displacementumae"], [0.1, 0.1], rtol=0, atol=1e-15)
-    with pytest.raises(OutputError, match="different header"):
+    assert len(lines) == 3 and lines[0] == ",".join(TABLE_COLUMNS)
+    rows = list(csv.DictReader(open(table, newline="", encoding="utf-8")))
+    np.testing.assert_allclose([float(r["displacement.u.mae"]) for r in rows], [0.1, 0.1], rtol=0, atol=1e-15)
+    with pytest.raises(OutputError, match="does not have"):
         append_row(table, {"other": 1})
+
+
+def test_a_table_of_an_older_header_is_one_sentence_and_left_alone(tmp_path):
+    field = _field(np.full((2, 2), 0.1), np.zeros((2, 2)), np.ones((2, 2), bool), meta={"subset_size": 21})
+    row = flatten_report(score_field(field, affine_truth()))
+    table = tmp_path / "old.csv"
+    old = "image_width,image_height,subset_size\n100,100,21\n"
+    table.write_text(old)
+    for call in (lambda: check_table(table), lambda: append_row(table, row)):
+        with pytest.raises(OutputError, match=r"old.csv does not have the columns .* lacks label"):
+            call()
+    assert table.read_text() == old
+
+
+def test_one_table_holds_basic_and_extended_rows_with_labels(tmp_path):
+    """Round trip of a mixed table: same columns for any method and strain files; empty where absent."""
+    rng = np.random.default_rng(3)
+    y, x = np.mgrid[10:60:5, 10:60:5].astype(float)
+    valid = np.ones(x.shape, bool)
+    u = 0.01 * x + rng.normal(0, 1e-3, x.shape)  # the affine truth: u = 0.01 x
+    v = np.zeros(x.shape)
+    basic = _field(u, v, valid, x=x, y=y, meta={"method": "basic", "subset_size": 21})
+    grads = {k: np.full(x.shape, 0.01 if k == "dudx" else 0.0) for k in ("dudx", "dudy", "dvdx", "dvdy")}
+    extended = _field(u, v, valid, x=x, y=y, meta={"method": "extended", "subset_size": 21})
+    extended.gradients = grads
+    truth = affine_truth(dudx=0.01)
+    strain = compute_strain(basic, method="smooth-differentiate", window=5)
+    table = tmp_path / "mixed.csv"
+    rows = [flatten_report(score_field(basic, truth, strains=[strain]), label="basic, 5x5 smoothing"),
+            flatten_report(score_field(extended, truth), label='extended "raw"'),
+            flatten_report(score_field(basic, truth))]
+    for row in rows:
+        assert list(row) == list(TABLE_COLUMNS)
+        append_row(table, row)
+    read = list(csv.DictReader(open(table, newline="", encoding="utf-8")))
+    assert [r["label"] for r in read] == ["basic, 5x5 smoothing", 'extended "raw"', ""]
+    assert [r["method"] for r in read] == ["basic", "extended", "basic"]
+    # strain cells only where that method was scored
+    assert read[0]["strain.smooth-differentiate.window"] == "5" and read[0]["strain.gradients.exx.mae"] == ""
+    assert read[1]["strain.gradients.exx.mae"] != "" and read[1]["strain.smooth-differentiate.exx.mae"] == ""
+    assert all(read[2][c] == "" for c in TABLE_COLUMNS if c.startswith("strain."))
+    # the exact gradients equal the truth's: zero error (measured 0 to the last bit)
+    np.testing.assert_allclose(float(read[1]["strain.gradients.exx.mae"]), 0.0, rtol=0, atol=1e-15)
+    for written, back in zip(rows, read):
+        for column in ("displacement.u.mae", "e2e_mean", "n_scored"):
+            np.testing.assert_allclose(float(back[column]), written[column], rtol=0, atol=0)
+
+
+def test_a_label_with_a_line_break_or_two_strains_of_one_method_cannot_be_a_row():
+    field = _field(np.full((4, 4), 0.1), np.zeros((4, 4)), np.ones((4, 4), bool), meta={"subset_size": 21})
+    report = score_field(field, affine_truth())
+    with pytest.raises(ParameterError, match="one line"):
+        flatten_report(report, label="a\nb")
+    report["strain"]["window-w5"] = report["strain"].get("window", {})
+    with pytest.raises(ParameterError, match="'window-w5' has no column"):
+        flatten_report(report)
 
 
 def test_status_counts_names_codes():
@@ -166,5 +224,5 @@ def test_parallel_appends_write_one_header_and_whole_rows(tmp_path):
         pool.map(_append_many, [(table, row, 25)] * 4)
     lines = table.read_text().splitlines()
     assert len(lines) == 101
-    assert sum(line.startswith("image_width,") for line in lines) == 1
+    assert sum(line == ",".join(TABLE_COLUMNS) for line in lines) == 1
     assert len(set(lines[1:])) == 1  # every row whole and identical
