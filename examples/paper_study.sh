@@ -27,9 +27,10 @@
 # The search radius covers the largest displacement (1 % of the width) plus 3 px.
 #
 # Outputs in DIR (default study-work): images-SIZE/ (and images-SIZE-8bit/), results/ (one .npz, .json report and one-row
-# .csv per case), study.csv (every case, one row each, with a leading 'variant' column), strain.csv
-# (one row per case and strain method), tables/VARIANT.csv, figures/*.png, cases.log (seconds per case).
-# A rerun skips the cases whose one-row .csv exists already; the tables and figures are remade.
+# .csv per case), study.csv (every case of this run, one row each; its 'label' column is the variant),
+# strain.csv (one row per case and strain method), tables/VARIANT.csv, figures/*.png, cases.log
+# (seconds per case). A rerun skips the cases whose one-row .csv exists already; the tables and
+# figures are remade.
 #
 # --quick: 500 px only, subsets 21 and 41, step 10, three variants: about a minute on 2 cores
 #          (used by tests/integration/test_paper_study.py).
@@ -178,7 +179,7 @@ for size in $sizes; do
             if [ "$ok" = 1 ]; then
                 rm -f "$base.csv.part"
                 # shellcheck disable=SC2086
-                "$DICPIPE" score "$base.npz" --truth "$images/truth.json" $strain_opts \
+                "$DICPIPE" score "$base.npz" --truth "$images/truth.json" $strain_opts --label "$variant" \
                     -o "$base.json" --append "$base.csv.part" --overwrite --quiet >/dev/null \
                     && mv "$base.csv.part" "$base.csv" || ok=0
             fi
@@ -195,10 +196,10 @@ end=$(date +%s)
 echo "cases done in $((end - start)) s (this run; seconds per case in $log)" >&2
 
 # ---------------------------------------------------------------- one table of every case
-# The one-row tables of the cases have different columns (Basic DIC has no gradients, strain only
-# for some cases), so they are merged by column name (POSIX awk): the union of the columns in order
-# of appearance, empty where a case has no value, and two leading columns: 'variant' (the case's
-# variant name) and 'variant_size' ("VARIANT SIZE px", to draw one line per variant and image size).
+# Every score table has the same columns, whatever the method and strain files (README, score), so the
+# cases' one-row tables are joined by keeping one header. (Each case appends to its own file rather
+# than all to study.csv, so that a rerun, or a run of other --variants in the same DIR, tabulates
+# exactly this run's cases, once each.)
 table="$work/study.csv"
 case_files=""
 for size in $sizes; do
@@ -214,6 +215,13 @@ if [ -z "$case_files" ]; then
     echo "Error: no case was scored; nothing to tabulate." >&2
     exit 1
 fi
+# shellcheck disable=SC2086
+awk 'FNR == 1 { if (NR == 1) { header = $0; print } else if ($0 != header) { bad = FILENAME; exit 1 }; next }
+     { print }
+     END { if (bad != "") { print "Error: " bad " has other columns than the first case (an older dicpipe?); " \
+                                  "delete it to score that case again." > "/dev/stderr"; exit 1 } }' \
+    $case_files > "$table.part" || { rm -f "$table.part"; exit 1; }
+mv "$table.part" "$table"
 
 csv_split='
 # split one CSV line into cell[1..n], keeping quoted cells as they are; returns n
@@ -233,39 +241,6 @@ function split_csv(line, cell,    n, i, c, text, quoted) {
     cell[++n] = text
     return n
 }'
-
-# shellcheck disable=SC2086
-awk "$csv_split"'
-FNR == 1 {
-    file++
-    name = FILENAME; sub(/.*\//, "", name); sub(/\.csv$/, "", name)
-    sub(/^[0-9]+-s[0-9]+-[0-9]+-/, "", name)       # SIZE-sSTEP-SUBSET-VARIANT -> VARIANT
-    variant[file] = name
-    n = split_csv($0, head)
-    for (i = 1; i <= n; i++) {
-        column[file, i] = head[i]
-        if (!(head[i] in seen)) { seen[head[i]] = 1; order[++ncols] = head[i] }
-    }
-    width[file] = n
-    next
-}
-{
-    n = split_csv($0, cell)
-    rows++
-    row_file[rows] = file
-    for (i = 1; i <= n; i++) value[rows, column[file, i]] = cell[i]
-}
-END {
-    line = "variant,variant_size"
-    for (j = 1; j <= ncols; j++) line = line "," order[j]
-    print line
-    for (r = 1; r <= rows; r++) {
-        line = variant[row_file[r]] "," variant[row_file[r]] " " value[r, "image_width"] " px"
-        for (j = 1; j <= ncols; j++) line = line "," (((r, order[j]) in value) ? value[r, order[j]] : "")
-        print line
-    }
-}' $case_files > "$table.part"
-mv "$table.part" "$table"
 
 # one table per variant, for the paper-like figures (one line per image size)
 mkdir -p "$work/tables"
@@ -343,11 +318,19 @@ if [ "$figures" = 1 ]; then
     done
     for size in $sizes; do
         t="$work/tables/size-$size.csv"
-        plot "$t" -o "$figs/e2e-$size.png" --x subset_size --y e2e_mean --by variant --logy \
+        plot "$t" -o "$figs/e2e-$size.png" --x subset_size --y e2e_mean --by label --logy \
             --title "$size x $size px: mean end-to-end error of every variant"
-        plot "$t" -o "$figs/time-$size.png" --x subset_size --y cost.seconds_per_subset --by variant --logy \
+        plot "$t" -o "$figs/time-$size.png" --x subset_size --y cost.seconds_per_subset --by label --logy \
             --title "$size x $size px: time per subset of every variant"
     done
+    # Basic against Extended DIC at every image size in one figure: one line per (size, variant)
+    t="$work/tables/basic-extended.csv"
+    awk -F, 'NR == 1 || $1 == "basic" || $1 == "extended"' "$table" > "$t.part"
+    mv "$t.part" "$t"
+    if [ "$(wc -l < "$t")" -gt 1 ]; then
+        plot "$t" -o "$figs/e2e-basic-extended.png" --x subset_size --y e2e_mean --by image_width,label --logy \
+            --title "Basic and Extended DIC: mean end-to-end error"
+    fi
     # strain: one figure per variant, image size and component, one line per strain method
     for variant in basic extended extended-dense; do
         for size in $sizes; do

@@ -47,26 +47,29 @@ def quick_run(tmp_path_factory):
 
 
 def _e2e(rows: list[dict[str, str]]) -> dict[tuple[str, int], float]:
-    return {(row["variant"], int(row["subset_size"])): float(row["e2e_mean"]) for row in rows}
+    return {(row["label"], int(row["subset_size"])): float(row["e2e_mean"]) for row in rows}
 
 
 def test_quick_run_scores_every_case_into_one_table(quick_run):
     work, outcome = quick_run
     assert outcome.stdout.strip() == str(work / "study.csv")
     rows = _rows(work / "study.csv")
-    cases = {(row["variant"], row["image_width"], row["subset_size"], row["step"]) for row in rows}
+    # one header for every method (dicpipe.table/2), the variant in the label column
+    from dicpipe.score.report import TABLE_COLUMNS
+
+    assert list(rows[0]) == list(TABLE_COLUMNS)
+    cases = {(row["label"], row["image_width"], row["subset_size"], row["step"]) for row in rows}
     expected = {(variant, "500", subset, "10") for variant in ("basic", "extended", "extended-cubic")
                 for subset in ("21", "41")}
     assert cases == expected and len(rows) == 6
     for row in rows:
-        assert row["method"] == ("basic" if row["variant"] == "basic" else "extended")
-        assert row["variant_size"] == f"{row['variant']} 500 px"
+        assert row["method"] == ("basic" if row["label"] == "basic" else "extended")
         assert int(row["n_scored"]) > 1500  # measured 2043-2238 of 2500 points
-    assert {row["interpolation"] for row in rows if row["variant"] == "extended-cubic"} == {"cubic"}
+    assert {row["interpolation"] for row in rows if row["label"] == "extended-cubic"} == {"cubic"}
     # Basic DIC has no gradients: its cells of the Extended DIC strain columns are empty, not invented.
-    basic = next(row for row in rows if row["variant"] == "basic")
+    basic = next(row for row in rows if row["label"] == "basic")
     assert basic["strain.gradients.exx.mae"] == ""
-    assert float(next(row for row in rows if row["variant"] == "extended")["strain.gradients.exx.mae"]) > 0
+    assert float(next(row for row in rows if row["label"] == "extended")["strain.gradients.exx.mae"]) > 0
 
 
 def test_quick_run_shows_the_papers_trends(quick_run):
@@ -112,7 +115,8 @@ def test_quick_run_draws_the_papers_figures(quick_run):
     for variant in ("basic", "extended", "extended-cubic"):
         for kind in ("e2e", "u", "v", "time"):
             assert (figures / f"{kind}-{variant}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    for name in ("iterations-extended.png", "e2e-500.png", "strain-exx-extended-500.png", "strain-gxy-basic-500.png"):
+    for name in ("iterations-extended.png", "e2e-500.png", "strain-exx-extended-500.png", "strain-gxy-basic-500.png",
+                 "e2e-basic-extended.png"):
         assert (figures / name).stat().st_size > 1000
     assert not (figures / "iterations-basic.png").exists()
 
