@@ -217,12 +217,21 @@ def _append_many(args):
 def test_parallel_appends_write_one_header_and_whole_rows(tmp_path):
     import multiprocessing
 
-    field = _field(np.full((2, 2), 0.1), np.zeros((2, 2)), np.ones((2, 2), bool), meta={"subset_size": 21})
-    row = flatten_report(score_field(field, affine_truth()))
+    rows = []
+    for k, method in enumerate(("basic", "extended", "basic", "extended")):
+        grads = ({g: np.zeros((2, 2)) for g in ("dudx", "dudy", "dvdx", "dvdy")} if method == "extended" else None)
+        field = _field(np.full((2, 2), 0.1), np.zeros((2, 2)), np.ones((2, 2), bool), gradients=grads,
+                       meta={"subset_size": 21, "method": method})
+        rows.append(flatten_report(score_field(field, affine_truth()), label=f"process {k}, {method}"))
     table = tmp_path / "runs.csv"
     with multiprocessing.get_context("fork").Pool(4) as pool:
-        pool.map(_append_many, [(table, row, 25)] * 4)
+        pool.map(_append_many, [(table, row, 25) for row in rows])
     lines = table.read_text().splitlines()
     assert len(lines) == 101
     assert sum(line == ",".join(TABLE_COLUMNS) for line in lines) == 1
-    assert len(set(lines[1:])) == 1  # every row whole and identical
+    # every row whole: four distinct rows (Basic and Extended DIC, quoted labels), 25 times each
+    read = list(csv.DictReader(open(table, newline="", encoding="utf-8")))
+    assert sorted({r["label"] for r in read}) == [f"process {k}, {m}" for k, m in
+                                                  enumerate(("basic", "extended", "basic", "extended"))]
+    assert all(sum(r["label"] == row["label"] for r in read) == 25 for row in rows)
+    assert len(set(lines[1:])) == 4
