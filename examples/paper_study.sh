@@ -216,10 +216,11 @@ if [ -z "$case_files" ]; then
     exit 1
 fi
 # shellcheck disable=SC2086
-awk 'FNR == 1 { if (NR == 1) { header = $0; print } else if ($0 != header) { bad = FILENAME; exit 1 }; next }
+awk 'FNR == 1 { if (NR == 1) { header = $0; first = FILENAME; print } else if ($0 != header) { bad = FILENAME; exit 1 }
+               next }
      { print }
-     END { if (bad != "") { print "Error: " bad " has other columns than the first case (an older dicpipe?); " \
-                                  "delete it to score that case again." > "/dev/stderr"; exit 1 } }' \
+     END { if (bad != "") { print "Error: " bad " and " first " have other columns (one is from an older dicpipe); " \
+                                  "delete the older to score that case again." > "/dev/stderr"; exit 1 } }' \
     $case_files > "$table.part" || { rm -f "$table.part"; exit 1; }
 mv "$table.part" "$table"
 
