@@ -7,6 +7,8 @@ The report is JSON (-o, or --json on stdout); a table goes to stderr.
 --challenge adds DIC Challenge metrics (star-displacement, star-strain: spatial
 resolution, noise floor, MEI; noise-floor: bias and std of a rigid motion).
 TRUTH none: no scoring, statistics and --maps of the measured fields only.
+--append TABLE.csv adds one row to a table whose columns are the same for every
+method and strain file (empty cells where absent); --label TEXT tags the row.
 """
 
 from __future__ import annotations
