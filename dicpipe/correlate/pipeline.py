@@ -62,6 +62,17 @@ _SEED_TRIES = 5
 # Extended DIC must reach this: unrelated speckle images reach 0.87 (integer) and 0.98 (IC-GN,
 # subset 21, a degenerate warp) at single points (bench_correlate --section threshold).
 SEED_MIN_ZNCC = 0.9
+# The seed's whole-image search uses a window of this many subsets' side (at least the
+# subset): a 21 px subset of the paper's binary speckles matches many places (bench_correlate
+# --section seeded); and its peak must exceed every other place by this much.
+SEED_WINDOW_FACTOR = 3
+SEED_MIN_PEAK_GAP = 0.1
+# Seeding rounds: after the first propagation, seed again among the points never reached
+# while more than this fraction of the measurable points is unreached.
+SEED_ROUNDS = 4
+# A seed is kept when at least this many points are solved from it (or all that remain).
+SEED_MIN_CONFIRMED = 3
+RESEED_MIN_FRACTION = 0.05
 # An initial field (the previous image's solution) is kept when at least this fraction of
 # the points it gives a guess for are solved from it; otherwise the normal strategy runs.
 INITIAL_FIELD_MIN_FRACTION = 0.5
@@ -137,6 +148,10 @@ class CorrelateOptions:
     propagation_layers : int or None
         Rings of grid points solved per propagation wave (:func:`seeds.propagate`); None: 3
         for Extended DIC (guesses carried with the gradients), 1 for Basic DIC.
+    seed_zncc_threshold : float or None
+        The ZNCC a seed must reach after Basic or Extended DIC to start propagation (at
+        least ``zncc_threshold``); None: ``SEED_MIN_ZNCC`` = 0.9. Lower it with
+        ``zncc_threshold`` for images that correlate less, e.g. particle images (PIV).
     """
 
     method: Literal["basic", "extended"] = "extended"
@@ -159,6 +174,7 @@ class CorrelateOptions:
     local_search_radius: int = DEFAULT_LOCAL_SEARCH_RADIUS
     search_stride: int | None = None
     propagation_layers: int | None = None
+    seed_zncc_threshold: float | None = None
 
     def __post_init__(self) -> None:
         def choice(name: str, value, allowed) -> None:
@@ -202,6 +218,8 @@ class CorrelateOptions:
         number("texture_threshold", self.texture_threshold, 0.0, 1.0)
         number("min_mask_fraction", self.min_mask_fraction, 0.0, 1.0, low_open=True)
         number("fallback_fraction", self.fallback_fraction, 0.0, 1.0)
+        if self.seed_zncc_threshold is not None:
+            number("seed_zncc_threshold", self.seed_zncc_threshold, -1.0, 1.0)
         if self.tolerance is not None and self.tolerance != "paper":
             number("tolerance", self.tolerance, 0.0, 1.0, low_open=True)
         if self.interpolation is not None:
@@ -580,22 +598,40 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
             # Points whose own search or refinement failed get one more try from a neighbour.
             attempted = ~candidates | solved
 
-    if strategy == "seeded":
-        tick = time.perf_counter()
-        flat_status[candidate_index] = Status.NO_INITIAL_GUESS
-        flat_zncc[candidate_index] = np.nan
-        flat_params[candidate_index] = np.nan
-        seeds = choose_seed_candidates(grid.x, grid.y, candidates, texture, roi=grid.roi,
-                                       seed_point=options.seed_point, count=_SEED_TRIES)
-        tries = []
-        found_seed = None
+    tried_seeds: set[int] = set()
+
+    def seed_stage(pool: np.ndarray) -> tuple[int, int] | None:
+        """Try up to ``_SEED_TRIES`` seeds among the points ``pool``; the first accepted one is kept.
+
+        Returns the accepted seed's rounded displacement, or None. Rejected seeds stay
+        unsolved (NO_INITIAL_GUESS or their solver status) and may be reached later.
+        """
+        seeds = choose_seed_candidates(grid.x, grid.y, pool, texture, roi=grid.roi,
+                                       seed_point=options.seed_point if not tried_seeds else None,
+                                       count=_SEED_TRIES)
         for index in seeds:
-            seed = global_seed(reference, deformed, int(flat_x[index]), int(flat_y[index]),
-                               subset_size=options.subset_size, index=index)
-            if not seed.ok or not seed.zncc >= options.zncc_threshold:
-                # the seed's whole-image integer peak must itself pass the threshold
-                tries.append({"x": int(flat_x[index]), "y": int(flat_y[index]),
-                              "zncc": float(seed.zncc) if seed.ok else None, "status": "LOW_CORRELATION"})
+            tried_seeds.add(index)
+            # A large window first, whose peak must stand out (unique); under a large strain it
+            # decorrelates: then the subset itself (a wrong peak there stalls propagation, and
+            # the next seeding round starts elsewhere). A strained subset's peak is a ridge, so
+            # the gap rule would reject true seeds at the subset size (OpenCorr 45 % tension).
+            for window in dict.fromkeys((SEED_WINDOW_FACTOR * options.subset_size, options.subset_size)):
+                seed = global_seed(reference, deformed, int(flat_x[index]), int(flat_y[index]),
+                                   subset_size=options.subset_size, index=index, window_size=window)
+                entry = {"x": int(flat_x[index]), "y": int(flat_y[index]), "window_size": seed.window_size,
+                         "zncc": float(seed.zncc) if seed.ok else None,
+                         "second_zncc": float(seed.second_zncc) if np.isfinite(seed.second_zncc) else None}
+                tries.append(entry)
+                if not seed.ok or not seed.zncc >= options.zncc_threshold:
+                    # the seed's whole-image integer peak must itself pass the threshold
+                    entry["status"] = "LOW_CORRELATION"
+                elif (seed.window_size > options.subset_size and np.isfinite(seed.second_zncc)
+                      and seed.second_zncc > seed.zncc - SEED_MIN_PEAK_GAP):
+                    # another place of the deformed image matches about as well: ambiguous
+                    entry["status"] = "AMBIGUOUS"
+                else:
+                    break
+            else:
                 continue
             initial = np.zeros((1, n_params))
             initial[0, :2] = seed.u, seed.v
@@ -604,31 +640,37 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
                 initial[0, :2] = np.rint(initial[0, :2])
             idx = np.array([index])
             p, z, s, it = solve(idx, initial)
-            tries.append({"x": int(flat_x[index]), "y": int(flat_y[index]), "zncc": float(seed.zncc),
-                          "u": float(seed.u), "v": float(seed.v), "status": Status(int(s[0])).name})
+            entry.update({"u": float(seed.u), "v": float(seed.v), "status": Status(int(s[0])).name})
             flat_params[idx], flat_zncc[idx], flat_status[idx] = p, z, s
             iterations.ravel()[idx] = it
-            if s[0] == Status.OK and not z[0] >= max(options.zncc_threshold, SEED_MIN_ZNCC):
+            if s[0] == Status.OK and not z[0] >= max(options.zncc_threshold, seed_min_zncc):
                 # A seed starts everything: accept only a clearly correlated one.
                 s = np.array([Status.LOW_CORRELATION], np.int8)
                 flat_status[idx] = s
-                tries[-1]["status"] = Status.LOW_CORRELATION.name
-            tries[-1]["zncc_solved"] = None if not np.isfinite(z[0]) else float(z[0])
+                entry["status"] = Status.LOW_CORRELATION.name
+            entry["zncc_solved"] = None if not np.isfinite(z[0]) else float(z[0])
             if s[0] == Status.OK:
-                found_seed = (int(np.rint(p[0, 0])), int(np.rint(p[0, 1])))
-                break
-        seed_info = {"tries": tries, "centred_search": False}
+                return int(np.rint(p[0, 0])), int(np.rint(p[0, 1]))
+        return None
+
+    seed_min_zncc = SEED_MIN_ZNCC if options.seed_zncc_threshold is None else options.seed_zncc_threshold
+    tries: list[dict] = []
+    if strategy == "seeded":
+        tick = time.perf_counter()
+        flat_status[candidate_index] = Status.NO_INITIAL_GUESS
+        flat_zncc[candidate_index] = np.nan
+        flat_params[candidate_index] = np.nan
+        before_seed = status.copy()
+        found_seed = seed_stage(candidates)
+        seed_info = {"tries": tries, "centred_search": False, "rounds": 1}
         timings["seed"] = time.perf_counter() - tick
         # A field close to uniform (a large rigid motion) is found fastest by one search
         # centred on the seed's displacement; otherwise the solution grows from the seed.
         if found_seed is not None and search_stage(*found_seed, force=False):
             seed_info["centred_search"] = True
-            solved = status == Status.OK
-            attempted = ~candidates | solved
-        else:
-            # Seeds that failed are reached again from their neighbours, with a better guess.
-            solved = status == Status.OK
-            attempted = ~candidates | solved
+        # Seeds that failed are reached again from their neighbours, with a better guess.
+        solved = status == Status.OK
+        attempted = ~candidates | solved
 
     # Stage: reliability-guided propagation into the points still unsolved.
     def propagation_stage(solved: np.ndarray, attempted: np.ndarray) -> int:
@@ -643,6 +685,47 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         return waves
 
     waves = propagation_stage(solved, attempted)
+
+    def confirm_seed_round(before: np.ndarray) -> bool:
+        """Keep the points solved since ``before`` only if the seed's neighbours confirm it.
+
+        A wrong seed (a false whole-image peak) solves itself but not its neighbours: then
+        it, and every point attempted from it, is set back to NO_INITIAL_GUESS.
+        """
+        changed = candidates & (status != before)
+        grown = changed & (status == Status.OK)
+        others = int(np.count_nonzero(candidates & (before == Status.NO_INITIAL_GUESS))) - 1
+        if np.count_nonzero(grown) - 1 >= min(SEED_MIN_CONFIRMED, others):
+            return True
+        status[changed] = Status.NO_INITIAL_GUESS
+        params[changed] = np.nan
+        zncc[changed] = np.nan
+        iterations[changed] = 0
+        return False
+
+    if strategy == "seeded":
+        # Propagation stops at points it cannot solve (a region of low correlation, a
+        # discontinuity, a wrong seed): seed again among the points never reached, each
+        # seed passing the same rules and confirmed by its neighbours, and grow from it.
+        seed_info["rejected"] = 0
+        if found_seed is not None and not seed_info["centred_search"] and not confirm_seed_round(before_seed):
+            seed_info["rejected"] += 1
+        for _ in range(SEED_ROUNDS - 1):
+            unreached = candidates & (status == Status.NO_INITIAL_GUESS)
+            unreached.ravel()[list(tried_seeds)] = False
+            if np.count_nonzero(unreached) <= RESEED_MIN_FRACTION * n_candidates:
+                break
+            tick = time.perf_counter()
+            before = status.copy()
+            found_seed = seed_stage(unreached)
+            timings["seed"] += time.perf_counter() - tick
+            seed_info["rounds"] += 1
+            if found_seed is None:
+                break
+            solved = status == Status.OK
+            waves += propagation_stage(solved, ~candidates | solved | (status != Status.NO_INITIAL_GUESS))
+            if not confirm_seed_round(before):
+                seed_info["rejected"] += 1
     n_solved = int(np.count_nonzero(status == Status.OK))
     if (options.initial_guess == "auto" and strategy == "seeded"
             and n_solved < (1.0 - FEATURES_FALLBACK_FRACTION) * n_candidates):

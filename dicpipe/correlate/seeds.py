@@ -43,6 +43,8 @@ class SeedResult:
     v: float
     zncc: float
     ok: bool
+    second_zncc: float = float("nan")
+    window_size: int = 0
 
 
 def choose_seed_candidates(x: np.ndarray, y: np.ndarray, candidates: np.ndarray, texture: np.ndarray,
@@ -91,12 +93,21 @@ def choose_seed_candidates(x: np.ndarray, y: np.ndarray, candidates: np.ndarray,
 
 
 def global_seed(reference: np.ndarray, deformed: np.ndarray, x: int, y: int, *, subset_size: int,
-                index: int = -1) -> SeedResult:
-    """Search one reference subset over the whole deformed image (``TM_CCOEFF_NORMED``).
+                index: int = -1, window_size: int | None = None) -> SeedResult:
+    """Search one reference window over the whole deformed image (``TM_CCOEFF_NORMED``).
+
+    The window is centred on the seed point and is ``window_size`` px wide (at least the
+    subset; shrunk to the largest odd side that fits in the reference image). A window
+    larger than the subset makes the whole-image peak unique: on the paper's 2000 px
+    binary speckle images a 21 px subset matches 93 places of its own image at ZNCC
+    > 0.99, a 63 px window only its own place (second peak 0.65;
+    ``benchmarks/bench_correlate.py --section seeded``). The cost of one call is the
+    same for any window size (OpenCV correlates in the Fourier domain).
 
     The integer peak is refined by the quadratic 3 x 3 fit of Basic DIC
     (:func:`dicpipe.correlate.zncc.fit_peak`); a peak on the image border is kept at
-    integer precision.
+    integer precision. ``second_zncc`` is the highest score outside a box of the
+    window's half side around the peak: a small gap to ``zncc`` flags an ambiguous seed.
 
     Parameters
     ----------
@@ -107,15 +118,22 @@ def global_seed(reference: np.ndarray, deformed: np.ndarray, x: int, y: int, *, 
         Odd subset side (px).
     index : int
         The point's flat index on the grid, carried into the result.
+    window_size : int, optional
+        Side of the searched window (px); None: the subset.
 
     Returns
     -------
     SeedResult
-        ``u, v`` (px), the peak ZNCC, and ``ok`` (False if nothing could be evaluated).
+        ``u, v`` (px), the peak ZNCC, the second peak's ZNCC, the window side used, and
+        ``ok`` (False if nothing could be evaluated).
     """
     import cv2
 
-    half = subset_size // 2
+    height, width = reference.shape
+    wanted = max(int(subset_size), int(window_size or subset_size))
+    fits = 2 * min(x, y, width - 1 - x, height - 1 - y) + 1
+    side = max(int(subset_size), min(wanted, fits))
+    half = side // 2
     template = np.ascontiguousarray(reference[y - half:y + half + 1, x - half:x + half + 1], dtype=np.float32)
     scores = cv2.matchTemplate(np.ascontiguousarray(deformed, dtype=np.float32), template,
                                cv2.TM_CCOEFF_NORMED)
@@ -123,7 +141,8 @@ def global_seed(reference: np.ndarray, deformed: np.ndarray, x: int, y: int, *, 
     peak_row, peak_col = np.unravel_index(int(np.argmax(scores)), scores.shape)
     peak = float(scores[peak_row, peak_col])
     if not np.isfinite(peak):
-        return SeedResult(index=index, u=float("nan"), v=float("nan"), zncc=float("nan"), ok=False)
+        return SeedResult(index=index, u=float("nan"), v=float("nan"), zncc=float("nan"), ok=False,
+                          window_size=side)
     u = float(peak_col + half - x)
     v = float(peak_row + half - y)
     if 0 < peak_row < scores.shape[0] - 1 and 0 < peak_col < scores.shape[1] - 1:
@@ -131,7 +150,10 @@ def global_seed(reference: np.ndarray, deformed: np.ndarray, x: int, y: int, *, 
         if ok[0]:
             u += float(offset_x[0])
             v += float(offset_y[0])
-    return SeedResult(index=index, u=u, v=v, zncc=peak, ok=True)
+    exclude = max(half, 2)
+    scores[max(peak_row - exclude, 0):peak_row + exclude + 1, max(peak_col - exclude, 0):peak_col + exclude + 1] = -np.inf
+    second = float(np.max(scores)) if np.isfinite(np.max(scores)) else float("nan")
+    return SeedResult(index=index, u=u, v=v, zncc=peak, ok=True, second_zncc=second, window_size=side)
 
 
 def _propagated_guess(params: np.ndarray, x: np.ndarray, y: np.ndarray, target: np.ndarray,
@@ -147,15 +169,30 @@ def _propagated_guess(params: np.ndarray, x: np.ndarray, y: np.ndarray, target: 
     return initial
 
 
+def _has_other_solved_neighbour(solved: np.ndarray, last_source: np.ndarray) -> np.ndarray:
+    """True where a solved 4-neighbour exists other than the point's ``last_source`` (flat index)."""
+    n_rows, n_cols = solved.shape
+    index = np.arange(solved.size).reshape(solved.shape)
+    padded_solved = np.pad(solved, 1, constant_values=False)
+    padded_index = np.pad(index, 1, constant_values=-1)
+    found = np.zeros(solved.shape, bool)
+    for dr, dc in _NEIGHBOURS:
+        neighbour_solved = padded_solved[1 + dr:1 + dr + n_rows, 1 + dc:1 + dc + n_cols]
+        neighbour_index = padded_index[1 + dr:1 + dr + n_rows, 1 + dc:1 + dc + n_cols]
+        found |= neighbour_solved & (neighbour_index != last_source)
+    return found
+
+
 def propagate(x: np.ndarray, y: np.ndarray, *, candidates: np.ndarray, solved: np.ndarray,
               attempted: np.ndarray, params: np.ndarray, zncc: np.ndarray, status: np.ndarray,
               iterations: np.ndarray, solve: Solver, layers: int = 1,
               progress: Callable[[int, int], None] | None = None) -> int:
     """Grow a solution from its solved points to their neighbours, in waves (Pan 2009).
 
-    Arrays are updated in place. Each candidate point is attempted at most once: it is
-    solved from the solved 4-neighbour with the highest ZNCC when it first joins the
-    frontier; it becomes a source for its own neighbours only if its status is OK.
+    Arrays are updated in place. A candidate point is solved from the solved 4-neighbour
+    with the highest ZNCC when it first joins the frontier; it becomes a source for its
+    own neighbours only if its status is OK. A point that fails is attempted at most once
+    more: when the front has stopped and a solved neighbour other than its source exists.
 
     Parameters
     ----------
@@ -192,7 +229,11 @@ def propagate(x: np.ndarray, y: np.ndarray, *, candidates: np.ndarray, solved: n
     total = int(np.count_nonzero(candidates))
     waves = 0
     tries = np.zeros(x.shape, np.int8)
+    last_source = np.full(x.size, -1, np.int64)
     neighbour_offsets = np.array(_NEIGHBOURS)
+    padded_index = np.pad(np.arange(x.size).reshape(x.shape), 1, constant_values=-1)
+    neighbour_index = np.stack([padded_index[1 + dr:1 + dr + n_rows, 1 + dc:1 + dc + n_cols]
+                                for dr, dc in _NEIGHBOURS])
     while True:
         # Layer 1: unsolved candidates next to a solved point take its parameters (the solved
         # neighbour of highest ZNCC). Layers 2..``layers``: the next ring takes the source of
@@ -205,6 +246,9 @@ def propagate(x: np.ndarray, y: np.ndarray, *, candidates: np.ndarray, solved: n
             padded = np.pad(source_quality, 1, constant_values=-np.inf)
             neighbour_quality = np.stack([padded[1 + dr:1 + dr + n_rows, 1 + dc:1 + dc + n_cols]
                                           for dr, dc in _NEIGHBOURS])
+            if layer == 1:
+                # a retried point is not solved again from the neighbour it failed from
+                neighbour_quality[(neighbour_index == last_source.reshape(x.shape)[None]) & (tries[None] == 1)] = -np.inf
             best = np.argmax(neighbour_quality, axis=0)
             best_quality = np.take_along_axis(neighbour_quality, best[None], axis=0)[0]
             new = open_points & (source_of < 0) & (best_quality > -np.inf)
@@ -217,9 +261,18 @@ def propagate(x: np.ndarray, y: np.ndarray, *, candidates: np.ndarray, solved: n
             layer_of[rows, cols] = layer
         frontier = layer_of > 0
         if not frontier.any():
-            break
+            # The front has stopped: a point that failed once is retried from a solved
+            # 4-neighbour other than the one it was solved from (reached later, e.g. from
+            # another side or another seed); a second failure is final.
+            retry = candidates & attempted & ~solved & (tries == 1) & _has_other_solved_neighbour(
+                solved, last_source.reshape(x.shape))
+            if not retry.any():
+                break
+            attempted[retry] = False
+            continue
         target = np.flatnonzero(frontier.ravel())
         source = source_of.ravel()[target]
+        last_source[target] = source
         initial = _propagated_guess(flat_params, flat_x, flat_y, target, source)
         new_params, new_zncc, new_status, new_iterations = solve(target, initial)
         ok = np.asarray(new_status) == Status.OK
@@ -228,8 +281,9 @@ def propagate(x: np.ndarray, y: np.ndarray, *, candidates: np.ndarray, solved: n
         status.ravel()[target] = new_status
         iterations.ravel()[target] = new_iterations
         tries.ravel()[target] += 1
-        # A failure next to a solved point is final; further out (a guess carried over more
-        # than one step) the point may be tried once more from a closer solved neighbour.
+        # A failure next to a solved point waits for a retry from another neighbour; further
+        # out (a guess carried over more than one step) it may be tried once more from a
+        # closer solved neighbour.
         final = ok | (layer_of.ravel()[target] == 1) | (tries.ravel()[target] >= 2)
         attempted.ravel()[target[final]] = True
         solved.ravel()[target] = ok

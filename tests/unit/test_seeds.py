@@ -155,5 +155,76 @@ def test_a_failure_far_from_the_solved_points_gets_one_more_try():
                   iterations=np.zeros(x.shape, np.int16), solve=solve, layers=layers)
         return status.ravel()[target]
 
-    assert run(3) == Status.OK                 # failed at layer 2, retried from its solved neighbour
-    assert run(1) == Status.LOW_CORRELATION    # failed next to a solved point: final
+    assert run(3) == Status.OK  # failed at layer 2, retried from its solved neighbour
+    # failed next to a solved point: retried once the front has stopped, from another neighbour
+    assert run(1) == Status.OK
+
+
+def test_a_point_that_always_fails_is_tried_twice_from_different_neighbours():
+    y, x = np.mgrid[0:50:10, 0:50:10]
+    target = 2 * 5 + 4
+    sources = []
+
+    def solve(index, initial):
+        code = np.zeros(index.size, np.int8)
+        if target in index:
+            code[list(index).index(target)] = Status.LOW_CORRELATION
+            sources.append(float(initial[list(index).index(target), 0]))
+        result = initial.copy()
+        result[:, 0] = index  # a solved point's u names it: a guess carried from it names its source
+        return result, np.full(index.size, 0.9), code, np.zeros(index.size)
+
+    solved = np.zeros(x.shape, bool); solved[2, 2] = True
+    status = np.full(x.shape, int(Status.NO_INITIAL_GUESS), np.int8); status[2, 2] = Status.OK
+    zncc = np.full(x.shape, np.nan); zncc[2, 2] = 1.0
+    params = np.zeros(x.shape + (2,))
+    params[..., 0] = np.arange(x.size).reshape(x.shape)
+    propagate(x, y, candidates=np.ones(x.shape, bool), solved=solved, attempted=solved.copy(),
+              params=params, zncc=zncc, status=status, iterations=np.zeros(x.shape, np.int16),
+              solve=solve, layers=1)
+    assert status.ravel()[target] == Status.LOW_CORRELATION
+    assert len(sources) == 2 and sources[0] != sources[1]
+
+
+def _planted_copy_pair():
+    """A blob pair (integer shift 13, -11 px) whose centre subset is also planted at the top left."""
+    reference = blob_image((240, 240), seed=5)
+    deformed = blob_image((240, 240), shift=(13.0, -11.0), seed=5)
+    # the deformed image of the reference subset around (120, 120) is at (133, 109); copy it to (40, 40)
+    deformed[30:51, 30:51] = deformed[99:120, 123:144]
+    return reference, deformed
+
+
+def test_a_larger_seed_window_makes_an_ambiguous_peak_unique():
+    reference, deformed = _planted_copy_pair()
+    small = global_seed(reference, deformed, 120, 120, subset_size=21)
+    # the subset matches the planted copy exactly as well as its true place: no gap
+    assert small.window_size == 21 and small.zncc - small.second_zncc < 0.01
+    large = global_seed(reference, deformed, 120, 120, subset_size=21, window_size=63)
+    assert large.window_size == 63 and large.zncc > 0.99
+    assert large.zncc - large.second_zncc > 0.3  # measured gap 0.6 or more
+    np.testing.assert_allclose([large.u, large.v], [13.0, -11.0], rtol=0, atol=0.01)
+    # near the border the window shrinks to what fits (at least the subset)
+    assert global_seed(reference, deformed, 15, 120, subset_size=21, window_size=63).window_size == 31
+
+
+def test_a_wrong_seed_that_stalls_propagation_is_followed_by_another_round(monkeypatch):
+    import dicpipe.correlate.pipeline as pipeline
+
+    reference, deformed = _planted_copy_pair()
+    monkeypatch.setattr(pipeline, "SEED_WINDOW_FACTOR", 1)  # subset-size seeds: the first is fooled
+    options = pipeline.CorrelateOptions(method="basic", subset_size=21, step=20, initial_guess="seeded",
+                                        seed_point=(120, 120))
+    field = pipeline.correlate_pair(reference, deformed, options)
+    tries = field.meta["seed"]["tries"]
+    np.testing.assert_allclose([tries[0]["u"], tries[0]["v"]], [-80.0, -80.0], rtol=0, atol=0.5)  # the copy
+    assert field.meta["seed"]["rounds"] >= 2 and field.meta["seed"]["rejected"] == 1
+    # the same points as from a unique seed (measured 97 of 121 both ways: the top row and the
+    # right column leave the image, the planted copy spoils 3 points)
+    monkeypatch.setattr(pipeline, "SEED_WINDOW_FACTOR", 3)
+    unique = pipeline.correlate_pair(reference, deformed, options)
+    assert unique.meta["seed"]["rounds"] == 1 and unique.valid.sum() == 97
+    assert abs(int(field.valid.sum()) - int(unique.valid.sum())) <= 2
+    # Basic DIC (integer peak + quadratic fit): measured largest error 0.083 px
+    np.testing.assert_allclose(field.u[field.valid], 13.0, rtol=0, atol=0.15)
+    np.testing.assert_allclose(field.v[field.valid], -11.0, rtol=0, atol=0.15)
