@@ -131,6 +131,9 @@ def command(
     ] = None,
     zncc_threshold: Annotated[float, typer.Option(
         help="Points with a lower ZNCC are flagged LOW_CORRELATION.")] = DEFAULT_ZNCC_THRESHOLD,
+    seed_zncc_threshold: Annotated[Optional[float], typer.Option(
+        help="ZNCC a seed of the seeded path must reach after solving (at least --zncc-threshold); "
+             "default 0.9. Particle (PIV) images correlate less: see the README.")] = None,
     initial_guess: Annotated[str, typer.Option(
         help=f"One of {', '.join(INITIAL_GUESSES)}. auto: search around zero, falling back to "
              "seeded when the search fails at more than 10 % of the points, and to features when "
@@ -154,7 +157,7 @@ def command(
         search_radius=search_radius, interpolation=interpolation, prefilter_sigma=prefilter_sigma,
         max_iterations=max_iterations, tolerance=_tolerance(tolerance), shape_function=shape_function,
         seed_point=_numbers(seed_point, "--seed-point", 2, float), zncc_threshold=zncc_threshold,
-        initial_guess=initial_guess)
+        initial_guess=initial_guess, seed_zncc_threshold=seed_zncc_threshold)
     images, pattern_given = expand_images(list(deformed))
     if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
         _pair(reference, images[0], output, options, mask=mask, overwrite=overwrite, quiet=quiet)

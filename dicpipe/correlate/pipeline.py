@@ -745,8 +745,14 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     if not valid.any():
         worst = max(((int(np.count_nonzero(status[candidates] == code)), Status(code).name)
                      for code in np.unique(status[candidates])), default=(0, "none"))
+        best_seed = max((entry["zncc"] for entry in tries if entry.get("zncc") is not None), default=None)
+        hint = ""
+        if best_seed is not None:
+            hint = (f"; the best seed's whole-image peak reached ZNCC {best_seed:.2f} against "
+                    f"--zncc-threshold {options.zncc_threshold:g} (images that correlate less, such as "
+                    f"particle images, need lower --zncc-threshold and --seed-zncc-threshold)")
         warnings.warn(f"No point could be measured; most of the {n_candidates} measurable points are "
-                      f"{worst[1]} (are the images of the same specimen?).", stacklevel=2)
+                      f"{worst[1]} (are the images of the same specimen?){hint}.", stacklevel=2)
     u = np.where(valid, params[:, :, 0], np.nan)
     v = np.where(valid, params[:, :, 1], np.nan)
     gradients = None

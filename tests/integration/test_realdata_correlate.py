@@ -133,3 +133,31 @@ def test_opencorr_boolean_tension_45_percent(realdata):
     truth = {"dudx": 0.45, "dudy": 0.0, "dvdx": 0.0, "dvdy": -0.135}
     for name, value in truth.items():
         np.testing.assert_allclose(field.gradients[name][field.valid], value, rtol=0, atol=0.008)
+
+
+def test_openpiv_particle_pair_needs_lower_thresholds(realdata):
+    """Particle images (PIV) correlate less than speckle: flagged by default, measured when asked.
+
+    SOURCE.md: about 5 px of flow (u -0.15, v +5.3 px). Measured (step 10, 1632 measurable):
+    the defaults give no valid point (the search's integer ZNCC peaks are below 0.8; the seeds'
+    whole-image peaks 0.40-0.56 over 4 seeding rounds; the warning names the best); with --zncc-threshold 0.4 --seed-zncc-threshold 0.5 the 93 px seed window
+    has a unique peak (0.46 against 0.08 elsewhere), its IC-GN ZNCC is 0.56, the seed-centred
+    search takes over and 1575 points are valid (median u -0.14, v 5.21 px; median ZNCC 0.64).
+    """
+    folder = realdata / "openpiv_exp1_pair"
+    reference = read_image(folder / "exp1_001_a.bmp").data
+    deformed = read_image(folder / "exp1_001_b.bmp").data
+    with pytest.warns(UserWarning, match=r"best seed.s whole-image peak reached ZNCC 0\.[3-6]"):
+        flagged = correlate_pair(reference, deformed, CorrelateOptions(step=10))
+    assert not flagged.valid.any() and np.isnan(flagged.u).all()
+    field = correlate_pair(reference, deformed,
+                           CorrelateOptions(step=10, zncc_threshold=0.4, seed_zncc_threshold=0.5))
+    assert field.meta["initial_guess_strategy"] == "seeded" and field.meta["seed"]["centred_search"]
+    seed = field.meta["seed"]["tries"][0]
+    assert seed["status"] == "OK" and seed["zncc"] - seed["second_zncc"] > 0.3
+    assert field.valid.sum() > 0.9 * field.meta["n_measurable"]
+    np.testing.assert_allclose([np.nanmedian(field.u), np.nanmedian(field.v)], [-0.14, 5.21], rtol=0, atol=0.1)
+    # a seed below --seed-zncc-threshold is not accepted, however the field threshold is set
+    strict = correlate_pair(reference, deformed, CorrelateOptions(step=10, zncc_threshold=0.4,
+                                                                 initial_guess="seeded", seed_zncc_threshold=0.7))
+    assert all(entry["status"] != "OK" for entry in strict.meta["seed"]["tries"])
