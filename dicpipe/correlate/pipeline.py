@@ -407,7 +407,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     extended = options.method == "extended"
     n_params = 2
     if extended:
-        from dicpipe.correlate.icgn import IcgnOptions, refine_points
+        from dicpipe.correlate.icgn import IcgnOptions, prepare_reference, refine_points
         from dicpipe.correlate.interp import build_interpolant
 
         icgn_options = IcgnOptions(subset_size=options.subset_size, shape_function=options.shape_function,
@@ -427,8 +427,12 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         interpolant = build_interpolant(deformed, resolved["interpolation"])
         timings["interpolant"] = time.perf_counter() - tick
 
+        # Propagation refines in many waves: the reference gradients are then computed once
+        # for the whole image (PreparedReference) instead of once per call.
+        prepared: dict = {}
+
         def solve(index: np.ndarray, initial: np.ndarray, report=None):
-            result = refine_points(reference, interpolant, flat_x[index], flat_y[index], initial,
+            result = refine_points(prepared.get("reference", reference), interpolant, flat_x[index], flat_y[index], initial,
                                    icgn_options, progress=report)
             code = np.asarray(result.status, dtype=np.int8).copy()
             code[(code == Status.OK) & ~(result.zncc >= options.zncc_threshold)] = Status.LOW_CORRELATION
@@ -677,6 +681,8 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         tick = time.perf_counter()
         waves = 0
         if solved.any():
+            if extended and "reference" not in prepared:
+                prepared["reference"] = prepare_reference(reference)
             waves = propagate(grid.x, grid.y, candidates=candidates, solved=solved, attempted=attempted,
                               params=params, zncc=zncc, status=status, iterations=iterations,
                               solve=solve, layers=options.propagation_layers or (3 if extended else 1),
