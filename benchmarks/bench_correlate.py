@@ -11,6 +11,9 @@ table on stdout. Sections:
   subset 41): mean end-to-end error of Basic and Extended DIC.
 - ``speed``: whole-pipeline points per second, 1000 x 1000 pair, subset 31, step 5.
 - ``seeded``: displacements beyond the search radius (translation 12 px, rotation 3 deg).
+- ``seeded-paper``: the paper's 2000 px cantilever images (largest displacement 20 px): the
+  uniqueness of the seed's whole-image peak (subset vs 3-subset window) and the seeded path
+  against a plain search of radius 23, Basic and Extended DIC, subsets 21/31/41, steps 32/16.
 - ``memory``: a 2000 x 2000 pair with step 1 (every pixel a point), in a child process,
   peak RSS from ``resource.getrusage``; ``--memory-method extended`` for IC-GN too (slow).
 - ``threshold``: peak ZNCC of true and of unrelated pairs (the default ``--zncc-threshold``).
@@ -288,10 +291,53 @@ def section_seeded() -> None:
            "waves", "time s", "points/s"], rows)
 
 
+def section_seeded_paper() -> None:
+    """The paper's 2000 px images (cantilever, largest displacement 20 px > search radius 6)."""
+    import cv2
+
+    # seed 0: the images of `dicpipe simulate --preset paper-2000` (its default --seed)
+    reference, deformed, model = simulated(2000, "", {}, blur=0.0, seed=0, preset="paper-2000")
+    # Uniqueness of the whole-image peak: the seed point near the centre, subset vs 3-subset window.
+    rows = []
+    for subset in (21, 31, 41):
+        for side in (subset, 3 * subset):
+            half = side // 2
+            template = np.ascontiguousarray(reference[992 - half:992 + half + 1, 992 - half:992 + half + 1])
+            scores = cv2.matchTemplate(deformed, template, cv2.TM_CCOEFF_NORMED)
+            row, col = np.unravel_index(int(np.argmax(scores)), scores.shape)
+            peak = float(scores[row, col])
+            truth = model.evaluate(np.array([992.0]), np.array([992.0]))
+            error = float(np.hypot(col + half - 992 - truth.u[0], row + half - 992 - truth.v[0]))
+            scores[max(row - half, 0):row + half + 1, max(col - half, 0):col + half + 1] = -1
+            rows.append([subset, side, peak, float(np.max(scores)), error])
+    table("Whole-image seed search at (992, 992), paper-2000: peak and next-best place",
+          ["subset", "window", "peak ZNCC", "second ZNCC", "peak error px"], rows)
+    rows = []
+    cases = [(subset, step) for step in (32, 16) for subset in (21, 31, 41)]
+    for method in ("basic", "extended"):
+        for subset, step in cases:
+            for label, extra in (("auto", {}), ("seeded", {"initial_guess": "seeded"}),
+                                 ("search R=23", {"initial_guess": "search", "search_radius": 23})):
+                options = CorrelateOptions(method=method, subset_size=subset, step=step, **extra)
+                started = time.perf_counter()
+                result = correlate_pair(reference, deformed, options)
+                elapsed = time.perf_counter() - started
+                e = errors(result, model)
+                seed = result.meta["seed"] or {}
+                rows.append([method, subset, step, label, f"{e['n_valid']}/{result.meta['n_measurable']}",
+                             result.meta["status_counts"]["NO_INITIAL_GUESS"], e["mean_e2e"],
+                             result.meta["initial_guess_strategy"], seed.get("rounds", "-"),
+                             seed.get("rejected", "-"), elapsed])
+    table("paper-2000 (no blur): the seeded path against a plain search of radius 23 (errors px)",
+          ["method", "subset", "step", "guess", "valid/measurable", "NO_INITIAL_GUESS", "mean e2e",
+           "strategy", "seed rounds", "seeds rejected", "time s"], rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--section", action="append",
-                        choices=["search", "accuracy", "paper", "speed", "seeded", "memory", "realdata", "threshold", "all"])
+                        choices=["search", "accuracy", "paper", "speed", "seeded", "seeded-paper", "memory", "realdata",
+                                 "threshold", "all"])
     parser.add_argument("--memory-method", action="append", choices=["basic", "extended"])
     parser.add_argument("--memory-child", choices=["basic", "extended"], help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -300,13 +346,14 @@ def main() -> None:
         return
     sections = args.section or ["all"]
     if "all" in sections:
-        sections = ["search", "threshold", "accuracy", "paper", "speed", "seeded", "memory", "realdata"]
+        sections = ["search", "threshold", "accuracy", "paper", "speed", "seeded", "seeded-paper", "memory",
+                    "realdata"]
     print(f"# bench_correlate ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} CPUs)")
     for name in sections:
         if name == "memory":
             section_memory(args.memory_method or ["basic"])
         else:
-            globals()[f"section_{name}"]()
+            globals()[f"section_{name.replace('-', '_')}"]()
 
 
 if __name__ == "__main__":
