@@ -269,3 +269,19 @@ def test_closed_loop_simulate_then_correlate(tmp_path):
     # measured (441 of 441 points valid) RMS end-to-end error: basic 0.021 px, extended 0.0030 px
     assert np.sqrt(np.mean(errors["basic"] ** 2)) < 0.04
     assert np.sqrt(np.mean(errors["extended"] ** 2)) < 0.008
+
+
+def test_seed_zncc_threshold_is_checked_and_recorded(images, tmp_path):
+    output = tmp_path / "bad.npz"
+    result = run(images["reference"], images["deformed"], "-o", output, "--seed-zncc-threshold", "2")
+    assert result.exit_code == 2 and "--seed-zncc-threshold must be a number in [-1.0, 1.0]" in result.stderr
+    assert "Traceback" not in result.output and not output.exists()
+    output = tmp_path / "seeded.npz"
+    result = run(images["reference"], images["deformed"], "-o", output, "--subset-size", "21", "--step", "10",
+                 "--initial-guess", "seeded", "--seed-zncc-threshold", "0.95", "-q")
+    assert result.exit_code == 0, result.output
+    field = load_result(output)
+    assert field.meta["options"]["seed_zncc_threshold"] == 0.95
+    assert field.meta["seed"]["tries"][0]["status"] == "OK" and field.meta["seed"]["tries"][0]["zncc_solved"] >= 0.95
+    # measured: 99 valid and 11 LEFT_IMAGE at the border, the same as with --initial-guess search
+    assert field.valid.sum() == 99 and field.meta["status_counts"]["LEFT_IMAGE"] == 11
