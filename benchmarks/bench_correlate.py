@@ -292,7 +292,16 @@ def section_seeded() -> None:
 
 
 def section_seeded_paper() -> None:
-    """The paper's 2000 px images (cantilever, largest displacement 20 px > search radius 6)."""
+    """The paper's 2000 px images (cantilever, largest displacement 20 px > search radius 6).
+
+    Measured 2026-12-13 (2 shared cores, pessimistic), before (commit 2b298a2) -> after:
+    ``--initial-guess seeded`` at subset 21 (steps 32 and 16): 1 valid point (a false seed
+    363 px off; 3838 / 15360 NO_INITIAL_GUESS) -> 3829/3843 and 15189/15365 (Basic),
+    3788/3843 and 15062/15365 (Extended); Extended seeded at subsets 31/41: 9.3-19.1 s ->
+    2.3-3.3 s (the reference gradients once, not per wave), against 2.7-3.7 s for a plain
+    search of radius 23. Full tables: README, section correlate. Section ``seeded``: same
+    fields as before; Extended rotation 3 deg 1.59 s -> 0.75 s.
+    """
     import cv2
 
     # seed 0: the images of `dicpipe simulate --preset paper-2000` (its default --seed)
