@@ -228,3 +228,20 @@ def test_a_wrong_seed_that_stalls_propagation_is_followed_by_another_round(monke
     # Basic DIC (integer peak + quadratic fit): measured largest error 0.083 px
     np.testing.assert_allclose(field.u[field.valid], 13.0, rtol=0, atol=0.15)
     np.testing.assert_allclose(field.v[field.valid], -11.0, rtol=0, atol=0.15)
+
+
+def test_paper_2000_subset_21_seeded_path_reaches_the_whole_specimen():
+    """The study's report: Basic DIC, subset 21, step 32 left 3838 of 3843 points unreached."""
+    from dicpipe.correlate.pipeline import CorrelateOptions, correlate_pair
+    from dicpipe.simulate.pair import simulate_pair
+
+    pair = simulate_pair(preset="paper-2000", seed=0, blur_sigma=0.0)  # `dicpipe simulate --preset paper-2000`
+    field = correlate_pair(pair.reference.astype(np.float32), pair.deformed.astype(np.float32),
+                           CorrelateOptions(method="basic", subset_size=21, step=32, initial_guess="seeded"))
+    seed = field.meta["seed"]["tries"][0]
+    assert seed["window_size"] == 63 and seed["status"] == "OK" and seed["zncc"] - seed["second_zncc"] > 0.3
+    # measured: 3829 of 3843 valid (14 FIT_NOT_MAXIMUM), no NO_INITIAL_GUESS, mean error 0.086 px
+    assert field.valid.sum() >= 3800 and field.meta["status_counts"]["NO_INITIAL_GUESS"] == 0
+    truth = pair.field.evaluate(field.x, field.y)
+    error = np.hypot(field.u - truth.u, field.v - truth.v)[field.valid]
+    assert np.mean(error) < 0.12
