@@ -2,14 +2,18 @@
 
 When the displacement is larger than the search radius, a per-point search around
 zero finds nothing. Then one well-textured *seed* point is searched over the whole
-deformed image (one ``cv2.matchTemplate`` call), and the solution grows outwards from
-it: each newly reached point starts from its most reliable solved neighbour (the one
+deformed image (one ``cv2.matchTemplate`` call, with a window wider than the subset so
+that the peak is unique; :func:`global_seed` reports the next-best place's ZNCC), and
+the solution grows outwards from it: each newly reached point starts from its most reliable solved neighbour (the one
 with the highest ZNCC), its displacement carried over with the neighbour's gradients,
 ``u = u_nb + dudx (x - x_nb) + dudy (y - y_nb)`` (likewise ``v``). This is the
 reliability-guided DIC of Pan (2009), run in *waves*: all points of the current
 frontier (unsolved points next to a solved one, 4-neighbours on the grid) are solved in
 one vectorised call, then the next frontier is formed. Points that are never reached
-keep the status ``NO_INITIAL_GUESS``.
+keep the status ``NO_INITIAL_GUESS``; a point that failed is retried once, from another
+solved neighbour, when the front has stopped. (The pipeline confirms each seed by the
+points grown from it and seeds again among unreached points:
+:func:`dicpipe.correlate.pipeline.correlate_pair`.)
 
 References
 ----------
