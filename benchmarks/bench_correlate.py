@@ -32,6 +32,7 @@ import resource
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -340,6 +341,20 @@ def section_seeded_paper() -> None:
     table("paper-2000 (no blur): the seeded path against a plain search of radius 23 (errors px)",
           ["method", "subset", "step", "guess", "valid/measurable", "NO_INITIAL_GUESS", "mean e2e",
            "strategy", "seed rounds", "seeds rejected", "time s"], rows)
+    # The cost of the reseeding rounds when nothing matches: two unrelated paper-2000 patterns.
+    other, _, _ = simulated(2000, "", {}, blur=0.0, seed=1, preset="paper-2000")
+    rows = []
+    for method in ("basic", "extended"):
+        started = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            result = correlate_pair(reference, other, CorrelateOptions(method=method, subset_size=31, step=32))
+        seed = result.meta["seed"] or {}
+        rows.append([method, result.meta["n_valid"], result.meta["initial_guess_strategy"],
+                     len(seed.get("tries", [])), result.meta["timings"].get("seed", 0.0),
+                     time.perf_counter() - started])
+    table("Unrelated paper-2000 patterns (seeds 0 and 1), subset 31, step 32",
+          ["method", "valid", "strategy", "seed searches", "seed time s", "time s"], rows)
 
 
 def main() -> None:
