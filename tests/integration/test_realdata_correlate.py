@@ -158,6 +158,7 @@ def test_openpiv_particle_pair_needs_lower_thresholds(realdata):
     assert field.valid.sum() > 0.9 * field.meta["n_measurable"]
     np.testing.assert_allclose([np.nanmedian(field.u), np.nanmedian(field.v)], [-0.14, 5.21], rtol=0, atol=0.1)
     # a seed below --seed-zncc-threshold is not accepted, however the field threshold is set
-    strict = correlate_pair(reference, deformed, CorrelateOptions(step=10, zncc_threshold=0.4,
-                                                                 initial_guess="seeded", seed_zncc_threshold=0.7))
+    with pytest.warns(UserWarning, match="No point could be measured"):
+        strict = correlate_pair(reference, deformed, CorrelateOptions(step=10, zncc_threshold=0.4,
+                                                                     initial_guess="seeded", seed_zncc_threshold=0.7))
     assert all(entry["status"] != "OK" for entry in strict.meta["seed"]["tries"])
