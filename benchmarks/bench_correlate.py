@@ -9,6 +9,10 @@ table on stdout. Sections:
   subset 31, step 10): sub-pixel translation, 1 % affine strain, 0.5 deg rotation.
 - ``paper``: the paper's own images (``simulate_pair(preset="paper-500")``, no blur,
   subset 41): mean end-to-end error of Basic and Extended DIC.
+- ``paper-floor``: where Extended DIC's error on those images comes from: bias and spread of
+  u and v, and the first-order (affine) subset's model error on the curved cantilever field
+  predicted from the field's exact second derivatives (Schreier & Sutton 2002), for the
+  largest displacement 5 px (the preset) and 1 px, prefilter 0 and 1, affine and quadratic.
 - ``speed``: whole-pipeline points per second, 1000 x 1000 pair, subset 31, step 5.
 - ``seeded``: displacements beyond the search radius (translation 12 px, rotation 3 deg).
 - ``seeded-paper``: the paper's 2000 px cantilever images (largest displacement 20 px): the
@@ -128,6 +132,100 @@ def section_paper() -> None:
                      result.meta["initial_guess_strategy"], result.meta["timings"]["total"]])
     table("The paper's images (preset paper-500, cantilever, no blur, subset 41, step 10; errors px)",
           ["method", "prefilter sigma", "valid", "mean e2e", "RMS e2e", "max e2e", "guess", "time s"], rows)
+
+
+def _second_derivatives(model, x: np.ndarray, y: np.ndarray, step: float = 0.5) -> dict[str, np.ndarray]:
+    """Central differences (step px) of the model's exact gradients: u_xx, u_yy, v_xx, v_yy (1/px)."""
+    plus_x, minus_x = model.evaluate(x + step, y), model.evaluate(x - step, y)
+    plus_y, minus_y = model.evaluate(x, y + step), model.evaluate(x, y - step)
+    return {"u_xx": (plus_x.dudx - minus_x.dudx) / (2 * step), "u_yy": (plus_y.dudy - minus_y.dudy) / (2 * step),
+            "v_xx": (plus_x.dvdx - minus_x.dvdx) / (2 * step), "v_yy": (plus_y.dvdy - minus_y.dvdy) / (2 * step)}
+
+
+def _measured_curvature_correction(result, moment: float, half: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """The affine model error estimated from the measured gradients alone (no truth).
+
+    At each valid point, planes are fitted (least squares) to the measured ``dudx, dudy,
+    dvdx, dvdy`` of the valid points in a (2 half + 1)^2 window of grid neighbours; their
+    slopes are the second derivatives of the Schreier & Sutton estimate. NaN where fewer
+    than 6 neighbours are valid.
+    """
+    ok, gradients = result.valid, result.gradients
+    correction_u = np.full(ok.shape, np.nan)
+    correction_v = np.full(ok.shape, np.nan)
+    for row, col in zip(*np.nonzero(ok)):
+        window = (slice(max(0, row - half), row + half + 1), slice(max(0, col - half), col + half + 1))
+        inside = ok[window]
+        if inside.sum() < 6:
+            continue
+        design = np.c_[np.ones(inside.sum()), result.x[window][inside] - result.x[row, col],
+                       result.y[window][inside] - result.y[row, col]]
+        slopes = {name: np.linalg.lstsq(design, gradients[name][window][inside], rcond=None)[0]
+                  for name in ("dudx", "dudy", "dvdx", "dvdy")}
+        correction_u[row, col] = 0.5 * (slopes["dudx"][1] + slopes["dudy"][2]) * moment
+        correction_v[row, col] = 0.5 * (slopes["dvdx"][1] + slopes["dvdy"][2]) * moment
+    return correction_u, correction_v
+
+
+def section_paper_floor() -> None:
+    """Decompose Extended DIC's error on the paper-500 images (project issue #3).
+
+    A first-order (affine) subset shape function fitted to a field with second
+    derivatives is biased at the subset centre by about ``1/2 (u_xx <dx^2> + u_yy <dy^2>)``
+    with ``<dx^2> = (S^2 - 1) / 12`` for a square subset of S px and a texture with no
+    preferred place (Schreier & Sutton 2002, "Systematic errors in digital image
+    correlation due to undermatched subset shape functions", Exp. Mech. 42:303,
+    doi:10.1007/BF02410987). The table gives that prediction from the field model and the
+    mean error once it is subtracted: if the residual matches the 1 px case, the model
+    error is the displacement-dependent part of the floor. The last column subtracts the
+    same estimate computed from the measured gradients only (plane fits over 7 x 7 grid
+    neighbours, i.e. 60 px at step 10), a possible correction that needs no truth.
+    """
+    from dicpipe.simulate.pair import simulate_pair
+
+    subset = 41
+    moment = (subset ** 2 - 1) / 12.0
+    rows, phase_rows = [], []
+    edges = np.linspace(0.0, 1.0, 11)
+    for largest in (5.0, 1.0):
+        pair = simulate_pair(preset="paper-500", field_params={"max_displacement": largest})
+        reference, deformed, model = pair.reference.astype(np.float32), pair.deformed.astype(np.float32), pair.field
+        for shape, prefilter in (("affine", 0.0), ("affine", 1.0), ("quadratic", 1.0)):
+            options = CorrelateOptions(method="extended", subset_size=subset, step=10, prefilter_sigma=prefilter,
+                                       shape_function=shape)
+            result = correlate_pair(reference, deformed, options)
+            truth = model.evaluate(result.x, result.y)
+            ok = result.valid
+            eu, ev = (result.u - truth.u)[ok], (result.v - truth.v)[ok]
+            curvature = _second_derivatives(model, result.x[ok], result.y[ok])
+            predicted_u = 0.5 * (curvature["u_xx"] + curvature["u_yy"]) * moment if shape == "affine" else 0.0 * eu
+            predicted_v = 0.5 * (curvature["v_xx"] + curvature["v_yy"]) * moment if shape == "affine" else 0.0 * ev
+            interior = (result.x[ok] >= 60) & (result.x[ok] <= 440) & (result.y[ok] >= 60) & (result.y[ok] <= 440)
+            e2e = np.hypot(eu, ev)
+            measured = "-"
+            if shape == "affine":
+                correction_u, correction_v = _measured_curvature_correction(result, moment)
+                usable = np.isfinite(correction_u[ok])
+                measured = float(np.hypot(eu - correction_u[ok], ev - correction_v[ok])[usable].mean())
+                for name, true, error in (("u", truth.u[ok], eu), ("v", truth.v[ok], ev)):
+                    phase = np.clip(np.digitize(true - np.floor(true), edges) - 1, 0, 9)
+                    phase_rows.append([largest, prefilter, name] + [float(error[phase == b].mean()) if np.sum(phase == b) > 5
+                                                                    else "-" for b in range(10)])
+            rows.append([largest, shape, prefilter, int(ok.sum()), float(e2e.mean()), float(e2e[interior].mean()),
+                         float(eu.mean()), float(eu.std()), float(ev.mean()), float(ev.std()),
+                         float(np.mean(predicted_v)), float(np.corrcoef(ev, predicted_v)[0, 1]) if shape == "affine"
+                         else "-", float(np.hypot(eu - predicted_u, ev - predicted_v).mean()), measured])
+    table(f"Error floor on the paper's images (paper-500, no blur, Extended DIC, subset {subset}, step 10; px). "
+          "'model v' = predicted affine model error of v, mean; 'corr' = its correlation with the error of v; "
+          "'mean e2e - model' = mean e2e after subtracting the prediction; "
+          "'- measured' = after subtracting the estimate from the measured gradients",
+          ["largest displacement px", "shape", "prefilter", "valid", "mean e2e", "mean e2e interior",
+           "bias u", "std u", "bias v", "std v", "model v", "corr", "mean e2e - model",
+           "mean e2e - measured"], rows)
+    table("Mean error (px) of affine Extended DIC against the fractional part of the true displacement "
+          "(bins of 0.1 px; the sub-pixel phase bias of the unblurred, aliased images)",
+          ["largest displacement px", "prefilter", "component"] + [f"{a:.1f}-{b:.1f}" for a, b in zip(edges[:-1], edges[1:])],
+          phase_rows)
 
 
 def section_speed() -> None:
@@ -360,7 +458,7 @@ def section_seeded_paper() -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--section", action="append",
-                        choices=["search", "accuracy", "paper", "speed", "seeded", "seeded-paper", "memory", "realdata",
+                        choices=["search", "accuracy", "paper", "paper-floor", "speed", "seeded", "seeded-paper", "memory", "realdata",
                                  "threshold", "all"])
     parser.add_argument("--memory-method", action="append", choices=["basic", "extended"])
     parser.add_argument("--memory-child", choices=["basic", "extended"], help=argparse.SUPPRESS)
@@ -370,7 +468,7 @@ def main() -> None:
         return
     sections = args.section or ["all"]
     if "all" in sections:
-        sections = ["search", "threshold", "accuracy", "paper", "speed", "seeded", "seeded-paper", "memory",
+        sections = ["search", "threshold", "accuracy", "paper", "paper-floor", "speed", "seeded", "seeded-paper", "memory",
                     "realdata"]
     print(f"# bench_correlate ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} CPUs)")
     for name in sections:
