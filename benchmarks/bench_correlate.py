@@ -183,16 +183,19 @@ def section_paper_floor() -> None:
     """
     from dicpipe.simulate.pair import simulate_pair
 
-    subset = 41
-    moment = (subset ** 2 - 1) / 12.0
     rows, phase_rows = [], []
     edges = np.linspace(0.0, 1.0, 11)
     for largest in (5.0, 1.0):
         pair = simulate_pair(preset="paper-500", field_params={"max_displacement": largest})
         reference, deformed, model = pair.reference.astype(np.float32), pair.deformed.astype(np.float32), pair.field
-        for shape, prefilter in (("affine", 0.0), ("affine", 1.0), ("quadratic", 1.0)):
+        cases = [("affine", 0.0, 41, {}), ("affine", 1.0, 41, {}), ("quadratic", 1.0, 41, {})]
+        if largest == 5.0:
+            cases += [("affine", 1.0, 31, {}), ("affine", 1.0, 51, {}), ("affine", 1.0, 41, {"tolerance": 1e-5}),
+                      ("affine", 1.0, 41, {"tolerance": "paper"}), ("affine", 1.0, 41, {"interpolation": "bspline5"})]
+        for shape, prefilter, subset, extra in cases:
+            moment = (subset ** 2 - 1) / 12.0
             options = CorrelateOptions(method="extended", subset_size=subset, step=10, prefilter_sigma=prefilter,
-                                       shape_function=shape)
+                                       shape_function=shape, **extra)
             result = correlate_pair(reference, deformed, options)
             truth = model.evaluate(result.x, result.y)
             ok = result.valid
@@ -207,23 +210,24 @@ def section_paper_floor() -> None:
                 correction_u, correction_v = _measured_curvature_correction(result, moment)
                 usable = np.isfinite(correction_u[ok])
                 measured = float(np.hypot(eu - correction_u[ok], ev - correction_v[ok])[usable].mean())
-                for name, true, error in (("u", truth.u[ok], eu), ("v", truth.v[ok], ev)):
+                for name, true, error in (() if extra or subset != 41 else (("u", truth.u[ok], eu), ("v", truth.v[ok], ev))):
                     phase = np.clip(np.digitize(true - np.floor(true), edges) - 1, 0, 9)
                     phase_rows.append([largest, prefilter, name] + [float(error[phase == b].mean()) if np.sum(phase == b) > 5
                                                                     else "-" for b in range(10)])
-            rows.append([largest, shape, prefilter, int(ok.sum()), float(e2e.mean()), float(e2e[interior].mean()),
+            variant = ", ".join(f"{k} {v}" for k, v in extra.items()) or "-"
+            rows.append([largest, shape, prefilter, subset, variant, int(ok.sum()), float(e2e.mean()), float(e2e[interior].mean()),
                          float(eu.mean()), float(eu.std()), float(ev.mean()), float(ev.std()),
                          float(np.mean(predicted_v)), float(np.corrcoef(ev, predicted_v)[0, 1]) if shape == "affine"
                          else "-", float(np.hypot(eu - predicted_u, ev - predicted_v).mean()), measured])
-    table(f"Error floor on the paper's images (paper-500, no blur, Extended DIC, subset {subset}, step 10; px). "
+    table("Error floor on the paper's images (paper-500, no blur, Extended DIC, step 10; px). "
           "'model v' = predicted affine model error of v, mean; 'corr' = its correlation with the error of v; "
           "'mean e2e - model' = mean e2e after subtracting the prediction; "
           "'- measured' = after subtracting the estimate from the measured gradients",
-          ["largest displacement px", "shape", "prefilter", "valid", "mean e2e", "mean e2e interior",
+          ["largest displacement px", "shape", "prefilter", "subset", "option", "valid", "mean e2e", "mean e2e interior",
            "bias u", "std u", "bias v", "std v", "model v", "corr", "mean e2e - model",
            "mean e2e - measured"], rows)
     table("Mean error (px) of affine Extended DIC against the fractional part of the true displacement "
-          "(bins of 0.1 px; the sub-pixel phase bias of the unblurred, aliased images)",
+          "(subset 41, bins of 0.1 px; the sub-pixel phase bias of the unblurred, aliased images)",
           ["largest displacement px", "prefilter", "component"] + [f"{a:.1f}-{b:.1f}" for a, b in zip(edges[:-1], edges[1:])],
           phase_rows)
 
