@@ -44,15 +44,9 @@ import numpy as np
 from dicpipe.correlate import CorrelateOptions, correlate_pair
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
 
-
-def table(title: str, header: list[str], rows: list[list]) -> None:
-    print(f"\n## {title}\n")
-    print("| " + " | ".join(header) + " |")
-    print("|" + "---|" * len(header))
-    for row in rows:
-        print("| " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in row) + " |")
-    sys.stdout.flush()
+from _table import table  # noqa: E402
 
 
 def simulated(width: int, field: str, params: dict, *, blur: float = 0.9, seed: int = 1, preset=None):

@@ -33,16 +33,10 @@ from dicpipe.correlate.sequence import correlate_sequence
 from dicpipe.io.images import read_image
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from _table import table  # noqa: E402
 REALDATA = REPO.parent / "shared" / "realdata"
-
-
-def table(title: str, header: list[str], rows: list[list]) -> None:
-    print(f"\n## {title}\n")
-    print("| " + " | ".join(header) + " |")
-    print("|" + "---|" * len(header))
-    for row in rows:
-        print("| " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in row) + " |")
-    sys.stdout.flush()
 
 
 class Loader:
