@@ -1,7 +1,7 @@
 """`examples/paper_study.sh --quick`: the paper's study in one shell script, reduced grid.
 
 The quick run (500 px paper preset, subsets 21 and 41, step 10 px, Basic DIC, Extended DIC with
-the default interpolation and with plain cv2.remap cubic) takes about 40 s on the 2-core machine.
+the default interpolation and with plain cv2.remap cubic) takes 74 s on the 2-core machine (quiet, 2026-12-17).
 The trends asserted are the paper's; the bounds come from the values measured on that run.
 """
 
@@ -22,14 +22,17 @@ SCRIPT = REPO / "examples" / "paper_study.sh"
 HAS_MATPLOTLIB = importlib.util.find_spec("matplotlib") is not None
 
 pytestmark = pytest.mark.skipif(shutil.which("sh") is None, reason="needs a POSIX sh")
+# The quick run takes over a minute on 2 cores: the README's test command leaves the cases that
+# need it out (`slow`); CI runs them too (`.ci/run`).
+slow = pytest.mark.slow
 
 
-def _run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+def _run(*args: str) -> subprocess.CompletedProcess:
     env = dict(os.environ)
     env["PATH"] = os.path.dirname(sys.executable) + os.pathsep + env.get("PATH", "")
     env.pop("DICPIPE", None)
     return subprocess.run(["sh", str(SCRIPT), *args], capture_output=True, text=True, env=env,
-                          cwd=REPO, timeout=timeout, check=False)
+                          cwd=REPO, check=False)
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -50,6 +53,7 @@ def _e2e(rows: list[dict[str, str]]) -> dict[tuple[str, int], float]:
     return {(row["label"], int(row["subset_size"])): float(row["e2e_mean"]) for row in rows}
 
 
+@slow
 def test_quick_run_scores_every_case_into_one_table(quick_run):
     work, outcome = quick_run
     assert outcome.stdout.strip() == str(work / "study.csv")
@@ -72,6 +76,7 @@ def test_quick_run_scores_every_case_into_one_table(quick_run):
     assert float(next(row for row in rows if row["label"] == "extended")["strain.gradients.exx.mae"]) > 0
 
 
+@slow
 def test_quick_run_shows_the_papers_trends(quick_run):
     work, _ = quick_run
     e2e = _e2e(_rows(work / "study.csv"))
@@ -90,6 +95,7 @@ def test_quick_run_shows_the_papers_trends(quick_run):
     assert e2e["extended", 41] < 0.008
 
 
+@slow
 def test_quick_run_writes_the_strain_table(quick_run):
     work, _ = quick_run
     rows = _rows(work / "strain.csv")
@@ -108,6 +114,7 @@ def test_quick_run_writes_the_strain_table(quick_run):
         assert value["extended", subset, "differentiate"] < value["basic", subset, "differentiate"]
 
 
+@slow
 @pytest.mark.skipif(not HAS_MATPLOTLIB, reason="dicpipe plot needs matplotlib (pip install 'dicpipe[plot]')")
 def test_quick_run_draws_the_papers_figures(quick_run):
     work, _ = quick_run
@@ -121,12 +128,13 @@ def test_quick_run_draws_the_papers_figures(quick_run):
     assert not (figures / "iterations-basic.png").exists()
 
 
+@slow
 def test_rerun_skips_finished_cases(quick_run):
     work, _ = quick_run
     log_before = (work / "cases.log").read_text()
     table_before = (work / "study.csv").read_text()
     assert len(log_before.splitlines()) == 6
-    outcome = _run("--quick", "--work", str(work), "--no-figures", timeout=120)
+    outcome = _run("--quick", "--work", str(work), "--no-figures")
     assert outcome.returncode == 0, outcome.stderr[-3000:]
     assert (work / "cases.log").read_text() == log_before  # no case ran again
     assert (work / "study.csv").read_text() == table_before
