@@ -212,6 +212,7 @@ def command(
         check_table(append)
     field = load_result(result)
     strains = [load_strain(path) for path in strain or []]
+    noise_field = load_result(noise_floor) if noise_floor is not None else None  # checked before any work
     reference, deformed, image_source, image_notes = _find_images(result, field.meta, images)
     if truth.strip().lower() == "none":
         if append is not None or noise_floor is not None:
@@ -232,7 +233,6 @@ def command(
     if challenge is not None:
         from dicpipe.score.challenge import score_challenge
 
-        noise_field = load_result(noise_floor) if noise_floor is not None else None
         report["challenge"] = score_challenge(challenge, field, truth=truth_model, strains=strains,
                                               noise_result=noise_field,
                                               image_width=image_size[0] if image_size else None)

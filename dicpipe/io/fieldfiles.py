@@ -47,30 +47,133 @@ def _write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
             np.savez_compressed(handle, **arrays)
 
 
-def _read_npz(path: str | os.PathLike, required: tuple[str, ...], kind: str) -> dict[str, np.ndarray]:
+_RESULT_REQUIRED = ("x", "y", "u", "v", "valid")
+_RESULT_OPTIONAL = ("status", "zncc", "iterations", "meta") + GRADIENT_NAMES + EXTRA_NAMES
+_STRAIN_REQUIRED = ("x", "y", "exx", "eyy", "gxy", "valid")
+_STRAIN_OPTIONAL = ("exy", "meta")
+# meta keys whose JSON type is fixed by the writers (correlate, strain); others are free
+_META_TYPES = {"schema": (str,), "method": (str,), "options": (dict,), "timings": (dict,),
+               "inputs": (dict, type(None)), "input": (dict, type(None)), "image_shape": (list,)}
+_JSON_NAMES = {dict: "an object", list: "a list", str: "a string", type(None): "null"}
+
+
+def _refuse(path, kind: str, problem: str) -> InputFileError:
+    return InputFileError(f"{kind.capitalize()} file {path} {problem}.")
+
+
+def _expected(kind: str) -> str:
+    return ("the .npz result of dicpipe correlate" if kind == "result" else
+            "the .npz strain file of dicpipe strain")
+
+
+def _read_npz(path: str | os.PathLike, kind: str) -> dict[str, np.ndarray]:
+    """All arrays of an .npz archive (no pickles), or one sentence saying what the file is instead."""
+    from dicpipe.io.filekinds import describe_file
+
     path = Path(path)
+    if not path.exists():
+        raise _refuse(path, kind, "does not exist")
     if not path.is_file():
-        msg = f"{kind.capitalize()} file {path} does not exist."
-        raise InputFileError(msg)
+        raise _refuse(path, kind, f"is a folder, not {_expected(kind)}")
+    if not zipfile.is_zipfile(path):
+        raise _refuse(path, kind, f"is {describe_file(path)}, not {_expected(kind)}")
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        msg = f"{kind.capitalize()} file {path} is not a readable .npz file ({exc})."
-        raise InputFileError(msg) from None
-    missing = [name for name in required if name not in arrays]
-    if missing:
-        msg = f"{kind.capitalize()} file {path} lacks the arrays {', '.join(missing)}."
-        raise InputFileError(msg)
+    except ValueError as exc:
+        problem = ("holds an object (pickled) array, which dicpipe never loads" if "pickle" in str(exc)
+                   else f"is a damaged .npz archive ({exc})")
+        raise _refuse(path, kind, problem) from None
+    except (OSError, zipfile.BadZipFile, EOFError, KeyError, NotImplementedError, RuntimeError) as exc:
+        raise _refuse(path, kind, f"is a damaged .npz archive ({type(exc).__name__}: {exc})") from None
     return arrays
 
 
+def _check_names(arrays: dict, path, kind: str, required: tuple[str, ...], optional: tuple[str, ...]) -> None:
+    from dicpipe.io.filekinds import npz_kind
+
+    names = set(arrays)
+    missing = [name for name in required if name not in names]
+    if missing:
+        what = npz_kind(names)
+        if what.startswith("a result") or what.startswith("a strain") or what.startswith("a dense"):
+            if kind not in what:
+                raise _refuse(path, kind, f"is {what}, not {_expected(kind)}")
+        raise _refuse(path, kind, f"lacks the arrays {', '.join(missing)} (it has "
+                                  f"{', '.join(sorted(names)) or 'none'})")
+    unknown = sorted(names - set(required) - set(optional))
+    if unknown:
+        raise _refuse(path, kind, f"holds arrays that a {kind} file does not have ({', '.join(unknown)})")
+
+
+def _check_grid_array(arrays: dict, name: str, shape: tuple, path, kind: str, *, dtype_kinds: str) -> None:
+    array = arrays[name]
+    if array.shape != shape:
+        raise _refuse(path, kind, f"has an array {name} of shape {array.shape}, but x has {shape}")
+    if array.dtype.kind not in dtype_kinds:
+        wanted = {"f": "real numbers", "b": "booleans", "i": "whole numbers", "u": "whole numbers"}
+        expected = " or ".join(dict.fromkeys(wanted[k] for k in dtype_kinds))
+        raise _refuse(path, kind, f"has an array {name} of type {array.dtype}, where {expected} are needed")
+
+
+def _check_grid(arrays: dict, path, kind: str, float_names, *, integer_names=()) -> tuple[int, int]:
+    """x, y of a 2-D grid, finite; every other array of that shape and of its type."""
+    shape = arrays["x"].shape
+    if len(shape) != 2:
+        raise _refuse(path, kind, f"has x of shape {shape}; a grid of points (2-D: rows x columns) is needed")
+    for name in float_names:
+        if name in arrays:
+            _check_grid_array(arrays, name, shape, path, kind, dtype_kinds="fiu")
+    _check_grid_array(arrays, "valid", shape, path, kind, dtype_kinds="biu")
+    for name in integer_names:
+        if name in arrays:
+            _check_grid_array(arrays, name, shape, path, kind, dtype_kinds="iu")
+    if not np.isin(arrays["valid"], (0, 1)).all():
+        raise _refuse(path, kind, "has a valid array with values other than 0 and 1 (true, false)")
+    for name in ("x", "y"):
+        if not np.all(np.isfinite(arrays[name])):
+            raise _refuse(path, kind, f"has NaN or infinite point positions in {name}")
+    return shape
+
+
+def _check_range(arrays: dict, name: str, dtype, path, kind: str) -> None:
+    if name not in arrays:
+        return
+    info = np.iinfo(dtype)
+    values = arrays[name]
+    if values.size and (values.min() < info.min or values.max() > info.max):
+        raise _refuse(path, kind, f"has {name} codes outside {info.min}..{info.max}")
+
+
 def _parse_meta(arrays: dict[str, np.ndarray], path, kind: str) -> dict:
+    """The ``meta`` JSON object; its keys of fixed type checked (and the schema, naming the file's kind)."""
+    if "meta" not in arrays:
+        return {}
+    raw = arrays["meta"]
+    if raw.shape != () or raw.dtype.kind not in "US":
+        raise _refuse(path, kind, f"has a meta of type {raw.dtype} and shape {raw.shape}, where one JSON "
+                                  f"string is needed")
+    text = raw.item()
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", errors="replace")
     try:
-        return json.loads(str(arrays["meta"]))
-    except (KeyError, json.JSONDecodeError):
-        msg = f"{kind.capitalize()} file {path} has no readable 'meta' JSON string."
-        raise InputFileError(msg) from None
+        meta = json.loads(text)
+    except (json.JSONDecodeError, RecursionError):
+        raise _refuse(path, kind, "has a meta string that is not valid JSON") from None
+    if not isinstance(meta, dict):
+        raise _refuse(path, kind, "has a meta that is not a JSON object")
+    for key, types in _META_TYPES.items():
+        if key in meta and not isinstance(meta[key], types):
+            expected = " or ".join(_JSON_NAMES[t] for t in types)
+            raise _refuse(path, kind, f"has a meta whose {key!r} is not {expected}")
+    expected_schema = RESULT_SCHEMA if kind == "result" else STRAIN_SCHEMA
+    if "schema" in meta and meta["schema"] != expected_schema:
+        raise _refuse(path, kind, f"has the schema {meta['schema']!r}; dicpipe reads {expected_schema!r} here")
+    shape = meta.get("image_shape")
+    if shape is not None and not (len(shape) == 2 and all(isinstance(n, int) and not isinstance(n, bool)
+                                                          and n > 0 for n in shape)):
+        raise _refuse(path, kind, "has a meta whose image_shape is not two positive whole numbers")
+    return meta
 
 
 def save_result(path: str | os.PathLike, result: DisplacementField) -> None:
@@ -100,25 +203,36 @@ def save_result(path: str | os.PathLike, result: DisplacementField) -> None:
 
 
 def load_result(path: str | os.PathLike) -> DisplacementField:
-    """Read a result file written by :func:`save_result` (or by another tool, same keys)."""
-    arrays = _read_npz(path, ("x", "y", "u", "v", "valid"), "result")
-    meta = _parse_meta(arrays, path, "result") if "meta" in arrays else {}
-    shape = arrays["x"].shape
-    for name in ("y", "u", "v", "valid"):
-        if arrays[name].shape != shape:
-            msg = f"Result file {path}: array {name} has shape {arrays[name].shape}, x has {shape}."
-            raise InputFileError(msg)
-    gradients = None
-    if all(name in arrays for name in GRADIENT_NAMES):
-        gradients = {name: arrays[name].astype(np.float64) for name in GRADIENT_NAMES}
-    extras = {}
-    for name in EXTRA_NAMES:
-        if name in arrays:
-            if arrays[name].shape != shape:
-                msg = f"Result file {path}: array {name} has shape {arrays[name].shape}, x has {shape}."
-                raise InputFileError(msg)
-            extras[name] = arrays[name].astype(np.float64)
+    """Read and check a result file written by :func:`save_result` (or by another tool, same keys).
+
+    The one reader of result files for every command: it checks the whole schema (array
+    names, types and shapes, ``meta`` a JSON object) before anything is computed.
+
+    Raises
+    ------
+    InputFileError
+        One sentence: the file is missing, is another kind of file (named, e.g. a truth
+        sidecar, an image or a strain file), or breaks the schema (which array, and how).
+    """
+    arrays = _read_npz(path, "result")
+    _check_names(arrays, path, "result", _RESULT_REQUIRED, _RESULT_OPTIONAL)
+    float_names = ("y", "u", "v", "zncc") + GRADIENT_NAMES + EXTRA_NAMES
+    shape = _check_grid(arrays, path, "result", float_names, integer_names=("status", "iterations"))
+    _check_range(arrays, "status", np.int8, path, "result")
+    _check_range(arrays, "iterations", np.int16, path, "result")
+    present = [name for name in GRADIENT_NAMES if name in arrays]
+    if present and len(present) != len(GRADIENT_NAMES):
+        absent = [name for name in GRADIENT_NAMES if name not in arrays]
+        raise _refuse(path, "result", f"has the gradients {', '.join(present)} but not {', '.join(absent)}")
+    meta = _parse_meta(arrays, path, "result")
     valid = arrays["valid"].astype(bool)
+    for name in ("u", "v"):
+        if not np.all(np.isfinite(arrays[name][valid])):
+            raise _refuse(path, "result", f"has NaN or infinite {name} values at points marked valid")
+    gradients = None
+    if present:
+        gradients = {name: arrays[name].astype(np.float64) for name in GRADIENT_NAMES}
+    extras = {name: arrays[name].astype(np.float64) for name in EXTRA_NAMES if name in arrays}
     return DisplacementField(
         x=arrays["x"].astype(np.float64),
         y=arrays["y"].astype(np.float64),
@@ -152,9 +266,11 @@ def save_strain(path: str | os.PathLike, strain: StrainField) -> None:
 
 
 def load_strain(path: str | os.PathLike) -> StrainField:
-    """Read a strain file written by :func:`save_strain`."""
-    arrays = _read_npz(path, ("x", "y", "exx", "eyy", "gxy", "valid"), "strain")
-    meta = _parse_meta(arrays, path, "strain") if "meta" in arrays else {}
+    """Read and check a strain file written by :func:`save_strain` (same checks as :func:`load_result`)."""
+    arrays = _read_npz(path, "strain")
+    _check_names(arrays, path, "strain", _STRAIN_REQUIRED, _STRAIN_OPTIONAL)
+    _check_grid(arrays, path, "strain", ("y", "exx", "eyy", "gxy", "exy"))
+    meta = _parse_meta(arrays, path, "strain")
     return StrainField(
         x=arrays["x"].astype(np.float64),
         y=arrays["y"].astype(np.float64),

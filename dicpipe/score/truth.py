@@ -247,6 +247,7 @@ def _read_sidecar_truth(path: Path) -> Truth:
     except ImportError:  # pragma: no cover - the simulator is part of the package
         msg = "This dicpipe has no simulator (dicpipe.io.sidecar), so sidecar truths cannot be read."
         raise SidecarError(msg) from None
+    _check_sidecar_kind(path)
     sidecar = read_sidecar(path)
     model = field_from_sidecar(sidecar)
     width, height = _sidecar_size(sidecar)
@@ -265,6 +266,22 @@ def _read_sidecar_truth(path: Path) -> Truth:
         noise_sigma=_sidecar_noise(sidecar), coverage=coverage,
         info={"file": str(path), "sha256": sha256_file(path), "field": name, "params": params},
     )
+
+
+TRUTH_FORMS = ("a sidecar of dicpipe simulate (truth.json), a field such as translation:u=0.5,v=0.5, "
+               "or a table as table:FILE.csv")
+
+
+def _check_sidecar_kind(path: Path) -> None:
+    """Refuse, naming the truth forms, a file given as a sidecar that is not JSON (a table, image, result)."""
+    from dicpipe.io.filekinds import describe_file
+
+    kind = describe_file(path)
+    if "JSON" in kind:  # read_sidecar says what is wrong inside
+        return
+    hint = f"; a table is given as table:{path}" if kind == "a CSV table" else ""
+    msg = f"Truth {path} is {kind}, not a truth: give {TRUTH_FORMS}{hint}."
+    raise SidecarError(msg)
 
 
 def _sidecar_size(sidecar: dict) -> tuple[int | None, int | None]:
@@ -490,17 +507,7 @@ def _profile_table(path: Path, header, rows, options, result_meta, info) -> Trut
             msg = (f"Truth table {path} has the columns {', '.join(header)}; it needs a header with x_px (or y_px) "
                    f"and u and/or v columns, or a file column with u_px, v_px.")
         raise SidecarError(msg)
-    try:
-        data = np.array([[float(cell) for cell in row] for row in rows], dtype=np.float64)
-    except ValueError:
-        msg = f"Truth table {path} holds a cell that is not a number."
-        raise SidecarError(msg) from None
-    except TypeError:
-        msg = f"Truth table {path} has rows of unequal length."
-        raise SidecarError(msg) from None
-    if data.ndim != 2 or data.shape[1] != len(header):
-        msg = f"Truth table {path} has rows of unequal length, or not one value per header column."
-        raise SidecarError(msg)
+    data = _numeric_rows(path, header, rows)
     position = data[:, axis_col]
     order = np.argsort(position, kind="stable")
     data, position = data[order], position[order]
@@ -596,6 +603,25 @@ def _profile_table(path: Path, header, rows, options, result_meta, info) -> Trut
     info.update(columns=used, axis=header[axis_col])
     return Truth(kind="table", description=description, function=function, has_gradients=g_values is not None,
                  coverage=coverage, notes=notes, info=info)
+
+
+def _numeric_rows(path: Path, header: list[str], rows: list[list[str]]) -> np.ndarray:
+    """The table's cells as numbers, one row per data row; a short or long row, or a word, named."""
+    values = np.empty((len(rows), len(header)), dtype=np.float64)
+    for number, row in enumerate(rows, start=1):
+        if len(row) != len(header):
+            length = "short" if len(row) < len(header) else "long"
+            msg = (f"Truth table {path} has a {length} row: data row {number} has {len(row)} cells under a "
+                   f"header of {len(header)}.")
+            raise SidecarError(msg)
+        for column, cell in enumerate(row):
+            try:
+                values[number - 1, column] = float(cell)
+            except ValueError:
+                msg = (f"Truth table {path}: data row {number}, column {header[column]} holds {cell.strip()!r}, "
+                       f"which is not a number.")
+                raise SidecarError(msg) from None
+    return values
 
 
 def _column_tags(name: str) -> set[str]:

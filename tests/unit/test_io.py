@@ -103,7 +103,7 @@ def test_result_and_strain_round_trip(tmp_path):
     save_strain(tmp_path / "s.npz", strain)
     again = load_strain(tmp_path / "s.npz")
     np.testing.assert_array_equal(again.exy, result.zncc / 2)
-    with pytest.raises(InputFileError, match="not a readable"):
+    with pytest.raises(InputFileError, match="is a text file, not the .npz result"):
         (tmp_path / "bad.npz").write_bytes(b"nonsense")
         load_result(tmp_path / "bad.npz")
 
