@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import io
 import json
-from typing import Literal, TextIO
+from typing import BinaryIO, Literal, TextIO
 
 import numpy as np
 
@@ -132,6 +132,27 @@ def to_mat_dict(result: DisplacementField, strain: StrainField | None = None) ->
         meta["strain"] = strain.meta
     variables["meta"] = json.dumps(meta, sort_keys=True, default=str)
     return variables
+
+
+# The MAT-file header's 116-byte text; scipy writes the time of day there, so the same
+# result would give different bytes on each run (MAT-File Format, MathWorks, "Level 5 MAT-File Format").
+MAT_HEADER_TEXT = b"MATLAB 5.0 MAT-file, Platform: dicpipe export"
+_MAT_HEADER_TEXT_BYTES = 116
+
+
+def write_mat(handle: BinaryIO, result: DisplacementField, strain: StrainField | None = None) -> None:
+    """Write the .mat file of :func:`to_mat_dict` (compressed, level 5) to a binary handle.
+
+    The header text is fixed (:data:`MAT_HEADER_TEXT`, no timestamp), so the same result
+    gives the same bytes.
+    """
+    import scipy.io
+
+    buffer = io.BytesIO()
+    scipy.io.savemat(buffer, to_mat_dict(result, strain), do_compression=True)
+    data = bytearray(buffer.getvalue())
+    data[:_MAT_HEADER_TEXT_BYTES] = MAT_HEADER_TEXT.ljust(_MAT_HEADER_TEXT_BYTES, b" ")
+    handle.write(bytes(data))
 
 
 def _grid_geometry(result: DisplacementField) -> tuple[tuple[float, float], tuple[float, float]]:

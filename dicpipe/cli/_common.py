@@ -33,31 +33,107 @@ def stderr_console():
     return Console(stderr=True, highlight=False, soft_wrap=True)
 
 
-def fail(message: str) -> NoReturn:
-    """Print ``message`` as one sentence on stderr and exit with status 2."""
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command stopped by Ctrl-C
+EXIT_TERMINATED = 143  # 128 + SIGTERM
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread as Ctrl-C raises KeyboardInterrupt, so that clean-up runs."""
+
+
+def fail(message: str, status: int = EXIT_USER_ERROR) -> NoReturn:
+    """Print ``message`` as one sentence on stderr and exit with ``status`` (2: a user error)."""
     sys.stderr.write(f"Error: {message}\n")
     sys.stderr.flush()
-    raise typer.Exit(EXIT_USER_ERROR)
+    raise typer.Exit(status)
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
     sys.stderr.write(f"Warning: {message}\n")
 
 
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+def _interrupt_message(exc: KeyboardInterrupt) -> str:
+    from dicpipe.io.atomic import written_outputs
+
+    what = "Terminated (SIGTERM)" if isinstance(exc, Terminated) else "Interrupted"
+    written = written_outputs()
+    if not written:
+        return f"{what}; no output was written."
+    names = ", ".join(str(path) for path in written[:4]) + (", ..." if len(written) > 4 else "")
+    return f"{what} after writing {len(written)} complete file(s) ({names}); no file is half-written."
+
+
+class _CommandScope:
+    """The outermost command in progress: SIGTERM handler, and the folders it made (removed if it fails)."""
+
+    depth = 0
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        from dicpipe.io.atomic import begin_command
+
+        self.outermost = _CommandScope.depth == 0
+        _CommandScope.depth += 1
+        self.previous_handler = None
+        if self.outermost:
+            begin_command()
+            warnings.showwarning = _show_warning
+            if threading.current_thread() is threading.main_thread() and hasattr(signal, "SIGTERM"):
+                self.previous_handler = signal.signal(signal.SIGTERM, _raise_terminated)
+        return self
+
+    def __exit__(self, kind, exc, traceback):
+        import signal
+
+        from dicpipe.io.atomic import remove_created_folders
+
+        _CommandScope.depth -= 1
+        failed = kind is not None and not (issubclass(kind, (typer.Exit, SystemExit))
+                                           and getattr(exc, "exit_code", getattr(exc, "code", 1)) in (0, None))
+        if failed:
+            remove_created_folders()
+        if self.previous_handler is not None:
+            signal.signal(signal.SIGTERM, self.previous_handler)
+        return False
+
+
+# What to change when a command runs out of memory, by command (the module's name).
+MEMORY_HINTS = {
+    "simulate": "use a smaller --size, a smaller --blur-oversample, or a field with smaller displacements",
+    "correlate": "use a smaller --roi, a larger --step, a smaller --search-radius, or smaller images",
+    "score": "use a result with fewer points, or leave out --maps",
+    "strain": "use a result with fewer points, or a smaller --window",
+}
+
+
 def handle_errors(func: Callable) -> Callable:
-    """Decorate a command so that user errors print one sentence, never a traceback."""
+    """Decorate a command so that user errors print one sentence, never a traceback.
+
+    A :class:`~dicpipe.errors.DicpipeError` exits with status 2, SIGINT (Ctrl-C) with 130 and
+    SIGTERM with 143, each after one sentence saying what was written; temporary files are
+    removed on the way out (:func:`dicpipe.io.atomic.atomic_outputs`), and so are the output
+    folders the command made that are still empty.
+    """
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
-        warnings.showwarning = _show_warning
-        try:
-            return func(*args, **kwargs)
-        except DicpipeError as exc:
-            fail(str(exc))
-        except KeyboardInterrupt:
-            fail("Interrupted; no output was written.")
-        except MemoryError:
-            fail("Out of memory; use a smaller ROI, a larger --step, or smaller images.")
+        with _CommandScope():
+            try:
+                return func(*args, **kwargs)
+            except DicpipeError as exc:
+                fail(str(exc))
+            except KeyboardInterrupt as exc:
+                status = EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+                fail(_interrupt_message(exc), status)
+            except MemoryError:
+                command = func.__module__.rpartition(".")[2]
+                fail(f"Out of memory; {MEMORY_HINTS.get(command, MEMORY_HINTS['correlate'])}.")
 
     return wrapper
 

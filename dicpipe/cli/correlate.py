@@ -172,6 +172,11 @@ def command(
     if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
         _pair(reference, images[0], output, options, mask=mask, overwrite=overwrite, quiet=quiet)
         return
+    from dicpipe.io.atomic import FILE_SUFFIXES
+
+    if len(images) == 1 and not pattern_given and not output.is_dir() and output.suffix.lower() in FILE_SUFFIXES:
+        msg = f"With one deformed image -o is the result file, named .npz, not {output}."
+        raise ParameterError(msg)
     if output.suffix.lower() == ".npz":
         msg = (f"With {len(images)} deformed images -o must be a folder (one <image stem>.npz per image), "
                f"not the file name {output}.")
@@ -187,7 +192,7 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image
 
-    check_outputs([output], overwrite=overwrite)
+    check_outputs([output], overwrite=overwrite, inputs=[reference, deformed, mask])
     started = time.perf_counter()
     reference_image = read_image(reference)
     deformed_image = read_image(deformed)
@@ -217,6 +222,7 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
     }
     field.meta["timings"]["load"] = load_seconds
     save_result(output, field)
+    typer.echo(str(output))
     if not quiet:
         meta = field.meta
         stderr_console().print(
@@ -248,10 +254,13 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image, sha256_file
 
+    from dicpipe.io.atomic import check_output_folder
+
     parse_reference_mode(reference_mode)
     if folder.exists() and not folder.is_dir():
         msg = f"Output {folder} is a file; with several deformed images -o must be a folder."
         raise ParameterError(msg)
+    check_output_folder(folder)
     outputs = [folder / f"{image.stem}.npz" for image in images]
     seen: dict[Path, Path] = {}
     for image, output in zip(images, outputs):
@@ -261,7 +270,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
             raise ParameterError(msg)
         seen[output] = image
     summary_path = folder / SUMMARY_NAME
-    check_outputs([*outputs, summary_path], overwrite=overwrite)
+    check_outputs([*outputs, summary_path], overwrite=overwrite, inputs=[reference, *images, mask])
     reference_image = read_image(reference)
     mask_image = _read_mask(mask, reference_image.shape)
     console = None if quiet else stderr_console()
@@ -290,6 +299,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
                 "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
             }
             save_result(output, field)
+            typer.echo(str(output))
             n_valid = int(field.meta["n_valid"])
             row.update(status="ok", n_valid=n_valid, n_points=int(field.valid.size),
                        mean_iterations=round(float(field.meta.get("mean_iterations", 0.0)), 3),
@@ -308,6 +318,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
                "seconds": round(time.perf_counter() - started, 3), "images": rows}
     with atomic_outputs([summary_path]) as (temporary,):
         temporary.write_text(json.dumps(summary, indent=2) + "\n")
+    typer.echo(str(summary_path))
     if failures:
         fail(f"{len(failures)} of {len(images)} images could not be measured (listed above); "
              f"the other results are in {folder}.")

@@ -10,6 +10,7 @@ into the output folder and the result is summarised at the end.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import sys
 import tempfile
@@ -34,23 +35,31 @@ def command(
         "--input", "-i", help="Folder holding reference.tif, deformed.tif and truth.json "
                               "(default: simulate a new pair).")] = None,
     output: Annotated[Optional[Path], typer.Option(
-        "--output", "-o", help="Folder for every file the demo writes (default: a new temporary folder).")] = None,
+        "--output", "-o", help="Folder for every file the demo writes (default: a temporary folder, "
+                               "removed at the end).")] = None,
     subset_size: Annotated[int, typer.Option(help="Subset side, odd, px.")] = 31,
     step: Annotated[int, typer.Option(help="Distance between points of interest, px.")] = 4,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
-    with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the closing summary
-        report, folder = _run(input_folder, output, subset_size, step, overwrite=overwrite, quiet=quiet)
+    # the steps' own stdout (the paths they write) goes to stderr, or nowhere with --quiet:
+    # stdout carries only the closing summary
+    steps_stdout = io.StringIO() if quiet else sys.stderr
+    with contextlib.ExitStack() as stack:
+        folder = output
+        if output is None:
+            folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="dicpipe-demo-")))
+        with contextlib.redirect_stdout(steps_stdout):
+            report = _run(input_folder, folder, subset_size, step, overwrite=overwrite, quiet=quiet)
+    where = f"files in {folder}" if output is not None else "files not kept (give -o DIR to keep them)"
     e2e = report["displacement"]["e2e"]
     typer.echo(f"demo done: {report['n_valid']} of {report['n_points']} points measured; "
-               f"mean end-to-end error {e2e['mean']:.2g} px (std {e2e['std']:.2g} px); files in {folder}")
+               f"mean end-to-end error {e2e['mean']:.2g} px (std {e2e['std']:.2g} px); {where}")
 
 
-def _run(input_folder, output, subset_size, step, *, overwrite, quiet):
+def _run(input_folder, folder: Path, subset_size, step, *, overwrite, quiet):
     console = stderr_console()
     say = (lambda text: None) if quiet else console.print
-    folder = Path(output) if output is not None else Path(tempfile.mkdtemp(prefix="dicpipe-demo-"))
     if input_folder is not None:
         if not Path(input_folder).is_dir():
             msg = f"Input folder {input_folder} does not exist."
@@ -79,4 +88,4 @@ def _run(input_folder, output, subset_size, step, *, overwrite, quiet):
     say(f"4/4 score against {truth} -> {report_path}, maps in {maps}")
     score_cli.command(result=result, truth=str(truth), output=report_path, strain=[strain], maps=maps,
                       images=(reference, deformed), overwrite=overwrite, quiet=quiet)
-    return json.loads(report_path.read_text(encoding="utf-8")), folder
+    return json.loads(report_path.read_text(encoding="utf-8"))

@@ -25,12 +25,12 @@ def command(
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
-    from dicpipe.export import infer_format, to_mat_dict, write_csv, write_vtk
+    from dicpipe.export import infer_format, write_csv, write_mat, write_vtk
     from dicpipe.io.atomic import atomic_outputs, check_outputs
     from dicpipe.io.fieldfiles import load_result, load_strain
 
     kind = infer_format(output.suffix, fmt)
-    check_outputs([output], overwrite=overwrite)
+    check_outputs([output], overwrite=overwrite, inputs=[result, strain])
     field = load_result(result)
     strain_field = load_strain(strain) if strain is not None else None
     with atomic_outputs([output]) as (tmp,):
@@ -41,8 +41,7 @@ def command(
             with open(tmp, "w", encoding="ascii", newline="") as handle:
                 write_vtk(handle, field, strain_field, title=f"dicpipe result {result.name}")
         else:
-            import scipy.io
-
-            scipy.io.savemat(tmp, to_mat_dict(field, strain_field), do_compression=True)
+            with open(tmp, "wb") as handle:
+                write_mat(handle, field, strain_field)
     if not quiet:
         stderr_console().print(f"wrote {output} ({kind}, {field.x.size} points)")

@@ -33,7 +33,7 @@ def command(
     from dicpipe.plot import axis_label, figure_format, group_series, plot_series, read_table
 
     kind = figure_format(output.suffix)
-    check_outputs([output], overwrite=overwrite)
+    check_outputs([output], overwrite=overwrite, inputs=[table])
     by_columns = None if by is None else [name.strip() for name in by.split(",")]
     series = group_series(read_table(table), x=x, y=y, yerr=yerr, by=by_columns)
     figure = plot_series(series, x_label=axis_label(x), y_label=axis_label(y), title=title, log_y=logy)

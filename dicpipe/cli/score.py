@@ -201,14 +201,21 @@ def command(
     from dicpipe.score.report import append_row, check_table, flatten_report, report_to_json, score_field
     from dicpipe.score.truth import read_truth
 
+    from dicpipe.io.atomic import check_output_folder, refuse_inputs_as_outputs
+    from dicpipe.score.truth import truth_input_paths
+
+    inputs = [result, *(strain or []), noise_floor, *(images or ()), *truth_input_paths(truth)]
     if output is not None:
-        check_outputs([output], overwrite=overwrite)
+        check_outputs([output], overwrite=overwrite, inputs=inputs)
+    if maps is not None:
+        check_output_folder(maps, "--maps")
     if label is not None and append is None:
         from dicpipe.errors import ParameterError
 
         msg = "--label tags a row of a table: give it with --append TABLE.csv."
         raise ParameterError(msg)
     if append is not None:
+        refuse_inputs_as_outputs([append], [*inputs, output])
         check_table(append)
     field = load_result(result)
     strains = [load_strain(path) for path in strain or []]

@@ -106,13 +106,14 @@ def command(
     quiet: QuietOption = False,
 ) -> None:
     from dicpipe.cli._common import progress_bar
-    from dicpipe.io.atomic import check_outputs
+    from dicpipe.io.atomic import check_output_folder, check_outputs
     from dicpipe.io.sidecar import write_simulation
     from dicpipe.simulate.pair import DEFORMED_NAME, DENSE_TRUTH_NAME, REFERENCE_NAME, SIDECAR_NAME, simulate_pair
 
     width, height = _parse_size(size) if size is not None else (None, None)
     params = _parse_params(param or [])
     names = [REFERENCE_NAME, DEFORMED_NAME, SIDECAR_NAME] + ([DENSE_TRUTH_NAME] if dense_truth else [])
+    check_output_folder(output)
     folder_existed = output.exists()
     check_outputs([output / name for name in names], overwrite=overwrite)
     try:

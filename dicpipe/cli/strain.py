@@ -34,7 +34,7 @@ def command(
     from dicpipe.io.images import sha256_file
     from dicpipe.strain import compute_strain
 
-    check_outputs([output], overwrite=overwrite)
+    check_outputs([output], overwrite=overwrite, inputs=[result])
     field = load_result(result)
     strain = compute_strain(field, method=method, window=window)
     strain.meta["input"] = {"path": str(result), "sha256": sha256_file(result)}

@@ -21,7 +21,109 @@ def _current_umask() -> int:
     return mask
 
 
-def check_outputs(paths: Sequence[str | os.PathLike], *, overwrite: bool) -> list[Path]:
+# Folders made for the outputs of the command in progress, outermost first; a command that fails
+# or is interrupted removes those still empty (:func:`remove_created_folders`).
+_created_folders: list[Path] = []
+# Outputs renamed into place since the command began, for a message after an interrupt.
+_written_outputs: list[Path] = []
+
+
+def make_folder(folder: str | os.PathLike) -> None:
+    """Create ``folder`` and its missing parents, remembering each one made (see :func:`remove_created_folders`)."""
+    folder = Path(folder)
+    missing = []
+    for candidate in (folder, *folder.parents):
+        if candidate.exists():
+            break
+        missing.append(candidate)
+    for candidate in reversed(missing):
+        try:
+            candidate.mkdir()
+        except FileExistsError:
+            if not candidate.is_dir():
+                raise
+            continue
+        _created_folders.append(candidate)
+
+
+def begin_command() -> None:
+    """Start a new command: the folders made and files written so far are kept, whatever happens next."""
+    _created_folders.clear()
+    _written_outputs.clear()
+
+
+def written_outputs() -> list[Path]:
+    """The outputs written completely (renamed into place) since :func:`begin_command`."""
+    return list(_written_outputs)
+
+
+def remove_created_folders() -> list[Path]:
+    """Remove the folders made by :func:`make_folder` since the command began, if still empty.
+
+    Returns the folders removed (innermost first). Folders that hold anything are kept.
+    """
+    removed = []
+    for folder in reversed(_created_folders):
+        with contextlib.suppress(OSError):
+            folder.rmdir()  # only an empty folder can be removed
+            removed.append(folder)
+    _created_folders.clear()
+    return removed
+
+
+# Suffixes of files that dicpipe reads or writes: a folder named like this is a typing slip.
+FILE_SUFFIXES = (".npz", ".npy", ".json", ".csv", ".tif", ".tiff", ".png", ".jpg", ".jpeg", ".bmp", ".mat",
+                 ".vtk", ".pdf", ".svg", ".txt")
+
+
+def check_output_folder(folder: str | os.PathLike, option: str = "-o") -> Path:
+    """Refuse a new output folder named like a file (``-o res.csv`` would make a folder ``res.csv/``).
+
+    Raises
+    ------
+    OutputError
+        If ``folder`` is an existing file, or does not exist and ends in one of :data:`FILE_SUFFIXES`.
+    """
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        msg = f"Output {folder} ({option}) is a file, but a folder is needed here."
+        raise OutputError(msg)
+    if not folder.exists() and folder.suffix.lower() in FILE_SUFFIXES:
+        msg = (f"{option} {folder} names a folder to create, but ends in {folder.suffix} like a file; "
+               f"give a folder name without a file suffix.")
+        raise OutputError(msg)
+    return folder
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+        return a.resolve() == b.resolve()
+    except OSError:
+        return False
+
+
+def refuse_inputs_as_outputs(outputs: Sequence[str | os.PathLike],
+                             inputs: Sequence[str | os.PathLike | None]) -> None:
+    """Refuse any output that is one of the inputs (same resolved path or same file, e.g. a hard link).
+
+    Raises
+    ------
+    OutputError
+        Naming the output and the input it would destroy; ``--overwrite`` does not lift it.
+    """
+    given = [Path(p) for p in inputs if p is not None]
+    for output in (Path(p) for p in outputs):
+        for source in given:
+            if _same_file(output, source):
+                msg = (f"Output {output} is the input {source}; give another output name "
+                       f"(an input is never overwritten, even with --overwrite).")
+                raise OutputError(msg)
+
+
+def check_outputs(paths: Sequence[str | os.PathLike], *, overwrite: bool,
+                  inputs: Sequence[str | os.PathLike | None] = ()) -> list[Path]:
     """Check that every output can be written, before any work is done.
 
     Parameters
@@ -30,6 +132,8 @@ def check_outputs(paths: Sequence[str | os.PathLike], *, overwrite: bool) -> lis
         The files a command is about to write.
     overwrite : bool
         Whether existing files may be replaced.
+    inputs : sequence of path-like, optional
+        The files the command reads: none of them may be an output.
 
     Returns
     -------
@@ -39,10 +143,11 @@ def check_outputs(paths: Sequence[str | os.PathLike], *, overwrite: bool) -> lis
     Raises
     ------
     OutputError
-        If a file exists and ``overwrite`` is false, if the folder does not exist
-        and cannot be created, or if it is not writable.
+        If an output is one of the inputs, if a file exists and ``overwrite`` is false, if the
+        folder does not exist and cannot be created, or if it is not writable.
     """
     resolved = [Path(p) for p in paths]
+    refuse_inputs_as_outputs(resolved, inputs)
     for path in resolved:
         if path.is_dir():
             msg = f"Output {path} is a folder; give a file name."
@@ -52,7 +157,7 @@ def check_outputs(paths: Sequence[str | os.PathLike], *, overwrite: bool) -> lis
             raise OutputError(msg)
     for folder in {p.parent for p in resolved}:
         try:
-            folder.mkdir(parents=True, exist_ok=True)
+            make_folder(folder)
         except OSError as exc:
             msg = f"Cannot create output folder {folder}: {exc.strerror or exc}."
             raise OutputError(msg) from None
@@ -62,13 +167,63 @@ def check_outputs(paths: Sequence[str | os.PathLike], *, overwrite: bool) -> lis
     return resolved
 
 
+_DEFERRED_SIGNALS = ("SIGINT", "SIGTERM")
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM back for a few statements (file bookkeeping that must not be cut).
+
+    A signal that arrives meanwhile is delivered when the block ends, so its handler
+    (a ``KeyboardInterrupt``) never falls between creating a temporary file and
+    recording it, or between two renames. Without POSIX signal masks it does nothing.
+    """
+    import signal
+
+    numbers = {getattr(signal, name) for name in _DEFERRED_SIGNALS if hasattr(signal, name)}
+    if not hasattr(signal, "pthread_sigmask") or not numbers:
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, numbers)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def _remove(paths: Sequence[Path]) -> None:
+    for path in paths:
+        with contextlib.suppress(OSError):
+            path.unlink()
+
+
+def _write_failure(exc: OSError, targets: list[Path], temporaries: list[Path]) -> OutputError:
+    """One sentence naming the output (never its temporary file) that could not be written."""
+    failed = [target for target, tmp in zip(targets, temporaries)
+              if exc.filename is not None and os.fspath(exc.filename) == os.fspath(tmp)]
+    if not failed and len(targets) == 1:
+        failed = targets
+    reason = (exc.strerror or str(exc) or type(exc).__name__).rstrip(".")
+    if failed:
+        kept = "; the previous file is kept" if failed[0].exists() else ""
+        return OutputError(f"Cannot write output {failed[0]}: {reason}{kept}.")
+    folders = sorted({str(target.parent) for target in targets})
+    names = ", ".join(target.name for target in targets[:3]) + (", ..." if len(targets) > 3 else "")
+    return OutputError(f"Cannot write the {len(targets)} outputs in {', '.join(folders)} ({names}): {reason}; "
+                       f"none of them was changed.")
+
+
 @contextlib.contextmanager
 def atomic_outputs(paths: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
     """Give temporary paths for a set of outputs; rename them all at the end.
 
     Inside the ``with`` block, write each output to the temporary path yielded in
     its place. If the block raises, every temporary file is removed and no target
-    is touched. If it succeeds, the temporary files are renamed onto their targets.
+    is touched; an ``OSError`` (a full disk, a lost folder) becomes an
+    :class:`~dicpipe.errors.OutputError` naming the output. If it succeeds, the
+    temporary files are renamed onto their targets. SIGINT and SIGTERM are held back
+    while temporary files are created, removed or renamed (:func:`signals_deferred`),
+    so an interrupt never leaves one behind.
 
     Examples
     --------
@@ -83,24 +238,26 @@ def atomic_outputs(paths: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
     temporaries: list[Path] = []
     try:
         for target in targets:
-            target.parent.mkdir(parents=True, exist_ok=True)
-            fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part" + target.suffix,
-                                        dir=target.parent)
-            os.close(fd)
+            make_folder(target.parent)
+            with signals_deferred():
+                fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part" + target.suffix,
+                                            dir=target.parent)
+                temporaries.append(Path(name))
+                os.close(fd)
             os.chmod(name, 0o666 & ~_current_umask())
-            temporaries.append(Path(name))
         yield temporaries
-    except BaseException:
-        for tmp in temporaries:
-            with contextlib.suppress(OSError):
-                tmp.unlink()
+    except BaseException as exc:
+        with signals_deferred():
+            _remove(temporaries)
+        if isinstance(exc, OSError):
+            raise _write_failure(exc, targets, temporaries) from None
         raise
-    try:
-        for tmp, target in zip(temporaries, targets):
-            os.replace(tmp, target)
-    except OSError as exc:
-        for tmp in temporaries:
-            with contextlib.suppress(OSError):
-                tmp.unlink()
-        msg = f"Cannot write output {target}: {exc.strerror or exc}."
-        raise OutputError(msg) from None
+    with signals_deferred():
+        try:
+            for tmp, target in zip(temporaries, targets):
+                os.replace(tmp, target)
+                _written_outputs.append(target)
+        except OSError as exc:
+            _remove(temporaries)
+            msg = f"Cannot write output {target}: {exc.strerror or exc}."
+            raise OutputError(msg) from None

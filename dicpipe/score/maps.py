@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+from pathlib import Path
 from typing import Iterable
 
 import numpy as np
@@ -330,10 +331,17 @@ def render_field_maps(result: DisplacementField, *, strains: Iterable[StrainFiel
 
 
 def write_png(path: str | os.PathLike, picture: np.ndarray) -> None:
-    """Write a BGR uint8 picture as PNG (raises OutputError on failure)."""
+    """Write a BGR uint8 picture as PNG.
+
+    The picture is encoded in memory and written by Python, so that a failed write (a
+    full disk) raises ``OSError`` for :func:`dicpipe.io.atomic.atomic_outputs` to report,
+    instead of OpenCV's bare ``False``.
+    """
     import cv2
 
-    ok = cv2.imwrite(os.fspath(path), picture, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    ok, encoded = cv2.imencode(".png", picture, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if not ok:
-        msg = f"Cannot write the map {path}."
+        msg = f"Cannot encode the map {Path(path).name} as PNG."
         raise OutputError(msg)
+    with open(path, "wb") as handle:
+        handle.write(encoded.tobytes())

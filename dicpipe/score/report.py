@@ -13,6 +13,7 @@ every run of a batch.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -504,29 +505,49 @@ def append_row(path: str | os.PathLike, row: dict[str, Any]) -> None:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX: no lock
         fcntl = None
+    from dicpipe.io.atomic import make_folder
+
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "a+", newline="", encoding="utf-8") as handle:
+        make_folder(path.parent)
+        existed = path.exists()
+        with open(path, "a+b", buffering=0) as handle:
             if fcntl is not None:
                 fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
             try:
-                handle.seek(0)
-                first = handle.readline()
-                if first == "":
-                    handle.write(header)
-                else:
-                    problem = _header_problem(path, first)
-                    if problem:
-                        raise OutputError(problem)
-                handle.seek(0, os.SEEK_END)
-                handle.write(line)
-                handle.flush()
+                _append_locked(handle, path, header, line, new_file=not existed)
             finally:
                 if fcntl is not None:
                     fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
     except OSError as exc:
-        msg = f"Cannot append to table {path}: {exc.strerror or exc}."
+        msg = f"Cannot append to table {path}: {exc.strerror or exc}; the table is as it was."
         raise OutputError(msg) from None
+
+
+def _append_locked(handle, path: Path, header: str, line: str, *, new_file: bool) -> None:
+    """Write the header if the (locked, unbuffered) table is empty, then the row; all or nothing.
+
+    If a write fails (a full disk) or is interrupted, the file is cut back to its length
+    before, so that no half row (or half header) stays; a file this call created is removed.
+    """
+    from dicpipe.io.atomic import signals_deferred
+
+    handle.seek(0)
+    first = handle.readline().decode("utf-8", errors="replace")
+    if first and (problem := _header_problem(path, first)):
+        raise OutputError(problem)
+    before = handle.seek(0, os.SEEK_END)
+    data = ((header if before == 0 else "") + line).encode("utf-8")
+    with signals_deferred():
+        try:
+            written = 0
+            while written < len(data):
+                written += handle.write(data[written:])
+        except BaseException:
+            os.ftruncate(handle.fileno(), before)
+            if new_file and before == 0:
+                with contextlib.suppress(OSError):
+                    path.unlink()
+            raise
 
 
 def report_rows(report: dict[str, Any]) -> list[tuple[str, ...]]:

@@ -237,6 +237,18 @@ def read_truth(spec: str, *, result_meta: dict | None = None, image_size: tuple[
     return _read_sidecar_truth(Path(spec))
 
 
+def truth_input_paths(spec: str) -> list[Path]:
+    """The files a ``--truth`` description reads (a sidecar or a table), for the output checks."""
+    spec = spec.strip()
+    head, sep, rest = spec.partition(":")
+    if sep and head.lower() == "table":
+        name = rest.partition(",")[0].strip()
+        return [Path(name)] if name else []
+    if (sep and re.fullmatch(r"[A-Za-z_][A-Za-z0-9_-]*", head) and len(head) > 1) or spec.lower() == "none":
+        return []
+    return [Path(spec)]
+
+
 def _read_sidecar_truth(path: Path) -> Truth:
     if not path.is_file():
         msg = (f"Truth {path} is neither an existing sidecar file nor a description such as "

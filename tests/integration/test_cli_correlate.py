@@ -56,7 +56,8 @@ def test_correlate_writes_a_result_with_provenance(images, tmp_path, method):
     result = run(images["reference"], images["deformed"], "-o", output, "--method", method,
                  "--subset-size", "21", "--step", "10", "--quiet")
     assert result.exit_code == 0, result.output
-    assert result.stdout == ""
+    assert result.stdout == f"{output}\n"  # stdout carries the paths written (README conventions)
+    assert result.stderr == ""
     field = load_result(output)
     assert field.shape == (12, 13)
     ok = field.status == Status.OK
@@ -235,7 +236,7 @@ def test_progress_bar_goes_to_stderr_only(images, tmp_path):
     output = tmp_path / "loud.npz"
     result = run(images["reference"], images["deformed"], "-o", output, "--method", "basic", "--step", "20")
     assert result.exit_code == 0, result.output
-    assert result.stdout == ""
+    assert result.stdout == f"{output}\n"
     assert "points valid" in result.stderr
 
 

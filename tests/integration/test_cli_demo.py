@@ -37,3 +37,14 @@ def test_demo_refuses_a_folder_without_a_pair(tmp_path):
     assert outcome.exit_code == 2
     assert "lacks reference.tif" in outcome.output and "Traceback" not in outcome.output
     assert not (tmp_path / "out" / "result.npz").exists()
+
+
+def test_demo_without_output_keeps_nothing_and_is_silent_with_quiet(tmp_path, monkeypatch):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where the demo's temporary folder goes
+    outcome = runner.invoke(app, ["demo", "--input", str(SAMPLE_DATA), "--quiet"])
+    assert outcome.exit_code == 0, outcome.output
+    assert outcome.stderr == ""
+    assert outcome.stdout.count("\n") == 1 and "files not kept (give -o DIR to keep them)" in outcome.stdout
+    assert list(tmp_path.iterdir()) == []

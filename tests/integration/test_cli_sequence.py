@@ -47,7 +47,9 @@ def test_glob_in_natural_order_writes_one_result_per_image(frames, tmp_path, mod
     result = run(reference, folder / "f*.tif", "-o", out, "--subset-size", "21", "--step", "10",
                  "--reference-mode", mode, "--quiet")
     assert result.exit_code == 0, result.output
-    assert result.stdout == ""
+    written = result.stdout.splitlines()  # the paths written, the summary last
+    assert written[-1] == str(out / "sequence.json")
+    assert sorted(written[:-1]) == sorted(str(out / f"{name}.npz") for name in ("f1", "f2", "f10"))
     summary = json.loads((out / "sequence.json").read_text())
     # natural order: f1, f2, f10 (not f1, f10, f2)
     assert [row["image"].rsplit("/", 1)[-1] for row in summary["images"]] == ["f1.tif", "f2.tif", "f10.tif"]

@@ -169,3 +169,20 @@ def test_vtk_file_reads_back_with_vtk(tmp_path):
     displacement = vtk_to_numpy(point_data.GetArray("displacement"))
     np.testing.assert_allclose(displacement[:, 1], result.v.ravel(), rtol=0, atol=0, equal_nan=True)
     assert vtk_to_numpy(point_data.GetArray("status"))[6] == Status.NOT_CONVERGED
+
+
+def test_mat_export_is_byte_reproducible(tmp_path, monkeypatch):
+    """The MAT header holds no timestamp: the same result gives the same bytes at another time."""
+    import time
+
+    from dicpipe.export import MAT_HEADER_TEXT, write_mat
+
+    result = make_result()
+    for name, clock in (("a.mat", "Mon Jan  1 00:00:00 2001"), ("b.mat", "Tue Dec 17 18:00:00 2026")):
+        monkeypatch.setattr(time, "asctime", lambda *args, clock=clock: clock)  # scipy's header timestamp
+        with open(tmp_path / name, "wb") as handle:
+            write_mat(handle, result)
+    assert (tmp_path / "a.mat").read_bytes() == (tmp_path / "b.mat").read_bytes()
+    assert (tmp_path / "a.mat").read_bytes().startswith(MAT_HEADER_TEXT)
+    back = scipy.io.loadmat(tmp_path / "a.mat")
+    np.testing.assert_array_equal(back["status"], np.asarray(result.status, np.int8))

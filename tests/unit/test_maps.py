@@ -75,6 +75,16 @@ def test_all_maps_of_a_score_run():
         assert (picture[:TITLE_H] < 128).any()  # a title was written
 
 
-def test_write_png_failure_is_an_output_error(tmp_path):
-    with pytest.raises(OutputError, match="Cannot write the map"):
+def test_write_png_failure_is_an_output_error_naming_the_map(tmp_path):
+    """A failed write is an OSError that atomic_outputs reports with the map's name, not its temporary's."""
+    from dicpipe.io.atomic import atomic_outputs
+
+    with pytest.raises(OSError):
         write_png(tmp_path / "missing-folder" / "u.png", np.zeros((4, 4, 3), np.uint8))
+    target = tmp_path / "maps" / "u.png"
+    with pytest.raises(OutputError) as info:
+        with atomic_outputs([target]) as (tmp,):
+            tmp.unlink()
+            tmp.mkdir()  # the temporary path cannot be written as a file
+            write_png(tmp, np.zeros((4, 4, 3), np.uint8))
+    assert str(info.value).startswith(f"Cannot write output {target}: ") and ".part" not in str(info.value)

@@ -1,0 +1,334 @@
+"""Faults lose nothing: outputs equal to inputs, full disks, SIGINT and SIGTERM.
+
+Every case ends with one sentence on stderr and a non-zero status, the inputs and any
+previous output intact, no temporary (``.part``) file and no empty folder left behind.
+The disk-full cases run twice: with the low-level write made to fail (``OSError`` errno
+28), and, where ``mount`` is allowed (root), through a real, small tmpfs.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dicpipe.cli.main import app
+from dicpipe.fields import DisplacementField
+from dicpipe.io.fieldfiles import save_result
+from tests.conftest import SAMPLE_DATA
+
+runner = CliRunner()
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def one_sentence(res, *fragments, status=2):
+    assert res.exit_code == status, res.output
+    lines = [line for line in res.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("Error: ") and "Traceback" not in res.output, res.output
+    for fragment in fragments:
+        assert fragment in res.output, res.output
+
+
+def leftovers(folder: Path) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if ".part" in p.name)
+
+
+def make_result(path: Path, n_rows=40, n_cols=50) -> Path:
+    y, x = np.mgrid[0:n_rows, 0:n_cols].astype(float) * 4 + 20
+    rng = np.random.default_rng(0)
+    shape = x.shape
+    grads = {name: rng.normal(0, 1e-4, shape) for name in ("dudx", "dudy", "dvdx", "dvdy")}
+    field = DisplacementField(x=x, y=y, u=rng.normal(0.5, 0.01, shape), v=rng.normal(0.25, 0.01, shape),
+                              valid=np.ones(shape, bool), status=np.zeros(shape, np.int8), zncc=np.ones(shape),
+                              iterations=np.full(shape, 3, np.int16), gradients=grads,
+                              meta={"method": "extended", "options": {"subset_size": 21, "step": 4},
+                                    "image_shape": [n_rows * 4 + 40, n_cols * 4 + 40]})
+    save_result(path, field)
+    return path
+
+
+# --------------------------------------------------------------------------- output equal to an input
+
+
+def test_an_output_equal_to_an_input_is_refused_even_with_overwrite(tmp_path):
+    result = make_result(tmp_path / "r.npz")
+    before = result.read_bytes()
+    os.link(result, tmp_path / "link.npz")
+    table = tmp_path / "runs.csv"
+    assert invoke("score", result, "-t", "translation:u=0.5,v=0.25", "--append", table, "-q").exit_code == 0
+    truth = SAMPLE_DATA / "truth.json"
+    cases = [
+        ["strain", result, "-o", result, "--overwrite"],
+        ["strain", result, "-o", tmp_path / "link.npz", "--overwrite"],  # the same file by another name
+        ["strain", result, "-o", tmp_path / "." / "r.npz", "--overwrite"],
+        ["export", result, "-o", result, "--format", "csv", "--overwrite"],
+        ["score", result, "-t", "translation:u=0.5,v=0.25", "-o", result, "--overwrite"],
+        ["score", result, "-t", "translation:u=0.5,v=0.25", "--append", result],
+        ["score", result, "-t", f"table:{table}", "-o", table, "--overwrite"],
+        ["plot", tmp_path / "runs.svg", "-o", tmp_path / "runs.svg", "--overwrite"],  # a table named .svg
+    ]
+    shutil.copy(table, tmp_path / "runs.svg")
+    for args in cases:
+        one_sentence(invoke(*args), "is the input", "never overwritten")
+    assert result.read_bytes() == before
+    shutil.copy(truth, tmp_path / "truth.json")
+    one_sentence(invoke("score", result, "-t", tmp_path / "truth.json", "-o", tmp_path / "truth.json",
+                        "--overwrite"), "is the input")
+    reference, deformed = tmp_path / "reference.tif", tmp_path / "deformed.tif"
+    shutil.copy(SAMPLE_DATA / "reference.tif", reference)
+    shutil.copy(SAMPLE_DATA / "deformed.tif", deformed)
+    image_bytes = deformed.read_bytes()
+    one_sentence(invoke("correlate", reference, deformed, "-o", deformed, "--overwrite"), "named .npz")
+    shutil.copy(result, tmp_path / "mask.npz")
+    one_sentence(invoke("correlate", reference, deformed, "--mask", tmp_path / "mask.npz", "-o",
+                        tmp_path / "mask.npz", "--overwrite"), "is the input")
+    assert deformed.read_bytes() == image_bytes
+    assert leftovers(tmp_path) == []
+
+
+def test_an_output_named_like_a_file_never_becomes_a_folder(tmp_path):
+    result = make_result(tmp_path / "r.npz")
+    one_sentence(invoke("correlate", SAMPLE_DATA / "reference.tif", SAMPLE_DATA / "deformed.tif",
+                        "-o", tmp_path / "res.csv"), "-o is the result file, named .npz")
+    one_sentence(invoke("correlate", SAMPLE_DATA / "reference.tif", SAMPLE_DATA / "deformed.tif",
+                        SAMPLE_DATA / "deformed.tif", "-o", tmp_path / "res.csv"), "ends in .csv like a file")
+    one_sentence(invoke("score", result, "-t", "translation:u=0.5,v=0.25", "--maps", tmp_path / "maps.png"),
+                 "--maps", "ends in .png like a file")
+    one_sentence(invoke("simulate", "-o", tmp_path / "pair.tif"), "ends in .tif like a file")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.npz"]
+
+
+def test_a_rejected_command_removes_the_folders_it_made(tmp_path):
+    result = make_result(tmp_path / "r.npz")
+    target = tmp_path / "new" / "deeper" / "s.npz"
+    one_sentence(invoke("strain", result, "-o", target, "--method", "nonsense"), "nonsense")
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "kept").mkdir()
+    one_sentence(invoke("strain", result, "-o", tmp_path / "kept" / "s.npz", "--method", "nonsense"), "nonsense")
+    assert (tmp_path / "kept").is_dir()  # it existed before: not the command's to remove
+
+
+# --------------------------------------------------------------------------- disk full, monkeypatched
+
+
+def enospc(*args, **kwargs):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+def fail_after_half(writer):
+    """A writer that writes part of its output, then finds the disk full."""
+
+    def half(target, *args, **kwargs):
+        Path(target).write_bytes(b"half a file")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(target))
+
+    return half
+
+
+@pytest.mark.parametrize("case", ["npz", "csv", "mat", "vtk", "png", "tiff", "json", "append"])
+def test_a_full_disk_in_every_writer_is_one_sentence_and_keeps_the_old_file(tmp_path, monkeypatch, case):
+    import builtins
+
+    result = make_result(tmp_path / "r.npz")
+    old = b"the previous output"
+    output = {"npz": "s.npz", "csv": "e.csv", "mat": "e.mat", "vtk": "e.vtk", "png": "maps/u.png",
+              "tiff": "pair/reference.tif", "json": "report.json", "append": "runs.csv"}[case]
+    target = tmp_path / output
+    target.parent.mkdir(exist_ok=True)
+    args = {"npz": ["strain", result, "-o", target],
+            "csv": ["export", result, "-o", target], "mat": ["export", result, "-o", target],
+            "vtk": ["export", result, "-o", target],
+            "png": ["score", result, "-t", "translation:u=0.5,v=0.25", "--maps", target.parent],
+            "tiff": ["simulate", "-o", target.parent, "--size", "128"],
+            "json": ["score", result, "-t", "translation:u=0.5,v=0.25", "-o", target],
+            "append": ["score", result, "-t", "translation:u=0.5,v=0.25", "--append", target]}[case]
+    if case == "append":
+        assert invoke(*args, "-q").exit_code == 0
+        old = target.read_bytes()
+    else:
+        target.write_bytes(old)
+    real_open = builtins.open
+
+    def full_disk_open(file, mode="r", *a, **k):
+        handle = real_open(file, mode, *a, **k)
+        if any(c in mode for c in "wa+") and Path(str(file)).parent.resolve() == target.parent.resolve():
+            real_write = handle.write
+
+            def write(data):
+                real_write(data[: len(data) // 2])  # half of it reaches the disk
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+            class Full:
+                def __getattr__(self, name):
+                    return getattr(handle, name)
+
+                def __enter__(self):
+                    return self
+
+                def __exit__(self, *exc):
+                    handle.close()
+                    return False
+
+                def __iter__(self):
+                    return iter(handle)
+
+            full = Full()
+            full.write = write
+            return full
+        return handle
+
+    import io
+
+    monkeypatch.setattr(builtins, "open", full_disk_open)
+    monkeypatch.setattr(io, "open", full_disk_open)  # pathlib's write_text opens through io.open
+    res = invoke(*args, "--overwrite", "-q") if case != "append" else invoke(*args, "-q")
+    monkeypatch.undo()
+    fragment = "Cannot append to table" if case == "append" else "Cannot write"
+    one_sentence(res, fragment, str(target.parent), "No space left on device")
+    assert ".part" not in res.output
+    assert target.read_bytes() == old
+    assert leftovers(tmp_path) == []
+
+
+def test_atomic_outputs_name_the_output_not_the_temporary_file(tmp_path):
+    from dicpipe.errors import OutputError
+    from dicpipe.io.atomic import atomic_outputs
+
+    targets = [tmp_path / "a.npz", tmp_path / "b.json"]
+    targets[1].write_text("old")
+    with pytest.raises(OutputError) as info:
+        with atomic_outputs(targets) as (first, second):
+            first.write_bytes(b"done")
+            second.write_text("half")
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(second))
+    assert str(info.value) == (f"Cannot write output {targets[1]}: No space left on device; "
+                               f"the previous file is kept.")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.json"] and targets[1].read_text() == "old"
+
+
+# --------------------------------------------------------------------------- disk full, a real tmpfs
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1 MiB tmpfs (root only); skipped, saying why, where mount is not allowed."""
+    if shutil.which("mount") is None:
+        pytest.skip("no mount command on this machine")
+    mountpoint = tmp_path / "disk"
+    mountpoint.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mountpoint)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({done.stderr.strip() or done.returncode})")
+    try:
+        yield mountpoint
+    finally:
+        subprocess.run(["umount", str(mountpoint)], check=False)
+
+
+def fill(disk: Path, leave: int = 0) -> None:
+    """Fill the disk, leaving about ``leave`` bytes (whole pages)."""
+    filler = disk / f"filler-{uuid.uuid4().hex}"
+    free = shutil.disk_usage(disk).free - leave
+    with open(filler, "wb", buffering=0) as handle:
+        try:
+            while free > 0:
+                free -= handle.write(b"\0" * min(free, 1 << 16))
+        except OSError as exc:
+            assert exc.errno == errno.ENOSPC
+
+
+def test_a_real_full_disk_for_each_writer(tmp_path, small_disk):
+    result = make_result(tmp_path / "r.npz", n_rows=60, n_cols=60)  # exports of ~0.5 MB
+    old = b"the previous output"
+    for name in ("s.npz", "e.csv", "e.mat", "e.vtk", "report.json"):
+        (small_disk / name).write_bytes(old)
+    fill(small_disk)
+    cases = {"s.npz": ["strain", result], "e.csv": ["export", result], "e.mat": ["export", result],
+             "e.vtk": ["export", result], "report.json": ["score", result, "-t", "translation:u=0.5,v=0.25"]}
+    for name, args in cases.items():
+        res = invoke(*args, "-o", small_disk / name, "--overwrite", "-q")
+        one_sentence(res, f"Cannot write output {small_disk / name}: No space left on device; the previous file is kept")
+        assert (small_disk / name).read_bytes() == old
+    res = invoke("simulate", "-o", small_disk / "pair", "--size", "256", "-q")
+    one_sentence(res, "No space left on device")
+    res = invoke("score", result, "-t", "translation:u=0.5,v=0.25", "--maps", small_disk / "maps", "-q")
+    one_sentence(res, f"outputs in {small_disk / 'maps'}", "No space left on device", "none of them was changed")
+    assert leftovers(small_disk) == []
+    assert not (small_disk / "pair").exists() and not (small_disk / "maps").exists()
+
+
+def test_a_real_full_disk_appends_no_half_row(tmp_path, small_disk):
+    result = make_result(tmp_path / "r.npz")
+    table = small_disk / "runs.csv"
+    score = ["score", result, "-t", "translation:u=0.5,v=0.25", "--append", table, "-q"]
+    assert invoke(*score).exit_code == 0
+    before = table.read_bytes()
+    fill(small_disk)  # the table's last page still has room for part of a row
+    one_sentence(invoke(*score), f"Cannot append to table {table}: No space left on device; the table is as it was")
+    assert table.read_bytes() == before
+    new_table = small_disk / "new.csv"
+    one_sentence(invoke(*score[:-2], new_table, "-q"), "No space left on device")
+    assert not new_table.exists()
+
+
+# --------------------------------------------------------------------------- signals
+
+
+def start(args: list, cwd: Path) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen([sys.executable, "-m", "dicpipe.cli.main", *map(str, args)], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for(condition, process: subprocess.Popen) -> None:
+    """Poll until ``condition()`` holds (no time limit: the process's own end stops the wait)."""
+    while not condition():
+        if process.poll() is not None:
+            out, err = process.communicate()
+            pytest.fail(f"the command ended (status {process.returncode}) before the signal: {err}")
+        time.sleep(0.01)
+
+
+@pytest.mark.parametrize("signum, status, word", [(signal.SIGINT, 130, "Interrupted"),
+                                                  (signal.SIGTERM, 143, "Terminated (SIGTERM)")])
+def test_a_signal_mid_run_leaves_no_part_file_and_no_folder_it_made(tmp_path, signum, status, word):
+    folder = tmp_path / "pair"
+    process = start(["simulate", "-o", folder, "--size", "3000", "--blur-sigma", "1", "-q"], tmp_path)
+    wait_for(folder.exists, process)  # made by the output checks, before the rendering
+    process.send_signal(signum)
+    out, err = process.communicate()
+    assert process.returncode == status, err
+    assert err.startswith(f"Error: {word}; no output was written.") and "Traceback" not in err, err
+    assert not folder.exists() and leftovers(tmp_path) == []
+
+
+def test_an_interrupted_sequence_says_what_it_wrote(tmp_path):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for k in range(1, 9):
+        shutil.copy(SAMPLE_DATA / "deformed.tif", frames / f"f{k}.tif")
+    out = tmp_path / "out"
+    process = start(["correlate", SAMPLE_DATA / "reference.tif", frames / "f*.tif", "-o", out,
+                     "--reference-mode", "incremental", "--step", "4", "-q"], tmp_path)
+    wait_for(lambda: (out / "f1.npz").exists(), process)
+    process.send_signal(signal.SIGTERM)
+    out_text, err = process.communicate()
+    assert process.returncode == 143, err
+    assert err.startswith("Error: Terminated (SIGTERM) after writing ") and "no file is half-written" in err, err
+    written = sorted(p.name for p in out.iterdir())
+    assert "f1.npz" in written and "sequence.json" not in written and leftovers(out) == []
+    assert f"{out / 'f1.npz'}" in err and out_text.splitlines()[0] == str(out / "f1.npz")
