@@ -176,6 +176,15 @@ def figure_format(suffix: str) -> str:
     return kind
 
 
+def plain_text(text: str) -> str:
+    """``text`` for a matplotlib label as written: each ``$`` escaped, so that no mathtext is parsed.
+
+    Column names and labels come from tables and users; ``"cost $/pt"`` or ``"$x_{"`` would
+    otherwise start matplotlib's mathtext and fail to draw.
+    """
+    return text.replace("$", r"\$")
+
+
 def plot_series(series: list[Series], *, x_label: str, y_label: str, title: str | None = None,
                 log_y: bool = False):
     """Draw the lines with matplotlib (Agg) and return the figure."""
@@ -191,13 +200,13 @@ def plot_series(series: list[Series], *, x_label: str, y_label: str, title: str 
     markers = "osD^v<>ph*"
     for k, line in enumerate(series):
         ax.errorbar(line.x, line.y, yerr=line.yerr, marker=markers[k % len(markers)], capsize=3, linewidth=1.4,
-                    markersize=5, label=line.label)
-    ax.set_xlabel(x_label)
-    ax.set_ylabel(y_label)
+                    markersize=5, label=plain_text(line.label))
+    ax.set_xlabel(plain_text(x_label))
+    ax.set_ylabel(plain_text(y_label))
     if log_y:
         ax.set_yscale("log")
     if title:
-        ax.set_title(title)
+        ax.set_title(plain_text(title))
     ax.grid(True, alpha=0.3)
     if len(series) > 1 or series[0].grouped:
         ax.legend(frameon=False)

@@ -168,6 +168,9 @@ def command(
         seed_point=_numbers(seed_point, "--seed-point", 2, float), zncc_threshold=zncc_threshold,
         initial_guess=initial_guess, seed_zncc_threshold=seed_zncc_threshold,
         curvature_correction=curvature_correction, curvature_window=curvature_window)
+    from dicpipe.correlate.checks import check_tolerance
+
+    check_tolerance(options.tolerance)
     images, pattern_given = expand_images(list(deformed))
     if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
         _pair(reference, images[0], output, options, mask=mask, overwrite=overwrite, quiet=quiet)
@@ -203,6 +206,9 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
                f"{deformed} ({deformed_image.shape[1]} x {deformed_image.shape[0]} px) differ in size; "
                f"they must be the same.")
         raise ParameterError(msg)
+    from dicpipe.correlate.checks import check_seed_point
+
+    check_seed_point(options.seed_point, options.roi, reference_image.shape)
     if mask_image is not None and mask_image.shape != reference_image.shape:
         msg = (f"Mask {mask} is {mask_image.shape[1]} x {mask_image.shape[0]} px but the images are "
                f"{reference_image.shape[1]} x {reference_image.shape[0]} px; they must be the same size.")
@@ -272,6 +278,9 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
     summary_path = folder / SUMMARY_NAME
     check_outputs([*outputs, summary_path], overwrite=overwrite, inputs=[reference, *images, mask])
     reference_image = read_image(reference)
+    from dicpipe.correlate.checks import check_seed_point
+
+    check_seed_point(options.seed_point, options.roi, reference_image.shape)
     mask_image = _read_mask(mask, reference_image.shape)
     console = None if quiet else stderr_console()
     rows: list[dict] = []

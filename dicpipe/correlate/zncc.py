@@ -284,6 +284,10 @@ def zncc_search(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: n
         msg = f"The search radius (--search-radius) must be a whole number of pixels >= 1, not {search_radius!r}."
         raise ParameterError(msg)
     radius = int(search_radius)
+    if radius > max(np.shape(deformed)):
+        msg = (f"The search radius (--search-radius) {radius} px is larger than the image "
+               f"({deformed.shape[1]} x {deformed.shape[0]} px); at most {max(deformed.shape)} px can be searched.")
+        raise ParameterError(msg)
     half = subset_size // 2
     x = np.asarray(x, dtype=np.int64).ravel()
     y = np.asarray(y, dtype=np.int64).ravel()

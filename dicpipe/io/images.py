@@ -105,10 +105,53 @@ def _to_gray(array: np.ndarray, path: Path, *, bgr: bool) -> np.ndarray:
     rgb = array[:, :, :3].astype(np.float64)
     if bgr:
         rgb = rgb[:, :, ::-1]
-    if not (np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 1], rgb[..., 2])):
-        warnings.warn(f"{path}: colour image converted to gray (BT.601 weights).", stacklevel=3)
-    gray = rgb @ np.array([0.299, 0.587, 0.114])
-    return gray
+    if np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 1], rgb[..., 2]):
+        return array[:, :, 0]  # gray stored as colour: the grey levels exactly, not weighted sums
+    warnings.warn(f"{path}: colour image converted to gray (BT.601 weights).", stacklevel=3)
+    return rgb @ np.array([0.299, 0.587, 0.114])
+
+
+# The largest image read, in pixels: OpenCV's own default limit (CV_IO_MAX_IMAGE_PIXELS), applied
+# to every format from the size its header declares, before any pixel is decoded.
+MAX_IMAGE_PIXELS = 1 << 30
+
+
+def _check_declared_size(path: Path, width: int, height: int, itemsize: int | None = None,
+                         samples: int = 1) -> None:
+    pixels = int(width) * int(height)
+    if pixels <= MAX_IMAGE_PIXELS:
+        return
+    need = "" if itemsize is None else f", {pixels * (itemsize * samples + 4) / 2**30:.1f} GiB to read"
+    msg = (f"Image {path} declares {width} x {height} px ({pixels:,} px{need}), more than the "
+           f"{MAX_IMAGE_PIXELS:,} px dicpipe reads; crop or bin it first.")
+    raise InputFileError(msg)
+
+
+def _check_header_size(path: Path) -> None:
+    """The size a PNG or BMP header declares, checked before OpenCV allocates it."""
+    with open(path, "rb") as handle:
+        head = handle.read(32)
+    if head.startswith(b"\x89PNG\r\n\x1a\n") and head[12:16] == b"IHDR":
+        _check_declared_size(path, int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big"))
+    elif head.startswith(b"BM") and len(head) >= 26:
+        width = int.from_bytes(head[18:22], "little", signed=True)
+        height = int.from_bytes(head[22:26], "little", signed=True)
+        _check_declared_size(path, abs(width), abs(height))
+
+
+def _read_tiff_page(tif, path: Path) -> np.ndarray:
+    """The one image of a TIFF: refused if it holds several, or declares a size too large to read."""
+    pages = tif.pages
+    full = [k for k in range(len(pages)) if not getattr(pages[k], "is_reduced", False)]
+    if len(full) > 1:
+        msg = (f"Image {path} is a multi-page TIFF ({len(full)} images); give one image per file "
+               f"(a sequence is given as several files or a quoted pattern such as 'frames/*.tif').")
+        raise InputFileError(msg)
+    page = pages[0]
+    itemsize = page.dtype.itemsize if page.dtype is not None else None
+    samples = int(page.samplesperpixel) * max(1, int(getattr(page, "imagedepth", 1)))
+    _check_declared_size(path, page.imagewidth, page.imagelength, itemsize, samples)
+    return page.asarray()
 
 
 def read_image(path: str | os.PathLike) -> Image:
@@ -146,7 +189,9 @@ def read_image(path: str | os.PathLike) -> Image:
 
             try:
                 with tifffile.TiffFile(path) as tif:
-                    array = tif.pages[0].asarray()
+                    array = _read_tiff_page(tif, path)
+            except InputFileError:
+                raise
             except ValueError as tiff_error:
                 # a compression that tifffile decodes only with the optional imagecodecs package
                 # (LZW, JPEG, ...): OpenCV's own TIFF decoder reads those
@@ -157,10 +202,13 @@ def read_image(path: str | os.PathLike) -> Image:
                 if array is None:
                     raise tiff_error from None
         else:
+            _check_header_size(path)
             array = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             is_bgr = True
             if array is None:
                 raise ValueError("OpenCV could not decode it")
+    except InputFileError:
+        raise
     except Exception as exc:  # noqa: BLE001 - any decoder failure is a corrupt file to the user
         msg = f"Image {path} cannot be read as an image ({type(exc).__name__}: {exc})."
         raise InputFileError(msg) from None

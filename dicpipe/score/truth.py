@@ -346,7 +346,8 @@ def _named_field(name: str, text: str, *, image_size, result_meta) -> Truth:
     try:
         model = make_field(name, params, width=width, height=height)
     except DicpipeError as exc:
-        msg = f"--truth {name}:{text}: {exc}"
+        shown = text if len(text) <= 80 else text[:77] + "..."
+        msg = f"--truth {name}:{shown}: {exc}"
         raise SidecarError(msg) from None
     description = f"{name} " + ", ".join(f"{k}={v}" for k, v in raw.items())
     truth = truth_from_model(model, kind="field", description=description.strip(),

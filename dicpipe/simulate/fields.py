@@ -307,13 +307,39 @@ _UNARY = {ast.UAdd: np.positive, ast.USub: np.negative}
 _COMPLEX_STEP = 1e-30
 
 
+# Limits of a formula, checked before it is parsed or built (a recursive build of a deeper tree
+# would exhaust Python's stack).
+MAX_EXPRESSION_LENGTH = 2000
+MAX_EXPRESSION_DEPTH = 100
+
+
+def _depth(tree: ast.AST) -> int:
+    """The nesting depth of an expression tree (terms, calls, operations), without recursion."""
+    deepest = 0
+    pending = [(tree.body if isinstance(tree, ast.Expression) else tree, 1)]
+    while pending:
+        node, depth = pending.pop()
+        deepest = max(deepest, depth)
+        pending.extend((child, depth + 1) for child in ast.iter_child_nodes(node) if isinstance(child, ast.expr))
+    return deepest
+
+
 def _compile_expression(text: str, key: str) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """Parse ``text`` into a function of (x, y) built only from whitelisted nodes."""
+    if len(text) > MAX_EXPRESSION_LENGTH:
+        msg = (f"Field 'expression' key {key!r}: the formula has {len(text)} characters, more than the "
+               f"{MAX_EXPRESSION_LENGTH} accepted; write it shorter.")
+        raise ParameterError(msg)
     try:
         tree = ast.parse(text.strip(), mode="eval")
-    except SyntaxError:
-        msg = f"Field 'expression' key {key!r}: {text!r} is not a valid formula."
+    except (SyntaxError, RecursionError, MemoryError):
+        msg = f"Field 'expression' key {key!r}: {text[:80]!r} is not a valid formula."
         raise ParameterError(msg) from None
+    depth = _depth(tree)
+    if depth > MAX_EXPRESSION_DEPTH:
+        msg = (f"Field 'expression' key {key!r}: the formula nests {depth} levels deep (a chain of n terms "
+               f"is n levels), more than the {MAX_EXPRESSION_DEPTH} accepted; write it shorter.")
+        raise ParameterError(msg)
 
     allowed = ", ".join(sorted(_FUNCTIONS))
 

@@ -28,6 +28,10 @@ from dicpipe.errors import ParameterError
 MAX_SIZE_TO_SPACING = 2.0
 # Smallest spacing in pixels (bounds the number of speckles, and so memory and time).
 MIN_SPACING_PX = 1.0
+# Cells placed at most (image and margin): twice the simulator's largest image (pair.MAX_PIXELS) at
+# the smallest spacing (1 px), so that a field whose displacement needs a vast margin is refused
+# before the arrays are allocated, not killed for memory.
+MAX_CELLS = 200_000_000
 
 
 @dataclass(frozen=True)
@@ -116,6 +120,12 @@ def make_speckles(*, width: int, height: int, speckle_size: float, speckle_spaci
     last_col = math.ceil((width + margin) / spacing_px)
     first_row = math.floor(-margin / spacing_px)
     last_row = math.ceil((height + margin) / spacing_px)
+    cells = (last_col - first_col) * (last_row - first_row)
+    if cells > MAX_CELLS:
+        msg = (f"The speckles must cover a margin of {margin:.0f} px around the {width} x {height} px image, wide "
+               f"enough for the field's largest displacement: {cells:,} cells, more than the {MAX_CELLS:,} this "
+               f"simulator places; use a field with smaller displacements (--param) or a larger --speckle-spacing.")
+        raise ParameterError(msg)
     cols = np.arange(first_col, last_col, dtype=np.int64)
     rows = np.arange(first_row, last_row, dtype=np.int64)
     offsets = np.empty((rows.size, cols.size, 2))
