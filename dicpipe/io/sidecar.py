@@ -98,6 +98,9 @@ def _validate(sidecar: Any, where: str) -> None:
     if not isinstance(sidecar["field"]["params"], dict):
         msg = f"Sidecar {where} has field params that are not a JSON object."
         raise SidecarError(msg)
+    if not isinstance(sidecar["field"]["name"], str):
+        msg = f"Sidecar {where} has a field name that is not a string ({sidecar['field']['name']!r})."
+        raise SidecarError(msg)
 
 
 def read_sidecar(path: str | os.PathLike) -> dict:
@@ -148,6 +151,10 @@ def field_from_sidecar(sidecar: dict):
                           height=sidecar["image"]["height"])
     except DicpipeError as exc:
         msg = f"The sidecar's field cannot be rebuilt: {exc}"
+        raise SidecarError(msg) from None
+    except (TypeError, ValueError, OverflowError):  # a parameter of the wrong JSON type (a list, null)
+        msg = (f"The sidecar's field {field['name']!r} cannot be rebuilt: its params hold values that are "
+               f"not numbers or formulas.")
         raise SidecarError(msg) from None
 
 

@@ -251,7 +251,8 @@ def truth_input_paths(spec: str) -> list[Path]:
 
 def _read_sidecar_truth(path: Path) -> Truth:
     if not path.is_file():
-        msg = (f"Truth {path} is neither an existing sidecar file nor a description such as "
+        shown = str(path) if str(path).isprintable() else repr(str(path))
+        msg = (f"Truth {shown} is neither an existing sidecar file nor a description such as "
                f"translation:u=0.5,v=0.5 or table:truth.csv.")
         raise SidecarError(msg)
     try:
@@ -461,6 +462,12 @@ def _file_table(path: Path, header, rows, result_meta, info) -> Truth:
                f"image; pass --truth translation:u=...,v=... instead.")
         raise SidecarError(msg)
     file_col = lower.index("file")
+    for number, row in enumerate(rows, start=1):
+        if len(row) != len(header):
+            length = "short" if len(row) < len(header) else "long"
+            msg = (f"Truth table {path} has a {length} row: data row {number} has {len(row)} cells under a "
+                   f"header of {len(header)}.")
+            raise SidecarError(msg)
     matches = [row for row in rows if Path(row[file_col].strip()).name == name]
     if not matches:
         names = ", ".join(Path(row[file_col]).name for row in rows[:6])

@@ -348,7 +348,11 @@ def _compile_expression(text: str, key: str) -> Callable[[np.ndarray, np.ndarray
             return build(node.body)
         if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) \
                 and not isinstance(node.value, bool):
-            value = float(node.value)
+            try:
+                value = float(node.value)
+            except OverflowError:
+                msg = f"Field 'expression' key {key!r}: the number {str(node.value)[:20]}... is too large."
+                raise ParameterError(msg) from None
             return lambda x, y: value
         if isinstance(node, ast.Name):
             if node.id == "x":
