@@ -66,7 +66,10 @@ def _run(input_folder, folder: Path, subset_size, step, *, overwrite, quiet):
             raise InputFileError(msg)
         missing = [name for name in PAIR_FILES if not (Path(input_folder) / name).is_file()]
         if missing:
-            msg = f"Folder {input_folder} lacks {', '.join(missing)}; it needs {', '.join(PAIR_FILES)}."
+            if len(missing) == len(PAIR_FILES):
+                msg = f"Folder {input_folder} holds no pair: it needs {', '.join(PAIR_FILES)}."
+            else:
+                msg = f"Folder {input_folder} lacks {' and '.join(missing)} of its pair."
             raise InputFileError(msg)
         pair_folder = Path(input_folder)
         say(f"1/4 using the pair in {pair_folder}")

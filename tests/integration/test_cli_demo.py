@@ -35,7 +35,11 @@ def test_demo_without_arguments_simulates_its_own_pair(tmp_path):
 def test_demo_refuses_a_folder_without_a_pair(tmp_path):
     outcome = runner.invoke(app, ["demo", "--input", str(tmp_path), "--output", str(tmp_path / "out")])
     assert outcome.exit_code == 2
-    assert "lacks reference.tif" in outcome.output and "Traceback" not in outcome.output
+    assert "holds no pair: it needs reference.tif, deformed.tif, truth.json" in outcome.output
+    assert "Traceback" not in outcome.output
+    (tmp_path / "reference.tif").write_bytes(b"")
+    outcome = runner.invoke(app, ["demo", "--input", str(tmp_path), "--output", str(tmp_path / "out")])
+    assert outcome.exit_code == 2 and "lacks deformed.tif and truth.json of its pair" in outcome.output
     assert not (tmp_path / "out" / "result.npz").exists()
 
 

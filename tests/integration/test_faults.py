@@ -332,3 +332,36 @@ def test_an_interrupted_sequence_says_what_it_wrote(tmp_path):
     written = sorted(p.name for p in out.iterdir())
     assert "f1.npz" in written and "sequence.json" not in written and leftovers(out) == []
     assert f"{out / 'f1.npz'}" in err and out_text.splitlines()[0] == str(out / "f1.npz")
+
+
+def test_a_signal_while_a_file_is_being_written_keeps_the_old_file(tmp_path):
+    """SIGTERM arrives while the temporary file exists (the writer is at work): the old output stays."""
+    result = make_result(tmp_path / "r.npz", n_rows=700, n_cols=700)  # a CSV of some tens of MB
+    output = tmp_path / "e.csv"
+    output.write_text("the previous export\n")
+    process = start(["export", result, "-o", output, "--overwrite", "-q"], tmp_path)
+    wait_for(lambda: any(p.name.startswith(".e.csv.") for p in tmp_path.iterdir()), process)
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate()
+    assert process.returncode == 143, err
+    assert err == "Error: Terminated (SIGTERM); no output was written.\n"
+    assert output.read_text() == "the previous export\n" and leftovers(tmp_path) == []
+
+
+def test_concurrent_appends_give_one_header_and_whole_rows(tmp_path):
+    from dicpipe.score.report import TABLE_COLUMNS
+
+    result = make_result(tmp_path / "r.npz")
+    table = tmp_path / "runs.csv"
+    runs = [start(["score", result, "-t", "translation:u=0.5,v=0.25", "--append", table, "--label", f"run{k}",
+                   "-q"], tmp_path) for k in range(4)]
+    for process in runs:
+        _, err = process.communicate()
+        assert process.returncode == 0, err
+    import csv
+
+    rows = list(csv.reader(table.open(newline="")))
+    assert rows[0] == list(TABLE_COLUMNS) and len(rows) == 5
+    assert all(len(row) == len(TABLE_COLUMNS) for row in rows)
+    labels = sorted(row[TABLE_COLUMNS.index("label")] for row in rows[1:])
+    assert labels == [f"run{k}" for k in range(4)]
