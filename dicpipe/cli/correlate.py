@@ -159,7 +159,9 @@ def command(
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
+    from dicpipe.correlate.checks import check_tolerance
     from dicpipe.correlate.pipeline import CorrelateOptions
+    from dicpipe.io.atomic import FILE_SUFFIXES
 
     options = CorrelateOptions(
         method=method, subset_size=subset_size, step=step, roi=_numbers(roi, "--roi", 4, int),
@@ -168,15 +170,11 @@ def command(
         seed_point=_numbers(seed_point, "--seed-point", 2, float), zncc_threshold=zncc_threshold,
         initial_guess=initial_guess, seed_zncc_threshold=seed_zncc_threshold,
         curvature_correction=curvature_correction, curvature_window=curvature_window)
-    from dicpipe.correlate.checks import check_tolerance
-
     check_tolerance(options.tolerance)
     images, pattern_given = expand_images(list(deformed))
     if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
         _pair(reference, images[0], output, options, mask=mask, overwrite=overwrite, quiet=quiet)
         return
-    from dicpipe.io.atomic import FILE_SUFFIXES
-
     if len(images) == 1 and not pattern_given and not output.is_dir() and output.suffix.lower() in FILE_SUFFIXES:
         msg = f"With one deformed image -o is the result file, named .npz, not {output}."
         raise ParameterError(msg)
@@ -190,6 +188,7 @@ def command(
 
 def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path | None, overwrite: bool,
           quiet: bool) -> None:
+    from dicpipe.correlate.checks import check_seed_point
     from dicpipe.correlate.pipeline import correlate_pair
     from dicpipe.io.atomic import check_outputs
     from dicpipe.io.fieldfiles import save_result
@@ -206,8 +205,6 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
                f"{deformed} ({deformed_image.shape[1]} x {deformed_image.shape[0]} px) differ in size; "
                f"they must be the same.")
         raise ParameterError(msg)
-    from dicpipe.correlate.checks import check_seed_point
-
     check_seed_point(options.seed_point, options.roi, reference_image.shape)
     if mask_image is not None and mask_image.shape != reference_image.shape:
         msg = (f"Mask {mask} is {mask_image.shape[1]} x {mask_image.shape[0]} px but the images are "
@@ -255,12 +252,11 @@ def _read_mask(mask: Path | None, shape) -> object:
 def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mask: Path | None,
               reference_mode: str, jobs: int, overwrite: bool, quiet: bool) -> None:
     from dicpipe.cli._common import fail
+    from dicpipe.correlate.checks import check_seed_point
     from dicpipe.correlate.sequence import correlate_sequence, parse_reference_mode
-    from dicpipe.io.atomic import atomic_outputs, check_outputs
+    from dicpipe.io.atomic import atomic_outputs, check_output_folder, check_outputs
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image, sha256_file
-
-    from dicpipe.io.atomic import check_output_folder
 
     parse_reference_mode(reference_mode)
     if folder.exists() and not folder.is_dir():
@@ -278,8 +274,6 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
     summary_path = folder / SUMMARY_NAME
     check_outputs([*outputs, summary_path], overwrite=overwrite, inputs=[reference, *images, mask])
     reference_image = read_image(reference)
-    from dicpipe.correlate.checks import check_seed_point
-
     check_seed_point(options.seed_point, options.roi, reference_image.shape)
     mask_image = _read_mask(mask, reference_image.shape)
     console = None if quiet else stderr_console()
