@@ -156,6 +156,9 @@ def command(
     jobs: Annotated[int, typer.Option(
         help="Sequences in fixed mode: images measured in N worker processes (other modes run in "
              "order, since each image depends on the previous one).")] = 1,
+    resume: Annotated[bool, typer.Option(
+        "--resume", help="Sequences in fixed mode: keep the results of an interrupted run that are complete "
+                         "(same images and options, by content hash) and measure the others.")] = False,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -173,6 +176,9 @@ def command(
     check_tolerance(options.tolerance)
     images, pattern_given = expand_images(list(deformed))
     if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
+        if resume:
+            msg = "--resume continues a sequence (several deformed images and an -o folder), not one pair."
+            raise ParameterError(msg)
         _pair(reference, images[0], output, options, mask=mask, overwrite=overwrite, quiet=quiet)
         return
     if len(images) == 1 and not pattern_given and not output.is_dir() and output.suffix.lower() in FILE_SUFFIXES:
@@ -183,7 +189,7 @@ def command(
                f"not the file name {output}.")
         raise ParameterError(msg)
     _sequence(reference, images, output, options, mask=mask, reference_mode=reference_mode, jobs=jobs,
-              overwrite=overwrite, quiet=quiet)
+              overwrite=overwrite, quiet=quiet, resume=resume)
 
 
 def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path | None, overwrite: bool,
@@ -250,15 +256,19 @@ def _read_mask(mask: Path | None, shape) -> object:
 
 
 def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mask: Path | None,
-              reference_mode: str, jobs: int, overwrite: bool, quiet: bool) -> None:
+              reference_mode: str, jobs: int, overwrite: bool, quiet: bool, resume: bool = False) -> None:
     from dicpipe.cli._common import fail
     from dicpipe.correlate.checks import check_seed_point
     from dicpipe.correlate.sequence import correlate_sequence, parse_reference_mode
     from dicpipe.io.atomic import atomic_outputs, check_output_folder, check_outputs
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image, sha256_file
+    from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
 
-    parse_reference_mode(reference_mode)
+    if parse_reference_mode(reference_mode) is not None and resume:
+        msg = (f"--resume continues only --reference-mode fixed sequences; in {reference_mode} mode each image "
+               f"depends on the one before, so run it again from the start.")
+        raise ParameterError(msg)
     if folder.exists() and not folder.is_dir():
         msg = f"Output {folder} is a file; with several deformed images -o must be a folder."
         raise ParameterError(msg)
@@ -272,16 +282,27 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
             raise ParameterError(msg)
         seen[output] = image
     summary_path = folder / SUMMARY_NAME
-    check_outputs([*outputs, summary_path], overwrite=overwrite, inputs=[reference, *images, mask])
+    check_outputs([*outputs, summary_path], overwrite=overwrite or resume, inputs=[reference, *images, mask])
     reference_image = read_image(reference)
     check_seed_point(options.seed_point, options.roi, reference_image.shape)
     mask_image = _read_mask(mask, reference_image.shape)
+
+    def key(image: Path) -> str:
+        return frame_key(reference_sha256=reference_image.sha256, deformed_sha256=sha256_file(image),
+                         mask_sha256=None if mask_image is None else mask_image.sha256, options=options,
+                         reference_mode=reference_mode)
+
+    done = completed_frames(outputs, [key(image) for image in images], overwrite=overwrite) if resume else {}
     console = None if quiet else stderr_console()
-    rows: list[dict] = []
+    rows: dict[int, dict] = {index: summary_row(field, images[index], outputs[index], reference)
+                             for index, field in done.items()}
     failures: list[str] = []
+    if done and console is not None:
+        console.print(f"resume: {len(done)} of {len(images)} results are complete and kept")
 
     def write(result) -> None:
-        image, output = images[result.index], outputs[result.index]
+        frame = result.index
+        image, output = images[frame], outputs[frame]
         row = {"image": str(image), "file": str(output), "reference": (str(reference) if result.reference < 0
                                                                        else str(images[result.reference])),
                "seconds": round(result.seconds, 4)}
@@ -301,6 +322,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
                 "deformed": {"path": str(image), "sha256": digest},
                 "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
             }
+            field.meta[RESUME_KEY] = key(image)
             save_result(output, field)
             typer.echo(str(output))
             n_valid = int(field.meta["n_valid"])
@@ -309,16 +331,17 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
                        strategy=field.meta.get("initial_guess_strategy"))
             if console is not None:
                 console.print(f"{output}: {n_valid} of {field.valid.size} points valid, {result.seconds:.2f} s")
-        rows.append(row)
+        rows[frame] = row
 
     started = time.perf_counter()
-    with progress_bar(f"correlate ({options.method}, {len(images)} images)", quiet=quiet) as callback:
-        correlate_sequence(reference_image.data, [_ImageLoader(path) for path in images], options,
-                           reference_mode=reference_mode, mask=None if mask_image is None else mask_image.data,
-                           jobs=jobs, on_result=write, progress=callback)
+    if len(done) < len(images):
+        with progress_bar(f"correlate ({options.method}, {len(images) - len(done)} images)", quiet=quiet) as callback:
+            correlate_sequence(reference_image.data, [_ImageLoader(path) for path in images], options,
+                               reference_mode=reference_mode, mask=None if mask_image is None else mask_image.data,
+                               jobs=jobs, on_result=write, progress=callback, completed=done)
     summary = {"reference": str(reference), "reference_mode": reference_mode, "jobs": jobs,
-               "n_images": len(images), "n_failed": len(failures),
-               "seconds": round(time.perf_counter() - started, 3), "images": rows}
+               "n_images": len(images), "n_failed": len(failures), "n_resumed": len(done),
+               "seconds": round(time.perf_counter() - started, 3), "images": [rows[k] for k in sorted(rows)]}
     with atomic_outputs([summary_path]) as (temporary,):
         temporary.write_text(json.dumps(summary, indent=2) + "\n")
     typer.echo(str(summary_path))

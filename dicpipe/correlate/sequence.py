@@ -410,7 +410,8 @@ def _fixed_worker(reference: np.ndarray, loader: FrameLoader, options, mask) -> 
 def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], options=None, *,
                        reference_mode: str = "fixed", mask: np.ndarray | None = None, jobs: int = 1,
                        on_result: Callable[[FrameResult], None] | None = None,
-                       progress: Callable[[int, int], None] | None = None) -> list[FrameResult]:
+                       progress: Callable[[int, int], None] | None = None,
+                       completed: dict[int, DisplacementField] | None = None) -> list[FrameResult]:
     """Measure a sequence of images against a reference (fixed, incremental or every:N).
 
     Parameters
@@ -438,6 +439,11 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
         Called with each :class:`FrameResult` as soon as it is known (to write it).
     progress : callable, optional
         ``progress(done, total)`` over images and points.
+    completed : dict, optional
+        Fixed mode: ``{index: field}`` of images measured before (``--resume``). They are not
+        measured again, nor passed to ``on_result``, but seed their successors exactly as
+        in the run that measured them, so a resumed sequence gives the same fields as one
+        that was never interrupted.
 
     Returns
     -------
@@ -455,6 +461,11 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
         msg = "The sequence has no deformed image."
         raise ParameterError(msg)
     reference = _check_image("reference", reference)
+    completed = dict(completed or {})
+    if completed and refresh is not None:
+        msg = (f"Completed images can be kept only in fixed mode; in {reference_mode} mode each image depends "
+               f"on the one before.")
+        raise ParameterError(msg)
     n_frames = len(frames)
     scale = 1000
     total_work = n_frames * scale
@@ -482,9 +493,14 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
         # can deadlock (seen here with the fork start method)
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=int(jobs), initializer=_init_worker, mp_context=context) as pool:
-            futures = [pool.submit(_fixed_worker, reference, loader, options, mask) for loader in frames]
-            for index, future in enumerate(futures):
-                field, error, seconds = future.result()
+            futures = {index: pool.submit(_fixed_worker, reference, loader, options, mask)
+                       for index, loader in enumerate(frames) if index not in completed}
+            for index in range(n_frames):
+                if index in completed:
+                    results.append(FrameResult(index=index, field=completed[index], error=None, reference=-1,
+                                               seconds=0.0))
+                    continue
+                field, error, seconds = futures[index].result()
                 if field is not None:
                     field.meta["sequence"] = {"index": index, "reference_mode": "fixed", "reference": -1,
                                               "seeded_from_previous": False}
@@ -506,6 +522,13 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
     last_total: DisplacementField | None = None
     before_last: DisplacementField | None = None      # the one before it, against the same reference
     for index, loader in enumerate(frames):
+        if index in completed:  # kept from an earlier run: it seeds the next image as it did then
+            results.append(FrameResult(index=index, field=completed[index], error=None, reference=-1, seconds=0.0))
+            before_last = last_relative
+            last_total = last_increment = last_relative = completed[index]
+            if progress is not None:
+                progress((index + 1) * scale, total_work)
+            continue
         started = time.perf_counter()
         try:
             image = _load(loader, reference.shape)

@@ -365,3 +365,41 @@ def test_concurrent_appends_give_one_header_and_whole_rows(tmp_path):
     assert all(len(row) == len(TABLE_COLUMNS) for row in rows)
     labels = sorted(row[TABLE_COLUMNS.index("label")] for row in rows[1:])
     assert labels == [f"run{k}" for k in range(4)]
+
+
+def test_resume_continues_an_interrupted_fixed_sequence(tmp_path):
+    from dicpipe.io.fieldfiles import load_result
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for k in range(1, 13):
+        shutil.copy(SAMPLE_DATA / ("deformed.tif" if k % 2 else "reference.tif"), frames / f"f{k}.tif")
+    out = tmp_path / "out"
+    args = ["correlate", SAMPLE_DATA / "reference.tif", frames / "f*.tif", "-o", out, "--step", "6", "-q"]
+    process = start(args, tmp_path)
+    wait_for(lambda: (out / "f2.npz").exists(), process)  # then 10 more images to go
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate()
+    assert process.returncode == 130 and "no file is half-written" in err, err
+    kept = {p.name: p.read_bytes() for p in out.glob("*.npz")}
+    assert "f1.npz" in kept and not (out / "sequence.json").exists()
+    one_sentence(invoke(*args, "--resume", "--step", "7"), "Cannot resume", "other images or options")
+    one_sentence(invoke(*args, "--resume", "--reference-mode", "incremental"), "--resume continues only")
+    res = invoke(*args, "--resume")
+    assert res.exit_code == 0, res.output
+    for name, data in kept.items():
+        assert (out / name).read_bytes() == data  # kept, not measured again
+    import json
+
+    summary = json.loads((out / "sequence.json").read_text())
+    assert summary["n_images"] == 12 and summary["n_failed"] == 0 and summary["n_resumed"] == len(kept)
+    assert [Path(row["file"]).name for row in summary["images"]] == [f"f{k}.npz" for k in range(1, 13)]
+    assert sum(bool(row.get("resumed")) for row in summary["images"]) == len(kept)
+    fresh = tmp_path / "fresh"
+    assert invoke(*args[:3], "-o", fresh, "--step", "6", "-q").exit_code == 0
+    for k in range(1, 13):
+        a, b = load_result(out / f"f{k}.npz"), load_result(fresh / f"f{k}.npz")
+        np.testing.assert_array_equal(a.u, b.u)
+        np.testing.assert_array_equal(a.status, b.status)
+    again = invoke(*args, "--resume")  # everything complete: only the summary is written again
+    assert again.exit_code == 0 and again.stdout.splitlines() == [str(out / "sequence.json")]
