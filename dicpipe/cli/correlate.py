@@ -156,10 +156,15 @@ def command(
     jobs: Annotated[int, typer.Option(
         help="Sequences in fixed mode: images measured in N worker processes (other modes run in "
              "order, since each image depends on the previous one).")] = 1,
+    resume: Annotated[bool, typer.Option(
+        "--resume", help="Sequences in fixed mode: keep the results of an interrupted run that are complete "
+                         "(same images and options, by content hash) and measure the others.")] = False,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
+    from dicpipe.correlate.checks import check_tolerance
     from dicpipe.correlate.pipeline import CorrelateOptions
+    from dicpipe.io.atomic import FILE_SUFFIXES
 
     options = CorrelateOptions(
         method=method, subset_size=subset_size, step=step, roi=_numbers(roi, "--roi", 4, int),
@@ -168,26 +173,34 @@ def command(
         seed_point=_numbers(seed_point, "--seed-point", 2, float), zncc_threshold=zncc_threshold,
         initial_guess=initial_guess, seed_zncc_threshold=seed_zncc_threshold,
         curvature_correction=curvature_correction, curvature_window=curvature_window)
+    check_tolerance(options.tolerance)
     images, pattern_given = expand_images(list(deformed))
     if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
+        if resume:
+            msg = "--resume continues a sequence (several deformed images and an -o folder), not one pair."
+            raise ParameterError(msg)
         _pair(reference, images[0], output, options, mask=mask, overwrite=overwrite, quiet=quiet)
         return
+    if len(images) == 1 and not pattern_given and not output.is_dir() and output.suffix.lower() in FILE_SUFFIXES:
+        msg = f"With one deformed image -o is the result file, named .npz, not {output}."
+        raise ParameterError(msg)
     if output.suffix.lower() == ".npz":
         msg = (f"With {len(images)} deformed images -o must be a folder (one <image stem>.npz per image), "
                f"not the file name {output}.")
         raise ParameterError(msg)
     _sequence(reference, images, output, options, mask=mask, reference_mode=reference_mode, jobs=jobs,
-              overwrite=overwrite, quiet=quiet)
+              overwrite=overwrite, quiet=quiet, resume=resume)
 
 
 def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path | None, overwrite: bool,
           quiet: bool) -> None:
+    from dicpipe.correlate.checks import check_seed_point
     from dicpipe.correlate.pipeline import correlate_pair
     from dicpipe.io.atomic import check_outputs
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image
 
-    check_outputs([output], overwrite=overwrite)
+    check_outputs([output], overwrite=overwrite, inputs=[reference, deformed, mask])
     started = time.perf_counter()
     reference_image = read_image(reference)
     deformed_image = read_image(deformed)
@@ -198,6 +211,7 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
                f"{deformed} ({deformed_image.shape[1]} x {deformed_image.shape[0]} px) differ in size; "
                f"they must be the same.")
         raise ParameterError(msg)
+    check_seed_point(options.seed_point, options.roi, reference_image.shape)
     if mask_image is not None and mask_image.shape != reference_image.shape:
         msg = (f"Mask {mask} is {mask_image.shape[1]} x {mask_image.shape[0]} px but the images are "
                f"{reference_image.shape[1]} x {reference_image.shape[0]} px; they must be the same size.")
@@ -217,6 +231,7 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
     }
     field.meta["timings"]["load"] = load_seconds
     save_result(output, field)
+    typer.echo(str(output))
     if not quiet:
         meta = field.meta
         stderr_console().print(
@@ -241,17 +256,23 @@ def _read_mask(mask: Path | None, shape) -> object:
 
 
 def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mask: Path | None,
-              reference_mode: str, jobs: int, overwrite: bool, quiet: bool) -> None:
+              reference_mode: str, jobs: int, overwrite: bool, quiet: bool, resume: bool = False) -> None:
     from dicpipe.cli._common import fail
+    from dicpipe.correlate.checks import check_seed_point
     from dicpipe.correlate.sequence import correlate_sequence, parse_reference_mode
-    from dicpipe.io.atomic import atomic_outputs, check_outputs
+    from dicpipe.io.atomic import atomic_outputs, check_output_folder, check_outputs
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image, sha256_file
+    from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
 
-    parse_reference_mode(reference_mode)
+    if parse_reference_mode(reference_mode) is not None and resume:
+        msg = (f"--resume continues only --reference-mode fixed sequences; in {reference_mode} mode each image "
+               f"depends on the one before, so run it again from the start.")
+        raise ParameterError(msg)
     if folder.exists() and not folder.is_dir():
         msg = f"Output {folder} is a file; with several deformed images -o must be a folder."
         raise ParameterError(msg)
+    check_output_folder(folder)
     outputs = [folder / f"{image.stem}.npz" for image in images]
     seen: dict[Path, Path] = {}
     for image, output in zip(images, outputs):
@@ -261,15 +282,27 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
             raise ParameterError(msg)
         seen[output] = image
     summary_path = folder / SUMMARY_NAME
-    check_outputs([*outputs, summary_path], overwrite=overwrite)
+    check_outputs([*outputs, summary_path], overwrite=overwrite or resume, inputs=[reference, *images, mask])
     reference_image = read_image(reference)
+    check_seed_point(options.seed_point, options.roi, reference_image.shape)
     mask_image = _read_mask(mask, reference_image.shape)
+
+    def key(image: Path) -> str:
+        return frame_key(reference_sha256=reference_image.sha256, deformed_sha256=sha256_file(image),
+                         mask_sha256=None if mask_image is None else mask_image.sha256, options=options,
+                         reference_mode=reference_mode)
+
+    done = completed_frames(outputs, [key(image) for image in images], overwrite=overwrite) if resume else {}
     console = None if quiet else stderr_console()
-    rows: list[dict] = []
+    rows: dict[int, dict] = {index: summary_row(field, images[index], outputs[index], reference)
+                             for index, field in done.items()}
     failures: list[str] = []
+    if done and console is not None:
+        console.print(f"resume: {len(done)} of {len(images)} results are complete and kept")
 
     def write(result) -> None:
-        image, output = images[result.index], outputs[result.index]
+        frame = result.index
+        image, output = images[frame], outputs[frame]
         row = {"image": str(image), "file": str(output), "reference": (str(reference) if result.reference < 0
                                                                        else str(images[result.reference])),
                "seconds": round(result.seconds, 4)}
@@ -289,25 +322,29 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
                 "deformed": {"path": str(image), "sha256": digest},
                 "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
             }
+            field.meta[RESUME_KEY] = key(image)
             save_result(output, field)
+            typer.echo(str(output))
             n_valid = int(field.meta["n_valid"])
             row.update(status="ok", n_valid=n_valid, n_points=int(field.valid.size),
                        mean_iterations=round(float(field.meta.get("mean_iterations", 0.0)), 3),
                        strategy=field.meta.get("initial_guess_strategy"))
             if console is not None:
                 console.print(f"{output}: {n_valid} of {field.valid.size} points valid, {result.seconds:.2f} s")
-        rows.append(row)
+        rows[frame] = row
 
     started = time.perf_counter()
-    with progress_bar(f"correlate ({options.method}, {len(images)} images)", quiet=quiet) as callback:
-        correlate_sequence(reference_image.data, [_ImageLoader(path) for path in images], options,
-                           reference_mode=reference_mode, mask=None if mask_image is None else mask_image.data,
-                           jobs=jobs, on_result=write, progress=callback)
+    if len(done) < len(images):
+        with progress_bar(f"correlate ({options.method}, {len(images) - len(done)} images)", quiet=quiet) as callback:
+            correlate_sequence(reference_image.data, [_ImageLoader(path) for path in images], options,
+                               reference_mode=reference_mode, mask=None if mask_image is None else mask_image.data,
+                               jobs=jobs, on_result=write, progress=callback, completed=done)
     summary = {"reference": str(reference), "reference_mode": reference_mode, "jobs": jobs,
-               "n_images": len(images), "n_failed": len(failures),
-               "seconds": round(time.perf_counter() - started, 3), "images": rows}
+               "n_images": len(images), "n_failed": len(failures), "n_resumed": len(done),
+               "seconds": round(time.perf_counter() - started, 3), "images": [rows[k] for k in sorted(rows)]}
     with atomic_outputs([summary_path]) as (temporary,):
         temporary.write_text(json.dumps(summary, indent=2) + "\n")
+    typer.echo(str(summary_path))
     if failures:
         fail(f"{len(failures)} of {len(images)} images could not be measured (listed above); "
              f"the other results are in {folder}.")

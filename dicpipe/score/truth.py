@@ -237,9 +237,22 @@ def read_truth(spec: str, *, result_meta: dict | None = None, image_size: tuple[
     return _read_sidecar_truth(Path(spec))
 
 
+def truth_input_paths(spec: str) -> list[Path]:
+    """The files a ``--truth`` description reads (a sidecar or a table), for the output checks."""
+    spec = spec.strip()
+    head, sep, rest = spec.partition(":")
+    if sep and head.lower() == "table":
+        name = rest.partition(",")[0].strip()
+        return [Path(name)] if name else []
+    if (sep and re.fullmatch(r"[A-Za-z_][A-Za-z0-9_-]*", head) and len(head) > 1) or spec.lower() == "none":
+        return []
+    return [Path(spec)]
+
+
 def _read_sidecar_truth(path: Path) -> Truth:
     if not path.is_file():
-        msg = (f"Truth {path} is neither an existing sidecar file nor a description such as "
+        shown = str(path) if str(path).isprintable() else repr(str(path))
+        msg = (f"Truth {shown} is neither an existing sidecar file nor a description such as "
                f"translation:u=0.5,v=0.5 or table:truth.csv.")
         raise SidecarError(msg)
     try:
@@ -247,6 +260,7 @@ def _read_sidecar_truth(path: Path) -> Truth:
     except ImportError:  # pragma: no cover - the simulator is part of the package
         msg = "This dicpipe has no simulator (dicpipe.io.sidecar), so sidecar truths cannot be read."
         raise SidecarError(msg) from None
+    _check_sidecar_kind(path)
     sidecar = read_sidecar(path)
     model = field_from_sidecar(sidecar)
     width, height = _sidecar_size(sidecar)
@@ -265,6 +279,22 @@ def _read_sidecar_truth(path: Path) -> Truth:
         noise_sigma=_sidecar_noise(sidecar), coverage=coverage,
         info={"file": str(path), "sha256": sha256_file(path), "field": name, "params": params},
     )
+
+
+TRUTH_FORMS = ("a sidecar of dicpipe simulate (truth.json), a field such as translation:u=0.5,v=0.5, "
+               "or a table as table:FILE.csv")
+
+
+def _check_sidecar_kind(path: Path) -> None:
+    """Refuse, naming the truth forms, a file given as a sidecar that is not JSON (a table, image, result)."""
+    from dicpipe.io.filekinds import describe_file
+
+    kind = describe_file(path)
+    if "JSON" in kind:  # read_sidecar says what is wrong inside
+        return
+    hint = f"; a table is given as table:{path}" if kind == "a CSV table" else ""
+    msg = f"Truth {path} is {kind}, not a truth: give {TRUTH_FORMS}{hint}."
+    raise SidecarError(msg)
 
 
 def _sidecar_size(sidecar: dict) -> tuple[int | None, int | None]:
@@ -317,7 +347,8 @@ def _named_field(name: str, text: str, *, image_size, result_meta) -> Truth:
     try:
         model = make_field(name, params, width=width, height=height)
     except DicpipeError as exc:
-        msg = f"--truth {name}:{text}: {exc}"
+        shown = text if len(text) <= 80 else text[:77] + "..."
+        msg = f"--truth {name}:{shown}: {exc}"
         raise SidecarError(msg) from None
     description = f"{name} " + ", ".join(f"{k}={v}" for k, v in raw.items())
     truth = truth_from_model(model, kind="field", description=description.strip(),
@@ -431,6 +462,12 @@ def _file_table(path: Path, header, rows, result_meta, info) -> Truth:
                f"image; pass --truth translation:u=...,v=... instead.")
         raise SidecarError(msg)
     file_col = lower.index("file")
+    for number, row in enumerate(rows, start=1):
+        if len(row) != len(header):
+            length = "short" if len(row) < len(header) else "long"
+            msg = (f"Truth table {path} has a {length} row: data row {number} has {len(row)} cells under a "
+                   f"header of {len(header)}.")
+            raise SidecarError(msg)
     matches = [row for row in rows if Path(row[file_col].strip()).name == name]
     if not matches:
         names = ", ".join(Path(row[file_col]).name for row in rows[:6])
@@ -490,17 +527,7 @@ def _profile_table(path: Path, header, rows, options, result_meta, info) -> Trut
             msg = (f"Truth table {path} has the columns {', '.join(header)}; it needs a header with x_px (or y_px) "
                    f"and u and/or v columns, or a file column with u_px, v_px.")
         raise SidecarError(msg)
-    try:
-        data = np.array([[float(cell) for cell in row] for row in rows], dtype=np.float64)
-    except ValueError:
-        msg = f"Truth table {path} holds a cell that is not a number."
-        raise SidecarError(msg) from None
-    except TypeError:
-        msg = f"Truth table {path} has rows of unequal length."
-        raise SidecarError(msg) from None
-    if data.ndim != 2 or data.shape[1] != len(header):
-        msg = f"Truth table {path} has rows of unequal length, or not one value per header column."
-        raise SidecarError(msg)
+    data = _numeric_rows(path, header, rows)
     position = data[:, axis_col]
     order = np.argsort(position, kind="stable")
     data, position = data[order], position[order]
@@ -596,6 +623,25 @@ def _profile_table(path: Path, header, rows, options, result_meta, info) -> Trut
     info.update(columns=used, axis=header[axis_col])
     return Truth(kind="table", description=description, function=function, has_gradients=g_values is not None,
                  coverage=coverage, notes=notes, info=info)
+
+
+def _numeric_rows(path: Path, header: list[str], rows: list[list[str]]) -> np.ndarray:
+    """The table's cells as numbers, one row per data row; a short or long row, or a word, named."""
+    values = np.empty((len(rows), len(header)), dtype=np.float64)
+    for number, row in enumerate(rows, start=1):
+        if len(row) != len(header):
+            length = "short" if len(row) < len(header) else "long"
+            msg = (f"Truth table {path} has a {length} row: data row {number} has {len(row)} cells under a "
+                   f"header of {len(header)}.")
+            raise SidecarError(msg)
+        for column, cell in enumerate(row):
+            try:
+                values[number - 1, column] = float(cell)
+            except ValueError:
+                msg = (f"Truth table {path}: data row {number}, column {header[column]} holds {cell.strip()!r}, "
+                       f"which is not a number.")
+                raise SidecarError(msg) from None
+    return values
 
 
 def _column_tags(name: str) -> set[str]:
