@@ -56,10 +56,10 @@ from typing import Literal
 
 import numpy as np
 
+from dicpipe.choices import STRAIN_METHODS
 from dicpipe.errors import ParameterError
 from dicpipe.fields import DisplacementField, StrainField
 
-STRAIN_METHODS = ("differentiate", "smooth-differentiate", "gradients", "gradients-smoothed", "window")
 WINDOWED_METHODS = ("smooth-differentiate", "gradients-smoothed", "window")
 StrainMethod = Literal["differentiate", "smooth-differentiate", "gradients", "gradients-smoothed", "window"]
 

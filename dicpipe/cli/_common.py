@@ -22,6 +22,10 @@ EXIT_USER_ERROR = 2
 OverwriteOption = Annotated[bool, typer.Option("--overwrite", help="Replace existing output files.")]
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or table on stderr.")]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print the report as JSON on stdout.")]
+ThreadsOption = Annotated[Optional[int], typer.Option(
+    "--threads", help="Threads of OpenCV, BLAS and numba together (see dicpipe.threads); with --jobs, "
+                      "divided among the workers. Default: the cores this process may use. Give 1 when "
+                      "several commands run at once (xargs -P).")]
 
 ProgressCallback = Callable[[int, int], None]
 
@@ -58,6 +62,24 @@ def handle_errors(func: Callable) -> Callable:
             fail("Interrupted; no output was written.")
         except MemoryError:
             fail("Out of memory; use a smaller ROI, a larger --step, or smaller images.")
+
+    return wrapper
+
+
+def with_thread_budget(func: Callable) -> Callable:
+    """Decorate a command so that its ``threads`` argument (``--threads``) bounds its threads.
+
+    The budget (:func:`dicpipe.threads.thread_budget`) is set before the command imports
+    any numerical library; None keeps a budget in force (``demo`` running ``correlate``).
+    Put it under :func:`handle_errors`, which turns a bad ``--threads`` into one sentence.
+    """
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        from dicpipe.threads import thread_budget
+
+        with thread_budget(kwargs.get("threads")):
+            return func(*args, **kwargs)
 
     return wrapper
 

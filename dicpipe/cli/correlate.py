@@ -23,10 +23,10 @@ from typing import Annotated, Optional
 
 import typer
 
-from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, progress_bar, stderr_console
-from dicpipe.correlate.interp import DEFAULT_INTERPOLATION, INTERPOLATIONS
-from dicpipe.correlate.pipeline import (DEFAULT_SEARCH_RADIUS, DEFAULT_STEP, DEFAULT_SUBSET_SIZE,
-                                        DEFAULT_ZNCC_THRESHOLD, INITIAL_GUESSES)
+from dicpipe.cli._common import (OverwriteOption, QuietOption, ThreadsOption, handle_errors, progress_bar,
+                                 stderr_console, with_thread_budget)
+from dicpipe.choices import (DEFAULT_INTERPOLATION, DEFAULT_SEARCH_RADIUS, DEFAULT_STEP, DEFAULT_SUBSET_SIZE,
+                             DEFAULT_ZNCC_THRESHOLD, INITIAL_GUESSES, INTERPOLATIONS)
 from dicpipe.errors import ParameterError
 
 SUMMARY_NAME = "sequence.json"
@@ -98,6 +98,7 @@ def _tolerance(text: str | None):
 
 
 @handle_errors
+@with_thread_budget
 def command(
     reference: Annotated[Path, typer.Argument(help="Reference image (TIFF 8/16-bit/float, PNG, BMP, JPEG).")],
     deformed: Annotated[list[Path], typer.Argument(
@@ -154,8 +155,10 @@ def command(
              "image, accumulated back to REFERENCE) or every:N (reference refreshed every N images).")
     ] = "fixed",
     jobs: Annotated[int, typer.Option(
-        help="Sequences in fixed mode: images measured in N worker processes (other modes run in "
-             "order, since each image depends on the previous one).")] = 1,
+        help="Sequences in fixed mode: images measured in N worker processes, each with --threads / N "
+             "threads (at least 1); other modes run in order, since each image depends on the previous "
+             "one.")] = 1,
+    threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -186,6 +189,7 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
     from dicpipe.io.atomic import check_outputs
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image
+    from dicpipe.threads import budget
 
     check_outputs([output], overwrite=overwrite)
     started = time.perf_counter()
@@ -216,6 +220,7 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
         "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
     }
     field.meta["timings"]["load"] = load_seconds
+    field.meta["threads"] = budget()
     save_result(output, field)
     if not quiet:
         meta = field.meta
@@ -247,6 +252,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
     from dicpipe.io.atomic import atomic_outputs, check_outputs
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image, sha256_file
+    from dicpipe.threads import budget
 
     parse_reference_mode(reference_mode)
     if folder.exists() and not folder.is_dir():
@@ -303,7 +309,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
         correlate_sequence(reference_image.data, [_ImageLoader(path) for path in images], options,
                            reference_mode=reference_mode, mask=None if mask_image is None else mask_image.data,
                            jobs=jobs, on_result=write, progress=callback)
-    summary = {"reference": str(reference), "reference_mode": reference_mode, "jobs": jobs,
+    summary = {"reference": str(reference), "reference_mode": reference_mode, "jobs": jobs, "threads": budget(),
                "n_images": len(images), "n_failed": len(failures),
                "seconds": round(time.perf_counter() - started, 3), "images": rows}
     with atomic_outputs([summary_path]) as (temporary,):

@@ -22,13 +22,15 @@ from dicpipe.cli import correlate as correlate_cli
 from dicpipe.cli import score as score_cli
 from dicpipe.cli import simulate as simulate_cli
 from dicpipe.cli import strain as strain_cli
-from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, stderr_console
+from dicpipe.cli._common import (OverwriteOption, QuietOption, ThreadsOption, handle_errors, stderr_console,
+                                 with_thread_budget)
 from dicpipe.errors import InputFileError
 
 PAIR_FILES = ("reference.tif", "deformed.tif", "truth.json")
 
 
 @handle_errors
+@with_thread_budget
 def command(
     input_folder: Annotated[Optional[Path], typer.Option(
         "--input", "-i", help="Folder holding reference.tif, deformed.tif and truth.json "
@@ -37,6 +39,7 @@ def command(
         "--output", "-o", help="Folder for every file the demo writes (default: a new temporary folder).")] = None,
     subset_size: Annotated[int, typer.Option(help="Subset side, odd, px.")] = 31,
     step: Annotated[int, typer.Option(help="Distance between points of interest, px.")] = 4,
+    threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:

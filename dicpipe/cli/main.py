@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -39,8 +39,10 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _root(
-    version: Annotated[Optional[bool], typer.Option("--version", callback=_version, is_eager=True,
-                                                    help="Print the version and exit.")] = None,
+    # a plain bool (not Optional[bool]): typer coerces every other annotation through pydantic,
+    # which would cost every subcommand's --help its import (tests/unit/test_startup.py)
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
 ) -> None:
     """Digital Image Correlation pipeline: simulate, correlate, strain, score."""
 
@@ -53,7 +55,10 @@ for _name, _module in COMMANDS.items():
 
 
 def main() -> None:
-    """Console-script entry point."""
+    """Console-script entry point: one command in this process (see dicpipe.threads.dedicate_process)."""
+    from dicpipe.threads import dedicate_process
+
+    dedicate_process()
     app()
 
 

@@ -18,7 +18,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from dicpipe.cli._common import JsonOption, OverwriteOption, QuietOption, handle_errors, stderr_console
+from dicpipe.cli._common import (JsonOption, OverwriteOption, QuietOption, ThreadsOption, handle_errors,
+                                 stderr_console, with_thread_budget)
 
 
 def _recorded_sha256(meta: dict, role: str) -> str | None:
@@ -169,6 +170,7 @@ def _without_truth(result_path, field, strains, reference, image_source, image_n
 
 
 @handle_errors
+@with_thread_budget
 def command(
     result: Annotated[Path, typer.Argument(help="Result file (.npz) written by dicpipe correlate.")],
     truth: Annotated[str, typer.Option("--truth", "-t", help="Sidecar (truth.json), NAME:key=value,..., "
@@ -192,6 +194,7 @@ def command(
     noise_floor: Annotated[Optional[Path], typer.Option(
         "--noise-floor", help="With --challenge star-*: result (.npz) of a noise-floor pair (no motion).")] = None,
     json_output: JsonOption = False,
+    threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:

@@ -14,9 +14,10 @@ from typing import Annotated, List, Optional
 
 import typer
 
-from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, stderr_console
+from dicpipe.cli._common import (OverwriteOption, QuietOption, ThreadsOption, handle_errors, stderr_console,
+                                 with_thread_budget)
+from dicpipe.choices import FIELD_KEYS
 from dicpipe.errors import ParameterError
-from dicpipe.simulate.fields import FIELD_KEYS
 from dicpipe.simulate.presets import PRESETS
 
 
@@ -59,6 +60,7 @@ def _parse_params(items: list[str]) -> dict[str, str]:
 
 
 @handle_errors
+@with_thread_budget
 def command(
     output: Annotated[Path, typer.Option("--output", "-o", help="Folder to write the pair and truth.json into.")],
     preset: Annotated[Optional[str], typer.Option("--preset", help=f"One of: {', '.join(PRESETS)}.")] = None,
@@ -102,16 +104,17 @@ def command(
     seed: Annotated[int, typer.Option("--seed", help="Random seed of pattern and noise (>= 0).")] = 0,
     dense_truth: Annotated[bool, typer.Option(
         "--dense-truth", help="Also write truth.npz with the truth at every pixel.")] = False,
+    threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
+    width, height = _parse_size(size) if size is not None else (None, None)  # before the imports below,
+    params = _parse_params(param or [])                                       # which load NumPy
     from dicpipe.cli._common import progress_bar
     from dicpipe.io.atomic import check_outputs
     from dicpipe.io.sidecar import write_simulation
     from dicpipe.simulate.pair import DEFORMED_NAME, DENSE_TRUTH_NAME, REFERENCE_NAME, SIDECAR_NAME, simulate_pair
 
-    width, height = _parse_size(size) if size is not None else (None, None)
-    params = _parse_params(param or [])
     names = [REFERENCE_NAME, DEFORMED_NAME, SIDECAR_NAME] + ([DENSE_TRUTH_NAME] if dense_truth else [])
     folder_existed = output.exists()
     check_outputs([output / name for name in names], overwrite=overwrite)

@@ -12,11 +12,13 @@ from typing import Annotated, Optional
 
 import typer
 
-from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, stderr_console
-from dicpipe.strain import STRAIN_METHODS
+from dicpipe.cli._common import (OverwriteOption, QuietOption, ThreadsOption, handle_errors, stderr_console,
+                                 with_thread_budget)
+from dicpipe.choices import STRAIN_METHODS
 
 
 @handle_errors
+@with_thread_budget
 def command(
     result: Annotated[Path, typer.Argument(help="Result file (.npz) written by dicpipe correlate.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Strain file to write (.npz).")],
@@ -26,6 +28,7 @@ def command(
         "--window", "-w",
         help="Filter / plane window 2n+1 in grid points (odd, >= 3). Default: the odd number nearest "
              "to subset_size / (2 step), at least 3 (the paper's half-subset filter).")] = None,
+    threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:

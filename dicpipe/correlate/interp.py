@@ -51,11 +51,10 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from dicpipe.choices import DEFAULT_INTERPOLATION, INTERPOLATIONS
 from dicpipe.errors import ParameterError
 from dicpipe.io.images import check_image_array
 
-INTERPOLATIONS = ("bspline5-up4", "bspline5-up6", "bspline5-up8", "bspline3", "bspline5", "linear", "cubic")
-DEFAULT_INTERPOLATION = "bspline5-up6"
 
 # cv2.remap refuses maps with a side of SHRT_MAX (32767) or more; tile below that.
 _MAP_SIDE_LIMIT = 32767

@@ -40,6 +40,8 @@ from typing import Callable, Literal
 
 import numpy as np
 
+from dicpipe.choices import (DEFAULT_INTERPOLATION, DEFAULT_SEARCH_RADIUS, DEFAULT_STEP, DEFAULT_SUBSET_SIZE,
+                             DEFAULT_ZNCC_THRESHOLD, INITIAL_GUESSES, INTERPOLATIONS, METHODS, SHAPE_FUNCTIONS)
 from dicpipe.correlate.grid import make_grid, mask_fraction
 from dicpipe.correlate.seeds import choose_seed_candidates, global_seed, propagate
 from dicpipe.correlate.zncc import SEARCH_METHODS, basic_dic, subset_std
@@ -47,14 +49,6 @@ from dicpipe.errors import ParameterError
 from dicpipe.fields import GRADIENT_NAMES, SECOND_DERIVATIVE_NAMES, DisplacementField, Status
 from dicpipe.io.images import check_image_array
 
-METHODS = ("basic", "extended")
-SHAPE_FUNCTIONS = ("affine", "quadratic")
-INITIAL_GUESSES = ("auto", "search", "seeded", "features")
-
-DEFAULT_SUBSET_SIZE = 31
-DEFAULT_STEP = 5
-DEFAULT_SEARCH_RADIUS = 6
-DEFAULT_ZNCC_THRESHOLD = 0.8  # benchmarks/bench_correlate.py --section threshold
 DEFAULT_TEXTURE_THRESHOLD = 0.01
 DEFAULT_MIN_MASK_FRACTION = 0.9
 DEFAULT_FALLBACK_FRACTION = 0.1
@@ -90,8 +84,6 @@ PREPARE_REFERENCE_FRACTION = 0.25
 
 
 def _default_interpolation() -> str:
-    from dicpipe.correlate.interp import DEFAULT_INTERPOLATION
-
     return DEFAULT_INTERPOLATION
 
 
@@ -250,8 +242,6 @@ class CorrelateOptions:
                       "which has no such model error."))
             raise ParameterError(msg)
         if self.interpolation is not None:
-            from dicpipe.correlate.interp import INTERPOLATIONS
-
             choice("interpolation", self.interpolation, INTERPOLATIONS)
         if self.seed_point is not None:
             values = tuple(self.seed_point)

@@ -51,6 +51,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from dicpipe import threads
 from dicpipe.errors import DicpipeError, ParameterError
 from dicpipe.fields import GRADIENT_NAMES, DisplacementField, Status
 
@@ -387,12 +388,6 @@ def _load(loader: FrameLoader, shape: tuple[int, int]) -> np.ndarray:
     return image
 
 
-def _init_worker() -> None:
-    import cv2
-
-    cv2.setNumThreads(1)
-
-
 def _fixed_worker(reference: np.ndarray, loader: FrameLoader, options, mask) -> tuple:
     from dicpipe.correlate.pipeline import correlate_pair
 
@@ -430,7 +425,8 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
     mask : ndarray, optional
         Mask of the first reference image.
     jobs : int
-        Worker processes (fixed mode only; each worker runs OpenCV on one thread). In
+        Worker processes (fixed mode only; each gets ``max(1, N // jobs)`` of the thread
+        budget N in force, :func:`dicpipe.threads.worker_threads`). In
         the other modes the images depend on each other and run one after another (a
         warning says so). With ``jobs > 1`` the images are independent, so none is seeded
         by its predecessor.
@@ -481,7 +477,9 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
         # spawn, not fork: a forked child of a process whose OpenCV / BLAS threads hold locks
         # can deadlock (seen here with the fork start method)
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=int(jobs), initializer=_init_worker, mp_context=context) as pool:
+        # each worker gets its share of the thread budget before it loads NumPy (dicpipe.threads)
+        with ProcessPoolExecutor(max_workers=int(jobs), initializer=threads.set_thread_budget,
+                                 initargs=(threads.worker_threads(int(jobs)),), mp_context=context) as pool:
             futures = [pool.submit(_fixed_worker, reference, loader, options, mask) for loader in frames]
             for index, future in enumerate(futures):
                 field, error, seconds = future.result()

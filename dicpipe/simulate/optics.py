@@ -61,7 +61,6 @@ import math
 from typing import Callable, Optional
 
 import numpy as np
-from scipy.special import ndtr
 
 from dicpipe.errors import ParameterError
 from dicpipe.simulate.render import _chord_parameters, _spans, _union_areas_in_unit_squares, render_coverage
@@ -104,6 +103,8 @@ def choose_oversample(blur_sigma: float) -> int:
 
 def _psi(z: np.ndarray) -> np.ndarray:
     """Antiderivative of the standard normal CDF: ``z Phi(z) + phi(z)``."""
+    from scipy.special import ndtr  # here, not at the top: simulate's usage errors load no SciPy
+
     return z * ndtr(z) + np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
 
 

@@ -1,0 +1,80 @@
+"""Fast start: the CLI, every --help and a usage error load no numerical library.
+
+Structural, not timed: each case runs in a fresh interpreter and the test looks at
+``sys.modules`` when it ends. NumPy, SciPy, OpenCV, numba, tifffile and matplotlib load
+only when a command runs its work (``dicpipe --help`` and the commands' --help cost
+0.6-1.4 s before, docs/threads.md); and NumPy not at all before a command starts, so that
+the thread budget's environment variables are set before NumPy loads its BLAS
+(dicpipe/threads.py).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from dicpipe.cli.main import COMMANDS
+
+HEAVY = ("cv2", "scipy", "numba", "tifffile", "matplotlib")
+# pydantic: typer 0.29 coerces options through it (pyproject.toml pins typer below 0.29)
+BEFORE_ANY_COMMAND = (*HEAVY, "numpy", "pydantic")
+
+_PROBE = """
+import json, sys
+report, argv = sys.argv[1], json.loads(sys.argv[2])
+code = None
+try:
+    if argv is None:
+        import dicpipe.cli.main
+    else:
+        sys.argv = ["dicpipe", *argv]
+        from dicpipe.cli.main import main
+        main()
+except SystemExit as exc:
+    code = exc.code
+with open(report, "w") as handle:
+    json.dump({"code": code, "modules": sorted({name.split(".")[0] for name in sys.modules})}, handle)
+"""
+
+
+def _run(tmp_path, argv):
+    report = tmp_path / "report.json"
+    completed = subprocess.run([sys.executable, "-c", _PROBE, str(report), json.dumps(argv)],
+                               capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert report.is_file(), completed.stderr
+    result = json.loads(report.read_text())
+    return result["code"], set(result["modules"]), completed
+
+
+def test_importing_the_cli_loads_no_numerical_library(tmp_path):
+    _, modules, _ = _run(tmp_path, None)
+    assert not modules & set(BEFORE_ANY_COMMAND), sorted(modules & set(BEFORE_ANY_COMMAND))
+
+
+@pytest.mark.parametrize("command", [None, *COMMANDS])
+def test_help_loads_no_numerical_library(tmp_path, command):
+    code, modules, completed = _run(tmp_path, ["--help"] if command is None else [command, "--help"])
+    assert code in (0, None), completed.stderr
+    assert "Usage" in completed.stdout
+    assert not modules & set(BEFORE_ANY_COMMAND), sorted(modules & set(BEFORE_ANY_COMMAND))
+
+
+@pytest.mark.parametrize("argv", [
+    ["correlate", "a.tif", "b.tif", "-o", "out.npz", "--threads", "0"],
+    ["correlate", "a.tif", "b.tif", "-o", "out.npz", "--step", "0"],
+    ["correlate", "a.tif", "b.tif", "-o", "out.npz", "--interpolation", "nearest"],
+    ["simulate", "-o", "pair", "--size", "0"],
+    ["simulate", "-o", "pair", "--speckle-size", "-1"],
+    ["strain", "missing.npz", "-o", "strain.npz"],
+    ["score", "missing.npz", "--truth", "none"],
+])
+def test_a_usage_error_loads_no_heavy_module(tmp_path, argv):
+    code, modules, completed = _run(tmp_path, argv)
+    assert code == 2, completed.stderr
+    message = completed.stderr.strip()
+    assert message.startswith("Error:") and "\n" not in message, message
+    assert not modules & set(HEAVY), sorted(modules & set(HEAVY))
+    assert not any(tmp_path.iterdir()) or {p.name for p in tmp_path.iterdir()} == {"report.json"}
