@@ -46,7 +46,8 @@ def _load() -> str:
 
 def _environment() -> dict[str, str]:
     # no thread variable from the caller's shell: the budget alone decides
-    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENCV_FOR_THREADS_NUM")
+    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
+             "OPENCV_FOR_THREADS_NUM")
     return {key: value for key, value in os.environ.items() if key not in names}
 
 
@@ -142,7 +143,8 @@ def main() -> None:
     rows = []
     for threads in (2, 1):
         copies = together[threads]
-        rows.append([f"--threads {threads}" + (" (the default here)" if threads == len(os.sched_getaffinity(0)) else ""),
+        default = " (the default here)" if threads == len(os.sched_getaffinity(0)) else ""
+        rows.append([f"--threads {threads}{default}",
                      alone[threads], copies[0], copies[1], max(copies) / alone[threads], max(copies) / alone[2]])
     table(f"Two correlate commands at once vs one alone ({args.method} DIC, 1000 x 1000, subset 31, step 5; "
           f"median of {args.repeat}; load average {load_before} before, {_load()} after)",

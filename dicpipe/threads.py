@@ -37,6 +37,7 @@ and OpenMP libraries loaded in the process and sets their thread counts.
 from __future__ import annotations
 
 import contextlib
+import numbers
 import os
 import sys
 from typing import Callable, Iterator
@@ -73,10 +74,10 @@ def available_cores() -> int:
 
 def check_threads(threads, option: str = "--threads") -> int:
     """``threads`` as an int, or :class:`~dicpipe.errors.ParameterError` unless a whole number >= 1."""
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+    if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or threads < 1:
         msg = f"{option} must be a whole number >= 1, not {threads!r}."
         raise ParameterError(msg)
-    return threads
+    return int(threads)
 
 
 def budget() -> int | None:

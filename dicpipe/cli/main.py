@@ -39,8 +39,8 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _root(
-    # a plain bool (not Optional[bool]): typer coerces every other annotation through pydantic,
-    # which would cost every subcommand's --help its import (tests/unit/test_startup.py)
+    # a plain bool, not Optional[bool]: typer >= 0.29 coerces any other annotation through pydantic,
+    # whose import every subcommand's --help would then pay (tests/unit/test_startup.py)
     version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
                                           help="Print the version and exit.")] = False,
 ) -> None:

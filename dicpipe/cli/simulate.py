@@ -108,8 +108,9 @@ def command(
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
-    width, height = _parse_size(size) if size is not None else (None, None)  # before the imports below,
-    params = _parse_params(param or [])                                       # which load NumPy
+    # parsed before the imports below, which load NumPy: a bad --size or --param costs nothing
+    width, height = _parse_size(size) if size is not None else (None, None)
+    params = _parse_params(param or [])
     from dicpipe.cli._common import progress_bar
     from dicpipe.io.atomic import check_outputs
     from dicpipe.io.sidecar import write_simulation

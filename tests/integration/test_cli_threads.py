@@ -106,8 +106,8 @@ def test_inside_a_command_every_library_runs_on_the_budget(pair, tmp_path):
 def test_a_sequence_records_its_budget(pair, tmp_path):
     folder, reference, deformed = pair
     out = tmp_path / "seq"
-    result = invoke("correlate", reference, deformed, folder / "def2.tif", "-o", out, "--subset-size", "21", "--step", "12",
-                    "--jobs", "2", "--threads", "2", "--quiet")
+    result = invoke("correlate", reference, deformed, folder / "def2.tif", "-o", out, "--subset-size", "21",
+                    "--step", "12", "--jobs", "2", "--threads", "2", "--quiet")
     assert result.exit_code == 0, result.output
     summary = json.loads((out / "sequence.json").read_text())
     assert summary["jobs"] == 2 and summary["threads"] == 2 and summary["n_failed"] == 0

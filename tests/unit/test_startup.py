@@ -2,10 +2,9 @@
 
 Structural, not timed: each case runs in a fresh interpreter and the test looks at
 ``sys.modules`` when it ends. NumPy, SciPy, OpenCV, numba, tifffile and matplotlib load
-only when a command runs its work (``dicpipe --help`` and the commands' --help cost
-0.6-1.4 s before, docs/threads.md); and NumPy not at all before a command starts, so that
-the thread budget's environment variables are set before NumPy loads its BLAS
-(dicpipe/threads.py).
+only when a command runs its work (figures before and after: docs/threads.md); and NumPy
+not at all before a command starts, so that the thread budget's environment variables
+are set before NumPy loads its BLAS (dicpipe/threads.py).
 """
 
 from __future__ import annotations

@@ -63,6 +63,12 @@ def test_a_budget_must_be_a_whole_number_of_at_least_one(bad):
         threads.worker_threads(bad if bad != "2" else 0)
 
 
+def test_a_numpy_integer_is_a_whole_number():
+    with threads.thread_budget(np.int64(1)) as budget:
+        assert budget == 1 and type(budget) is int
+    assert threads.worker_threads(np.int32(2)) == max(1, threads.available_cores() // 2)
+
+
 @pytest.mark.parametrize(("budget", "jobs", "each"), [(2, 1, 2), (2, 2, 1), (2, 3, 1), (5, 2, 2), (8, 4, 2)])
 def test_jobs_divide_the_budget_among_the_workers(budget, jobs, each):
     with threads.thread_budget(budget):
