@@ -23,10 +23,10 @@ from typing import Annotated, Optional
 
 import typer
 
-from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, progress_bar, stderr_console
-from dicpipe.correlate.interp import DEFAULT_INTERPOLATION, INTERPOLATIONS
-from dicpipe.correlate.pipeline import (DEFAULT_SEARCH_RADIUS, DEFAULT_STEP, DEFAULT_SUBSET_SIZE,
-                                        DEFAULT_ZNCC_THRESHOLD, INITIAL_GUESSES)
+from dicpipe.cli._common import (OverwriteOption, QuietOption, ThreadsOption, handle_errors, progress_bar,
+                                 stderr_console, with_thread_budget)
+from dicpipe.choices import (DEFAULT_INTERPOLATION, DEFAULT_SEARCH_RADIUS, DEFAULT_STEP, DEFAULT_SUBSET_SIZE,
+                             DEFAULT_ZNCC_THRESHOLD, INITIAL_GUESSES, INTERPOLATIONS)
 from dicpipe.errors import ParameterError
 
 SUMMARY_NAME = "sequence.json"
@@ -98,6 +98,7 @@ def _tolerance(text: str | None):
 
 
 @handle_errors
+@with_thread_budget
 def command(
     reference: Annotated[Path, typer.Argument(help="Reference image (TIFF 8/16-bit/float, PNG, BMP, JPEG).")],
     deformed: Annotated[list[Path], typer.Argument(
@@ -154,11 +155,13 @@ def command(
              "image, accumulated back to REFERENCE) or every:N (reference refreshed every N images).")
     ] = "fixed",
     jobs: Annotated[int, typer.Option(
-        help="Sequences in fixed mode: images measured in N worker processes (other modes run in "
-             "order, since each image depends on the previous one).")] = 1,
+        help="Sequences in fixed mode: images measured in N worker processes, each with --threads / N "
+             "threads (at least 1); other modes run in order, since each image depends on the previous "
+             "one.")] = 1,
     resume: Annotated[bool, typer.Option(
         "--resume", help="Sequences in fixed mode: keep the results of an interrupted run that are complete "
                          "(same images and options, by content hash) and measure the others.")] = False,
+    threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -199,6 +202,7 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
     from dicpipe.io.atomic import check_outputs
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image
+    from dicpipe.threads import budget
 
     check_outputs([output], overwrite=overwrite, inputs=[reference, deformed, mask])
     started = time.perf_counter()
@@ -230,6 +234,7 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
         "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
     }
     field.meta["timings"]["load"] = load_seconds
+    field.meta["threads"] = budget()
     save_result(output, field)
     typer.echo(str(output))
     if not quiet:
@@ -264,6 +269,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image, sha256_file
     from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
+    from dicpipe.threads import budget
 
     if parse_reference_mode(reference_mode) is not None and resume:
         msg = (f"--resume continues only --reference-mode fixed sequences; in {reference_mode} mode each image "
@@ -339,7 +345,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
             correlate_sequence(reference_image.data, [_ImageLoader(path) for path in images], options,
                                reference_mode=reference_mode, mask=None if mask_image is None else mask_image.data,
                                jobs=jobs, on_result=write, progress=callback, completed=done)
-    summary = {"reference": str(reference), "reference_mode": reference_mode, "jobs": jobs,
+    summary = {"reference": str(reference), "reference_mode": reference_mode, "jobs": jobs, "threads": budget(),
                "n_images": len(images), "n_failed": len(failures), "n_resumed": len(done),
                "seconds": round(time.perf_counter() - started, 3), "images": [rows[k] for k in sorted(rows)]}
     with atomic_outputs([summary_path]) as (temporary,):
