@@ -79,6 +79,13 @@ PAPER_CORRELATION_CHANGE = 1e-8
 # has reached the precision floor and counts as converged.
 PAPER_FLOOR_START = 1e-4
 PAPER_STALL_RATIO = 0.5
+# Cheap failures: a point stops early as NOT_CONVERGED when, from iteration
+# EARLY_STOP_ITERATION on, its ZNCC is below EARLY_STOP_ZNCC, or when its increment has grown
+# GROWING_STEPS times in a row while above GROWING_STEP_FLOOR px.
+EARLY_STOP_ITERATION = 10**9
+EARLY_STOP_ZNCC = 0.0
+GROWING_STEP_FLOOR = np.inf
+GROWING_STEPS = 10**9
 DEFAULT_CHUNK_POINTS = 256  # 64-256 within the run-to-run noise, 512 slower (bench_icgn.py --section speed)
 
 # A reference subset whose grey-level standard deviation is below this fraction of the whole
@@ -387,6 +394,19 @@ def refine_points(
     >>> np.round(out.params[0, :2], 3).tolist(), int(out.status[0])
     ([0.3, -0.2], 0)
     """
+    return _refine_points(reference, deformed, x, y, initial, options, progress, _KernelContext)
+
+
+def _refine_points_numpy(reference, deformed, x, y, initial, options, *, progress=None) -> IcgnResult:
+    """The NumPy/BLAS implementation that the kernels replaced, kept only for the speed ratio.
+
+    benchmarks/bench_icgn.py --section speed times it against :func:`refine_points` in the
+    same run; its float32 BLAS sums make results depend on the chunk (not for production).
+    """
+    return _refine_points(reference, deformed, x, y, initial, options, progress, _Context)
+
+
+def _refine_points(reference, deformed, x, y, initial, options, progress, context_type) -> IcgnResult:
     ref, x, y, init = _check_inputs(reference, deformed, x, y, initial, options)
     n_points = x.size
     n_params = options.n_params
@@ -422,7 +442,7 @@ def refine_points(
     todo = np.flatnonzero(finite)
     chunk = int(options.chunk_points)
     n_chunks = max(1, -(-todo.size // chunk))
-    context = _Context(options, deformed, window32, grad_x, grad_y, row0, col0, global_std)
+    context = context_type(options, deformed, window32, grad_x, grad_y, row0, col0, global_std)
     skipped = n_points - todo.size
     for index in range(n_chunks):
         sel = todo[index * chunk : (index + 1) * chunk]
@@ -746,3 +766,89 @@ class _Active:
         self.x, self.y = self.x[keep], self.y[keep]
         self.f_norm = self.f_norm[keep]
         self.jac, self.inverse, self.constant = self.jac[keep], self.inverse[keep], self.constant[keep]
+
+
+class _KernelContext:
+    """The compiled path (dicpipe.correlate.icgn_kernels): what every chunk shares."""
+
+    def __init__(self, options, deformed, window, grad_x, grad_y, row0, col0, global_std):
+        from dicpipe.correlate import icgn_kernels  # numba: loaded only when a refinement runs
+
+        self.kernels = icgn_kernels
+        self.options = options
+        self.deformed = deformed
+        self.window = np.ascontiguousarray(window, dtype=np.float32)
+        self.grad_x = np.ascontiguousarray(grad_x, dtype=np.float32)
+        self.grad_y = np.ascontiguousarray(grad_y, dtype=np.float32)
+        self.row0, self.col0 = row0, col0
+        self.quadratic = options.shape_function == "quadratic"
+        self.size = int(options.subset_size)
+        self.half = self.size // 2
+        self.n_samples = self.size * self.size
+        # subset offsets divided by the half-width (xn, yn of the steepest-descent images)
+        self.normalised = np.arange(-self.half, self.half + 1, dtype=np.float64) / self.half
+        self.inv_scales = 1.0 / _param_scales(float(self.half), self.quadratic)
+        self.texture_floor = MIN_RELATIVE_TEXTURE * global_std * np.sqrt(self.n_samples)
+        tol = options.tolerance
+        self.paper = isinstance(tol, str)
+        self.tolerance = 0.0 if self.paper else float(tol)
+        self.grid_scale, self.grid_offset = (float(v) for v in deformed.grid_transform)
+        self.x_range = tuple(v * self.grid_scale + self.grid_offset for v in deformed.x_range)
+        self.y_range = tuple(v * self.grid_scale + self.grid_offset for v in deformed.y_range)
+
+    def _precompute(self, x, y):
+        k, n_params = x.size, self.options.n_params
+        rows = (y - self.row0 - self.half).astype(np.int64)
+        cols = (x - self.col0 - self.half).astype(np.int64)
+        f_mean, f_norm = np.zeros(k), np.zeros(k)
+        inverse, constant = np.zeros((k, n_params, n_params)), np.zeros((k, n_params))
+        code = np.zeros(k, dtype=np.int8)
+        self.kernels.precompute(self.window, self.grad_x, self.grad_y, rows, cols, self.normalised, n_params,
+                                self.texture_floor, MAX_CONDITION, f_mean, f_norm, inverse, constant, code)
+        return rows, cols, f_mean, f_norm, inverse, constant, code
+
+    def refine_chunk(self, x, y, init):
+        kernels, options = self.kernels, self.options
+        k = x.size
+        status = np.full(k, int(Status.OK), dtype=np.int8)
+        iterations = np.zeros(k, dtype=np.int64)
+        zncc = np.full(k, np.nan)
+        rows, cols, f_mean, f_norm, inverse, constant, code = self._precompute(x, y)
+        status[code == kernels.TEXTURELESS] = Status.NO_TEXTURE
+        status[code == kernels.ILL] = Status.ILL_CONDITIONED
+        with np.errstate(over="ignore", invalid="ignore"):
+            matrices = np.ascontiguousarray(_warp_matrices(init, self.quadratic))
+        active = np.flatnonzero(code == kernels.USABLE)
+        previous_zncc = np.full(k, np.nan)
+        previous_norm = np.full(k, np.inf)
+        growth = np.zeros(k, dtype=np.int64)
+        map_x = np.empty((active.size, self.n_samples), dtype=np.float32)
+        map_y = np.empty_like(map_x)
+        inside = np.empty(active.size, dtype=np.bool_)
+        outcome = np.empty(active.size, dtype=np.int8)
+        (x_lo, x_hi), (y_lo, y_hi) = self.x_range, self.y_range
+        for iteration in range(1, options.max_iterations + 1):
+            m = active.size
+            if m == 0:
+                break
+            kernels.warp_positions(active, x, y, matrices, self.size, self.grid_scale, self.grid_offset,
+                                   x_lo, x_hi, y_lo, y_hi, map_x[:m], map_y[:m], inside[:m])
+            g = np.ascontiguousarray(self.deformed.sample_grid(map_x[:m], map_y[:m]), dtype=np.float32)
+            kernels.gauss_newton_update(
+                active, inside[:m], g, self.window, self.grad_x, self.grad_y, rows, cols, self.normalised, f_mean, f_norm,
+                inverse, constant, self.inv_scales, matrices, zncc, previous_zncc, previous_norm, growth,
+                iteration, self.paper, self.tolerance, PAPER_PARAMETER_CHANGE, PAPER_CORRELATION_CHANGE,
+                PAPER_FLOOR_START, PAPER_STALL_RATIO, EARLY_STOP_ITERATION, EARLY_STOP_ZNCC,
+                GROWING_STEP_FLOOR, GROWING_STEPS, outcome[:m])
+            result = outcome[:m]
+            iterations[active] = iteration
+            left = active[result == kernels.LEFT]
+            iterations[left] = iteration - 1
+            status[left] = Status.LEFT_IMAGE
+            status[active[(result == kernels.DIVERGED) | (result == kernels.STOPPED)]] = Status.NOT_CONVERGED
+            active = active[result == kernels.RUNNING]
+        # points still active after the last iteration did not converge
+        status[active] = Status.NOT_CONVERGED
+        with np.errstate(over="ignore", invalid="ignore"):
+            params = _params_from_matrices(matrices, self.quadratic)
+        return params, zncc, iterations, status
