@@ -20,8 +20,15 @@ Sections (``--section``, default all):
     Error and iterations against the convergence tolerance (and ``"paper"``).
 ``speed``
     1000 x 1000 blob pair, subset 31, step 5 (37,636 points), refinement only (the
-    interpolant is built beforehand and timed separately): points/s and mean iterations,
-    for several interpolations, chunk sizes and both shape functions.
+    interpolant is built beforehand and timed separately): first the compiled kernels
+    (``refine_points``) against the NumPy/BLAS path they replaced (``_refine_points_numpy``,
+    its default chunk of 256 points) in the same run, alternating, with the ratio; where the
+    kernels' time goes (kernels, ``cv2.remap``, the rest); the JIT costs measured in fresh
+    processes (``import numba``, loading the cached kernels, compiling them into an empty
+    cache); then points/s and mean iterations for several interpolations, chunk sizes and
+    both shape functions.
+``kernel``
+    The first three parts of ``speed`` alone.
 ``conditioning``
     Condition numbers of the Gauss-Newton Hessians of speckle subsets (justifies the
     ILL_CONDITIONED threshold).
@@ -42,7 +49,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
 import sys
+import tempfile
 import time
 import tracemalloc
 from pathlib import Path
@@ -233,16 +243,153 @@ def speed_pair():
     return reference, deformed, field, X, Y
 
 
+def _initial_guess(field, X, Y):
+    u, v = field(X, Y)
+    initial = np.zeros((X.size, 6))
+    initial[:, 0], initial[:, 1] = np.round(u), np.round(v)
+    return initial
+
+
+def _kernel_against_numpy(args, reference, interpolant, field, X, Y):
+    """Points/s of the compiled kernels and of the NumPy path, alternating in one run."""
+    initial = _initial_guess(field, X, Y)
+    prepared = icgn.prepare_reference(reference)
+    paths = {"kernels (refine_points)": lambda: refine_points(prepared, interpolant, X, Y, initial,
+                                                              IcgnOptions(subset_size=SUBSET)),
+             "NumPy (_refine_points_numpy, chunk 256)": lambda: icgn._refine_points_numpy(
+                 prepared, interpolant, X, Y, initial, IcgnOptions(subset_size=SUBSET, chunk_points=256))}
+    paths["kernels (refine_points)"]()  # JIT cache load outside the timing
+    best = {name: np.inf for name in paths}
+    results = {}
+    for _ in range(args.repeat):
+        for name, call in paths.items():
+            start = time.perf_counter()
+            results[name] = call()
+            best[name] = min(best[name], time.perf_counter() - start)
+    new, old = (results[name] for name in paths)
+    ok = (new.status == Status.OK) & (old.status == Status.OK)
+    difference = np.max(np.abs(new.params[ok, :2] - old.params[ok, :2]))
+    load = os.getloadavg()[0]
+    print(f"## Speed: compiled kernels against the NumPy path, {X.size} points, {DEFAULT_INTERPOLATION}, affine, "
+          f"best of {args.repeat} (alternating; load average {load:.1f} on {os.cpu_count()} cores)")
+    print()
+    print("| path | refine s | points/s | mean iterations |")
+    print("|---|---:|---:|---:|")
+    for name, result in results.items():
+        print(f"| {name} | {best[name]:.2f} | {X.size / best[name]:,.0f} | {result.iterations.mean():.2f} |")
+    names = list(paths)
+    print()
+    print(f"ratio kernels / NumPy: {best[names[1]] / best[names[0]]:.1f}x; largest |u, v| difference between the "
+          f"paths {difference:.1e} px; numba threads {_numba_threads()}")
+    print()
+
+
+def _numba_threads():
+    import numba
+
+    return numba.get_num_threads()
+
+
+def _where_the_time_goes(reference, interpolant, field, X, Y):
+    """Wall time of each kernel, of the sampling (cv2.remap) and of the rest, in one refinement."""
+    from dicpipe.correlate import icgn_kernels
+
+    initial = _initial_guess(field, X, Y)
+    prepared = icgn.prepare_reference(reference)
+    spent = {}
+
+    def timed(name, function):
+        def wrapper(*a):
+            start = time.perf_counter()
+            out = function(*a)
+            spent[name] = spent.get(name, 0.0) + time.perf_counter() - start
+            return out
+        return wrapper
+
+    originals = {name: getattr(icgn_kernels, name) for name in ("precompute", "warp_positions", "gauss_newton_update")}
+    sample_grid = type(interpolant).sample_grid
+    for name, function in originals.items():
+        setattr(icgn_kernels, name, timed(name, function))
+    type(interpolant).sample_grid = timed("sampling (Interpolant.sample_grid: cv2.remap)", sample_grid)
+    try:
+        start = time.perf_counter()
+        refine_points(prepared, interpolant, X, Y, initial, IcgnOptions(subset_size=SUBSET))
+        total = time.perf_counter() - start
+    finally:
+        for name, function in originals.items():
+            setattr(icgn_kernels, name, function)
+        type(interpolant).sample_grid = sample_grid
+    spent["the rest (Python, NumPy bookkeeping)"] = total - sum(spent.values())
+    print(f"## Where the time goes (kernels path, one refinement of {X.size} points: {total:.2f} s)")
+    print()
+    print("| part | s | share |")
+    print("|---|---:|---:|")
+    for name, seconds in spent.items():
+        print(f"| {name} | {seconds:.3f} | {seconds / total:.0%} |")
+    print()
+
+
+_JIT_PROBE = """
+import time
+start = time.perf_counter()
+import numba
+numba_import = time.perf_counter() - start
+import numpy as np
+from dicpipe.correlate.icgn import IcgnOptions, refine_points
+from dicpipe.correlate.interp import build_interpolant
+yy, xx = np.mgrid[0:64, 0:64].astype(float)
+image = (np.sin(xx / 3.1) * np.cos(yy / 2.3) + np.sin((xx + yy) / 4.7)).astype(np.float32)
+deformed = build_interpolant(image, "linear")
+def refine():
+    start = time.perf_counter()
+    refine_points(image, deformed, np.array([32.0]), np.array([32.0]), np.zeros((1, 6)), IcgnOptions(subset_size=21))
+    return time.perf_counter() - start
+first = refine()
+second = refine()
+print(numba_import, first - second)
+"""
+
+
+def _jit_costs():
+    """``import numba``, loading the cached kernels, and compiling them (empty cache), in fresh processes."""
+    def probe(env):
+        out = subprocess.run([sys.executable, "-c", _JIT_PROBE], capture_output=True, text=True, env=env, check=True)
+        return [float(v) for v in out.stdout.split()]
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        _, compile_time = probe(env)  # an empty cache: compile and write it
+        numba_import, load_time = probe(env)  # the cache just written
+    print("## JIT costs (fresh processes; the compile is paid once per machine, the cache is on disk)")
+    print()
+    print("| cost | s |")
+    print("|---|---:|")
+    print(f"| import numba | {numba_import:.2f} |")
+    print(f"| load the cached kernels (first refine_points call minus the second) | {load_time:.2f} |")
+    print(f"| compile the kernels into an empty cache (first call minus the second) | {compile_time:.2f} |")
+    print()
+
+
+def section_kernel(args):
+    reference, deformed, field, X, Y = speed_pair()
+    interpolant = build_interpolant(deformed)
+    _kernel_against_numpy(args, reference, interpolant, field, X, Y)
+    _where_the_time_goes(reference, interpolant, field, X, Y)
+    _jit_costs()
+
+
 def section_speed(args):
+    section_kernel(args)
     reference, deformed, field, X, Y = speed_pair()
     print(f"## Speed: 1000 x 1000 blob pair, subset {SUBSET}, step 5, {X.size} points, refinement only "
           f"(best of {args.repeat}; 2 shared cores: pessimistic)")
     print()
     print("| interpolation | shape function | chunk points | build s | refine s | points/s | mean iterations | RMS error px |")
     print("|---|---|---:|---:|---:|---:|---:|---:|")
-    cases = [(DEFAULT_INTERPOLATION, "affine", c) for c in (64, 128, 256, 512)]
-    cases += [("bspline5-up4", "affine", 256), ("bspline5-up8", "affine", 256), ("linear", "affine", 256),
-              ("bspline3", "affine", 256), ("bspline5", "affine", 256), (DEFAULT_INTERPOLATION, "quadratic", 256)]
+    chunk = icgn.DEFAULT_CHUNK_POINTS
+    cases = [(DEFAULT_INTERPOLATION, "affine", c) for c in (256, 1024, 2048, 4096)]
+    cases += [("bspline5-up4", "affine", chunk), ("bspline5-up8", "affine", chunk), ("linear", "affine", chunk),
+              ("bspline3", "affine", chunk), ("bspline5", "affine", chunk), (DEFAULT_INTERPOLATION, "quadratic", chunk)]
     built = {}
     for method, shape_function, chunk in cases:
         if method not in built:
@@ -373,7 +520,8 @@ def section_memory_2000(args):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--section", default="all",
-                        choices=["accuracy", "noise", "tolerance", "conditioning", "speed", "memory", "memory2000", "all"])
+                        choices=["accuracy", "noise", "tolerance", "conditioning", "kernel", "speed", "memory", "memory2000",
+                                 "all"])
     parser.add_argument("--repeat", type=int, default=3, help="repetitions of each speed case (best is kept)")
     parser.add_argument("--noise-repeats", type=int, default=3, help="noise draws per noise level")
     parser.add_argument("--memory-points", type=int, default=1_000_000, help="points of the 2000 px memory case")
@@ -385,11 +533,13 @@ def main() -> None:
     print("# Extended DIC (IC-GN) benchmark")
     print()
     sections = {"accuracy": section_accuracy, "noise": section_noise, "tolerance": section_tolerance,
-                "conditioning": section_conditioning, "speed": section_speed, "memory": section_memory,
+                "conditioning": section_conditioning, "kernel": section_kernel, "speed": section_speed, "memory": section_memory,
                 "memory2000": section_memory_2000}
     for name, function in sections.items():
         if args.section in (name, "all"):
             start = time.perf_counter()
+            if name == "kernel" and args.section == "all":
+                continue  # part of "speed"
             function(args)
             print(f"(section {name}: {time.perf_counter() - start:.0f} s)")
             print()

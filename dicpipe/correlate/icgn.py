@@ -86,7 +86,7 @@ EARLY_STOP_ITERATION = 10**9
 EARLY_STOP_ZNCC = 0.0
 GROWING_STEP_FLOOR = np.inf
 GROWING_STEPS = 10**9
-DEFAULT_CHUNK_POINTS = 256  # 64-256 within the run-to-run noise, 512 slower (bench_icgn.py --section speed)
+DEFAULT_CHUNK_POINTS = 2048  # bench_icgn.py --section speed (chunk sizes); about 12 kB per point
 
 # A reference subset whose grey-level standard deviation is below this fraction of the whole
 # image's is NO_TEXTURE; one whose Gauss-Newton Hessian (px-scaled parameters) has a condition number

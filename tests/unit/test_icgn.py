@@ -190,6 +190,48 @@ def test_chunking_gives_identical_results(pairs):
     assert all(a[0] < b[0] for a, b in zip(calls, calls[1:]))
 
 
+@pytest.mark.parametrize("shape_function, tolerance", [("affine", DEFAULT_TOLERANCE), ("quadratic", "paper")])
+def test_numba_thread_count_does_not_change_results(pairs, shape_function, tolerance):
+    numba = pytest.importorskip("numba")
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has a single thread on this machine")
+    reference, deformed, field = pairs["rotation"]
+    X, Y = grid_points(step=7.0)
+    initial = rounded_guess(field, X, Y)
+    options = IcgnOptions(subset_size=31, shape_function=shape_function, tolerance=tolerance)
+    before = numba.get_num_threads()
+    results = []
+    try:
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            results.append(refine_points(reference, deformed, X, Y, initial, options))
+    finally:
+        numba.set_num_threads(before)
+    for name in ("params", "zncc", "iterations", "status"):
+        np.testing.assert_array_equal(getattr(results[0], name), getattr(results[1], name))
+
+
+@pytest.mark.parametrize("shape_function", ["affine", "quadratic"])
+@pytest.mark.parametrize("name", ["translation", "affine", "rotation", "quadratic"])
+def test_kernels_agree_with_the_numpy_path(pairs, name, shape_function):
+    from dicpipe.correlate.icgn import _refine_points_numpy
+
+    reference, deformed, field = pairs[name]
+    X, Y = grid_points()
+    initial = rounded_guess(field, X, Y)
+    options = IcgnOptions(subset_size=31, shape_function=shape_function)
+    new = refine_points(reference, deformed, X, Y, initial, options)
+    old = _refine_points_numpy(reference, deformed, X, Y, initial, options)
+    np.testing.assert_array_equal(new.status, old.status)
+    # measured on these pairs: |u, v| differences at most 2.0e-5 px (a point that stopped one
+    # iteration apart, both within the 1e-3 px tolerance; 1.7e-6 otherwise), gradients 8.9e-7,
+    # second derivatives 4.6e-7, ZNCC 2.9e-7 (float64 sums against float32 BLAS products)
+    np.testing.assert_allclose(new.params[:, :2], old.params[:, :2], rtol=0, atol=5e-5)
+    np.testing.assert_allclose(new.params[:, 2:6], old.params[:, 2:6], rtol=0, atol=3e-6)
+    np.testing.assert_allclose(new.params[:, 6:], old.params[:, 6:], rtol=0, atol=1.5e-6)
+    np.testing.assert_allclose(new.zncc, old.zncc, rtol=0, atol=1e-6)
+
+
 def test_non_converging_points_are_flagged(pairs):
     reference, deformed, field = pairs["affine"]
     X, Y = grid_points()
