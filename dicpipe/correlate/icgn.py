@@ -79,13 +79,12 @@ PAPER_CORRELATION_CHANGE = 1e-8
 # has reached the precision floor and counts as converged.
 PAPER_FLOOR_START = 1e-4
 PAPER_STALL_RATIO = 0.5
-# Cheap failures: a point stops early as NOT_CONVERGED when, from iteration
-# EARLY_STOP_ITERATION on, its ZNCC is below EARLY_STOP_ZNCC, or when its increment has grown
-# GROWING_STEPS times in a row while above GROWING_STEP_FLOOR px.
-EARLY_STOP_ITERATION = 10**9
-EARLY_STOP_ZNCC = 0.0
-GROWING_STEP_FLOOR = np.inf
-GROWING_STEPS = 10**9
+# Cheap failures: a point whose ZNCC is still below EARLY_STOP_ZNCC at iteration
+# EARLY_STOP_ITERATION or later is not converging and stops there as NOT_CONVERGED (instead of
+# running to max_iterations). Chosen with benchmarks/bench_icgn.py --section early-stop; a
+# rule on growing increments was measured too and stops good points that start far away.
+EARLY_STOP_ITERATION = 10
+EARLY_STOP_ZNCC = 0.3
 DEFAULT_CHUNK_POINTS = 2048  # bench_icgn.py --section speed (chunk sizes); about 12 kB per point
 
 # A reference subset whose grey-level standard deviation is below this fraction of the whole
@@ -821,7 +820,6 @@ class _KernelContext:
         active = np.flatnonzero(code == kernels.USABLE)
         previous_zncc = np.full(k, np.nan)
         previous_norm = np.full(k, np.inf)
-        growth = np.zeros(k, dtype=np.int64)
         map_x = np.empty((active.size, self.n_samples), dtype=np.float32)
         map_y = np.empty_like(map_x)
         inside = np.empty(active.size, dtype=np.bool_)
@@ -836,10 +834,9 @@ class _KernelContext:
             g = np.ascontiguousarray(self.deformed.sample_grid(map_x[:m], map_y[:m]), dtype=np.float32)
             kernels.gauss_newton_update(
                 active, inside[:m], g, self.window, self.grad_x, self.grad_y, rows, cols, self.normalised, f_mean, f_norm,
-                inverse, constant, self.inv_scales, matrices, zncc, previous_zncc, previous_norm, growth,
-                iteration, self.paper, self.tolerance, PAPER_PARAMETER_CHANGE, PAPER_CORRELATION_CHANGE,
-                PAPER_FLOOR_START, PAPER_STALL_RATIO, EARLY_STOP_ITERATION, EARLY_STOP_ZNCC,
-                GROWING_STEP_FLOOR, GROWING_STEPS, outcome[:m])
+                inverse, constant, self.inv_scales, matrices, zncc, previous_zncc, previous_norm, iteration,
+                self.paper, self.tolerance, PAPER_PARAMETER_CHANGE, PAPER_CORRELATION_CHANGE,
+                PAPER_FLOOR_START, PAPER_STALL_RATIO, EARLY_STOP_ITERATION, EARLY_STOP_ZNCC, outcome[:m])
             result = outcome[:m]
             iterations[active] = iteration
             left = active[result == kernels.LEFT]

@@ -47,7 +47,7 @@ RUNNING = 0
 CONVERGED = 1
 DIVERGED = 2  # the sampled subset is flat or the increment's warp cannot be inverted
 LEFT = 3  # the warped subset left the deformed image (nothing sampled for it)
-STOPPED = 4  # stopped early: clearly not converging (low ZNCC or growing increments)
+STOPPED = 4  # stopped early: clearly not converging (a low ZNCC after several iterations)
 
 # Scaled steepest-descent image of each parameter (PARAM_NAMES order): gradient component
 # (0: x, 1: y) times xn^X_POWER yn^Y_POWER, xn, yn the offsets divided by the half-width.
@@ -527,10 +527,9 @@ def _deformed_moments(g, g_mean, image, grad_x, grad_y, r0, c0, normalised, f_me
 
 @njit(parallel=True, **_OPTIONS)
 def gauss_newton_update(active, inside, g, image, grad_x, grad_y, rows, cols, normalised, f_mean, f_norm, inverse,
-                        constant, inv_scales, matrices, zncc, previous_zncc, previous_norm, growth,
-                        iteration, paper, tolerance, paper_parameter_change, paper_correlation_change,
-                        floor_start, stall_ratio, early_iteration, early_zncc, growth_floor, growth_limit,
-                        outcome):
+                        constant, inv_scales, matrices, zncc, previous_zncc, previous_norm, iteration, paper,
+                        tolerance, paper_parameter_change, paper_correlation_change, floor_start, stall_ratio,
+                        early_iteration, early_zncc, outcome):
     """One inverse-compositional Gauss-Newton step of every active point, after sampling.
 
     ``g[a]`` holds the deformed subset of point ``active[a]`` sampled at its current warp
@@ -541,9 +540,8 @@ def gauss_newton_update(active, inside, g, image, grad_x, grad_y, rows, cols, no
     and the warp matrix becomes ``M(p) M(dp)^-1``. Writes ``zncc`` (of the sampled subset),
     the warp ``matrices`` and ``outcome[a]``: RUNNING, CONVERGED (tolerance on the scaled
     increment's norm, or with ``paper`` the DISTRESS criteria and the float32 floor rule),
-    DIVERGED, LEFT (``inside[a]`` False: nothing done) or STOPPED: from iteration
-    ``early_iteration`` on a ZNCC below ``early_zncc``, or ``growth_limit`` consecutive
-    increments larger than the previous one and than ``growth_floor`` px.
+    DIVERGED, LEFT (``inside[a]`` False: nothing done) or STOPPED (from iteration
+    ``early_iteration`` on, a ZNCC below ``early_zncc``: clearly not converging).
     """
     n_params = constant.shape[1]
     size = normalised.size
@@ -597,18 +595,14 @@ def gauss_newton_update(active, inside, g, image, grad_x, grad_y, rows, cols, no
             done = abs(step_sum) < paper_parameter_change and abs(correlation - previous_zncc[p]) < paper_correlation_change
             done = done or (step_norm < floor_start and step_norm > stall_ratio * previous_norm[p])
             previous_zncc[p] = correlation
+            previous_norm[p] = step_norm
         else:
             done = step_norm < tolerance
-        if step_norm > previous_norm[p] and step_norm > growth_floor:
-            growth[p] += 1
-        else:
-            growth[p] = 0
-        previous_norm[p] = step_norm
         if failed:
             outcome[a] = DIVERGED
         elif done:
             outcome[a] = CONVERGED
-        elif (iteration >= early_iteration and not correlation >= early_zncc) or growth[p] >= growth_limit:
+        elif iteration >= early_iteration and not correlation >= early_zncc:
             outcome[a] = STOPPED
         else:
             outcome[a] = RUNNING

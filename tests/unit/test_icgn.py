@@ -176,7 +176,7 @@ def test_chunking_gives_identical_results(pairs):
     reference, deformed, field = pairs["rotation"]
     X, Y = grid_points(step=7.0)
     initial = rounded_guess(field, X, Y)
-    initial[5, 0] = -40.0  # one point leaves the image, to exercise the active-set bookkeeping
+    initial[5, 0] = -60.0  # one point leaves the image, to exercise the active-set bookkeeping
     calls = []
     small = refine_points(
         reference, deformed, X, Y, initial, IcgnOptions(subset_size=31, chunk_points=7),
@@ -241,6 +241,29 @@ def test_non_converging_points_are_flagged(pairs):
     # one iteration from a whole-pixel guess leaves increments far above 1e-3 px
     assert np.all(result.status == Status.NOT_CONVERGED)
     assert np.all(np.isnan(result.params)) and np.all(result.iterations == 1)
+
+
+def test_points_that_do_not_converge_stop_early(pairs, monkeypatch):
+    from dicpipe.correlate import icgn
+
+    reference, _, _ = pairs["translation"]
+    _, unrelated = pair(SHAPE, FIELDS["translation"], seed=4)  # another speckle pattern: no match
+    deformed = build_interpolant(unrelated.astype(np.float32))
+    X, Y = grid_points()
+    options = IcgnOptions(subset_size=31)
+    early = refine_points(reference, deformed, X, Y, np.zeros((X.size, 6)), options)
+    stop_iteration = icgn.EARLY_STOP_ITERATION
+    monkeypatch.setattr(icgn, "EARLY_STOP_ITERATION", 10**9)
+    full = refine_points(reference, deformed, X, Y, np.zeros((X.size, 6)), options)
+    stopped = (early.status == Status.NOT_CONVERGED) & (early.iterations == stop_iteration)
+    # measured: 101 of 121 points stop at iteration 10 (the true count); run to the end, none of
+    # them converges (107 reach max_iterations, 11 leave the image); 2.7 times fewer iterations
+    assert stopped.sum() >= 0.75 * X.size
+    assert not np.any(full.status[stopped] == Status.OK)
+    assert np.all(full.iterations[stopped] >= stop_iteration)
+    assert full.iterations.sum() > 2 * early.iterations.sum()
+    converged = full.status == Status.OK  # (3 spurious matches) are not lost
+    np.testing.assert_array_equal(early.params[converged], full.params[converged])
 
 
 def test_non_finite_initial_guess_is_no_initial_guess(pairs):
