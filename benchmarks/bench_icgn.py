@@ -29,6 +29,12 @@ Sections (``--section``, default all):
     both shape functions.
 ``kernel``
     The first three parts of ``speed`` alone.
+``early-stop``
+    The cheap-failure rule (a point whose ZNCC is below Z from iteration T on stops as
+    NOT_CONVERGED): for several (T, Z), the good points it would stop and the iterations it
+    would save, replayed on the iterations of ``correlate_pair`` on sample_data and, when
+    ../shared/realdata exists, OpenCorr, DIC Challenge and muDIC pairs (the dog-bone has a
+    large background); ``--early-stop-timing`` also times the dog-bone with the rule on and off.
 ``conditioning``
     Condition numbers of the Gauss-Newton Hessians of speckle subsets (justifies the
     ILL_CONDITIONED threshold).
@@ -434,6 +440,129 @@ def section_conditioning(args):
     print()
 
 
+_EARLY_STOP_PAIRS = [
+    ("sample_data (simulated cantilever)", "sample_data/reference.tif", "sample_data/deformed.tif"),
+    ("OpenCorr Pattern_1 Tension", "{real}/opencorr_speckle_affine/Pattern_1.bmp",
+     "{real}/opencorr_speckle_affine/Pattern_1_Tension.bmp"),
+    ("OpenCorr Pattern_10 Shear", "{real}/opencorr_speckle_affine/Pattern_10.bmp",
+     "{real}/opencorr_speckle_affine/Pattern_10_Shear.bmp"),
+    ("DIC Challenge Sample 3 (0.5 px, noise)", "{real}/dicchallenge1_sample3_translation/Sample3 Reference.tif",
+     "{real}/dicchallenge1_sample3_translation/Sample3-005 X0.50 Y0.50 N2 C0 R0.tif"),
+    ("DIC Challenge Sample 14 L5", "{real}/dicchallenge1_sample14_sine_sweep/Sample14 Reference.tif",
+     "{real}/dicchallenge1_sample14_sine_sweep/Sample14 L5 Amp0.1b.tif"),
+    ("muDIC dog-bone 151 -> 190 (background)", "{real}/mudic_tensile_dogbone/ut_151.tif",
+     "{real}/mudic_tensile_dogbone/ut_190.tif"),
+]
+_EARLY_STOP_RULES = [(5, 0.3), (8, 0.2), (8, 0.3), (10, 0.2), (10, 0.3), (12, 0.3), (15, 0.5), (20, 0.3)]
+
+
+def _trajectories(reference, deformed):
+    """ZNCC and outcome of every point at every iteration of correlate_pair (early stop off)."""
+    from dicpipe.correlate import CorrelateOptions, correlate_pair, icgn_kernels
+
+    update = icgn_kernels.gauss_newton_update
+    chunks: dict = {}
+
+    def recording(active, *a):
+        update(active, *a)
+        zncc, outcome = a[14], a[-1]
+        trajectories = chunks.setdefault(id(zncc), ({}, zncc))[0]  # keeps the chunk's arrays alive
+        for index, point in enumerate(active):
+            trajectories.setdefault(int(point), []).append((float(zncc[point]), int(outcome[index])))
+
+    icgn_kernels.gauss_newton_update = recording
+    stop = icgn.EARLY_STOP_ITERATION
+    icgn.EARLY_STOP_ITERATION = 10**9
+    try:
+        correlate_pair(reference, deformed, CorrelateOptions(method="extended"))
+    finally:
+        icgn_kernels.gauss_newton_update = update
+        icgn.EARLY_STOP_ITERATION = stop
+    return [t for trajectories, _ in chunks.values() for t in trajectories.values()]
+
+
+def _first_stop(trajectory, iteration, zncc):
+    """The iteration at which the rule would stop this point, or None."""
+    from dicpipe.correlate import icgn_kernels
+
+    for count, (value, outcome) in enumerate(trajectory, start=1):
+        if outcome != icgn_kernels.RUNNING:
+            return None
+        if count >= iteration and not value >= zncc:
+            return count
+    return None
+
+
+def section_early_stop(args):
+    """False stops and iterations saved by the cheap-failure rule, on real and simulated pairs."""
+    from dicpipe.correlate import icgn_kernels
+    from dicpipe.io.images import read_image
+
+    real = os.environ.get("DICPIPE_REALDATA", str(Path(__file__).resolve().parents[2] / "shared" / "realdata"))
+    repo = Path(__file__).resolve().parents[1]
+    print("## Cheap failures: the early-stop rule (ZNCC below Z from iteration T on), replayed on the iterations "
+          "of `correlate_pair` (Extended DIC, defaults) with the rule off")
+    print()
+    print("Good point: converged with a final ZNCC >= 0.8 (the default --zncc-threshold). 'stopped good' counts the "
+          "good points the rule would have stopped; 'saved' the share of all iterations it would have spared.")
+    print()
+    header = " | ".join(f"T={t} Z={z}" for t, z in _EARLY_STOP_RULES)
+    print(f"| pair | trajectories | good | iterations | {header} |")
+    print("|---|---:|---:|---:|" + "---:|" * len(_EARLY_STOP_RULES))
+    for name, ref_path, def_path in _EARLY_STOP_PAIRS:
+        paths = [Path(p.format(real=real)) for p in (ref_path, def_path)]
+        paths = [p if p.is_absolute() else repo / p for p in paths]
+        if not all(p.exists() for p in paths):
+            print(f"| {name} | (not found) |")
+            continue
+        trajectories = _trajectories(*(read_image(p).data for p in paths))
+        good = [t[-1][1] == icgn_kernels.CONVERGED and t[-1][0] >= 0.8 for t in trajectories]
+        total = sum(len(t) for t in trajectories)
+        cells = []
+        for iteration, zncc in _EARLY_STOP_RULES:
+            stopped_good = saved = 0
+            for trajectory, is_good in zip(trajectories, good):
+                stop = _first_stop(trajectory, iteration, zncc)
+                if stop is not None:
+                    saved += len(trajectory) - stop
+                    stopped_good += is_good
+            cells.append(f"{stopped_good} / {saved / total:.0%}")
+        print(f"| {name} | {len(trajectories)} | {sum(good)} | {total} | " + " | ".join(cells) + " |")
+    print()
+    print(f"(cells: stopped good / saved; refine_points uses T={icgn.EARLY_STOP_ITERATION}, "
+          f"Z={icgn.EARLY_STOP_ZNCC})")
+    print()
+    if args.early_stop_timing:
+        _early_stop_timing(real)
+
+
+def _early_stop_timing(real):
+    """The whole dog-bone command with the rule on and off (slow: minutes)."""
+    from dicpipe.correlate import CorrelateOptions, correlate_pair
+    from dicpipe.io.images import read_image
+
+    folder = Path(real) / "mudic_tensile_dogbone"
+    reference, deformed = (read_image(folder / name).data for name in ("ut_151.tif", "ut_190.tif"))
+    print("## Cheap failures: muDIC dog-bone 151 -> 190, correlate_pair defaults (Extended DIC), rule on and off")
+    print()
+    print("| early stop | time s | refinement s | valid points | mean iterations |")
+    print("|---|---:|---:|---:|---:|")
+    stop = icgn.EARLY_STOP_ITERATION
+    for label, iteration in (("on", stop), ("off", 10**9)):
+        icgn.EARLY_STOP_ITERATION = iteration
+        try:
+            start = time.perf_counter()
+            result = correlate_pair(reference, deformed, CorrelateOptions(method="extended"))
+            elapsed = time.perf_counter() - start
+        finally:
+            icgn.EARLY_STOP_ITERATION = stop
+        valid = int(np.sum(result.status == Status.OK))
+        print(f"| {label} | {elapsed:.1f} | {result.meta['timings'].get('refinement', float('nan')):.1f} | {valid} | "
+              f"{result.meta.get('mean_iterations', float('nan')):.2f} |")
+    print(f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+    print()
+
+
 def section_memory(args):
     reference, deformed, field, X, Y = speed_pair()
     interpolant = build_interpolant(deformed)
@@ -520,11 +649,13 @@ def section_memory_2000(args):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--section", default="all",
-                        choices=["accuracy", "noise", "tolerance", "conditioning", "kernel", "speed", "memory", "memory2000",
-                                 "all"])
+                        choices=["accuracy", "noise", "tolerance", "conditioning", "kernel", "speed", "early-stop", "memory",
+                                 "memory2000", "all"])
     parser.add_argument("--repeat", type=int, default=3, help="repetitions of each speed case (best is kept)")
     parser.add_argument("--noise-repeats", type=int, default=3, help="noise draws per noise level")
     parser.add_argument("--memory-points", type=int, default=1_000_000, help="points of the 2000 px memory case")
+    parser.add_argument("--early-stop-timing", action="store_true",
+                        help="early-stop: also time the dog-bone pair with the rule on and off (minutes)")
     parser.add_argument("--memory-child", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.memory_child:
@@ -533,7 +664,8 @@ def main() -> None:
     print("# Extended DIC (IC-GN) benchmark")
     print()
     sections = {"accuracy": section_accuracy, "noise": section_noise, "tolerance": section_tolerance,
-                "conditioning": section_conditioning, "kernel": section_kernel, "speed": section_speed, "memory": section_memory,
+                "conditioning": section_conditioning, "kernel": section_kernel, "speed": section_speed,
+                "early-stop": section_early_stop, "memory": section_memory,
                 "memory2000": section_memory_2000}
     for name, function in sections.items():
         if args.section in (name, "all"):
