@@ -20,13 +20,16 @@ so that a reference subset point at offset ``(dx, dy)`` from the point of intere
 
 (a Taylor series of the Lagrangian displacement about the point; CONVENTIONS.md).
 
-How the work is organised (Pan, Li & Tong 2013): the reference subsets, their gradients,
-the steepest-descent images and the inverse Hessians are computed once per point; each
-iteration then warps the subset grid of every active point of a chunk with one matrix
-product, samples the deformed image for the whole chunk in one ``Interpolant.sample_grid``
-(``cv2.remap``) call and obtains the increments and the ZNCC with one batched matrix
-product. Points that converge leave the chunk's active set. Chunks of ``chunk_points``
-points (default 256: 47 MB peak for 37,636 points, benchmarks/bench_icgn.py) bound memory.
+How the work is organised (Pan, Li & Tong 2013): the inverse Hessians and the constant part
+of the increments are computed once per point; each iteration then writes the warped subset
+grid of every active point of a chunk, samples the deformed image for the whole chunk in one
+``Interpolant.sample_grid`` (``cv2.remap``) call and updates every point's warp. Everything
+but the sampling runs in the compiled loops of :mod:`dicpipe.correlate.icgn_kernels` (numba,
+loaded when a refinement runs, compiled once per machine into an on-disk cache), one point
+per thread with float64 sums in a fixed order: a point's result does not depend on its chunk,
+the number of threads or the CPU. Points that converge leave the chunk's active set. Chunks
+of ``chunk_points`` points (default 2048, about 12 kB each: maps, samples, inverse Hessians)
+bound memory; docs/performance.md has the figures.
 
 References
 ----------
@@ -114,8 +117,8 @@ class IcgnOptions:
         below this; ``"paper"`` selects the DISTRESS paper's criteria (change of the sum of
         the parameters < 0.5e-8 and change of ZNCC < 1e-8).
     chunk_points : int
-        Points refined together in one vectorised chunk (bounds the memory: about
-        ``chunk_points * subset_size**2 * (n_params + 8) * 4`` bytes).
+        Points refined together in one chunk (bounds the memory: about
+        ``chunk_points * subset_size**2 * 12`` bytes).
     """
 
     subset_size: int
@@ -365,13 +368,19 @@ def refine_points(
     gradients from the derivative of the quintic B-spline,
     :func:`dicpipe.correlate.interp.reference_gradients`), ``H = sum J^T J``, ``f`` and
     ``g`` the reference and warped deformed subsets and ``df``, ``dg`` their root sums of
-    squared deviations. ``H^-1 J^T`` is computed once per point, so that an iteration costs
-    one sampling and one matrix product. The warp is updated inverse-compositionally,
+    squared deviations. ``H^-1`` and ``H^-1 J^T (f - f_mean)`` are computed once per point;
+    an iteration samples the deformed subset (``cv2.remap``) and forms ``J^T (g - g_mean)``
+    on the fly from the reference gradients and the subset offsets, in compiled loops
+    (:mod:`dicpipe.correlate.icgn_kernels`) with float64 sums in a fixed order, so that the
+    result of a point depends neither on ``chunk_points`` nor on the number of numba threads
+    (``numba.get_num_threads()``). The warp is updated inverse-compositionally,
     ``W(p) <- W(p) o W(dp)^-1`` (3x3 matrices for the affine warp, the 6x6 matrices of Gao
     et al. 2015 for the quadratic one). Status codes: NO_TEXTURE (reference subset without
     grey-level variation), ILL_CONDITIONED (Hessian condition number above
     ``MAX_CONDITION``), LEFT_IMAGE (a warped subset sample outside the deformed image's
-    pixels), NOT_CONVERGED (no convergence within ``max_iterations``).
+    pixels), NOT_CONVERGED (no convergence within ``max_iterations``; or, a cheap failure,
+    a ZNCC still below ``EARLY_STOP_ZNCC`` at iteration ``EARLY_STOP_ITERATION`` or later).
+    ``iterations`` counts the iterations made, the early-stopped ones included.
 
     With ``tolerance="paper"`` a point converges when the change of the sum of its
     parameters is below 0.5e-8 and the change of its ZNCC below 1e-8 (the DISTRESS paper's
@@ -456,9 +465,9 @@ def _refine_points(reference, deformed, x, y, initial, options, progress, contex
     return IcgnResult(params, zncc, iterations, status)
 
 
-# OpenBLAS runs a matrix product above about 1e6 multiply-adds on several threads; on a
-# loaded 2-core machine that made the (points x terms) @ (terms x samples) product of the
-# warp 100 times slower (measured: 32 ms instead of 0.04 ms for 256 x 6 @ 6 x 961). Products
+# The NumPy path (kept for the benchmark's ratio). OpenBLAS runs a matrix product above
+# about 1e6 multiply-adds on several threads; on a loaded 2-core machine that made the
+# (points x terms) @ (terms x samples) product of the warp 100 times slower (measured: 32 ms instead of 0.04 ms for 256 x 6 @ 6 x 961). Products
 # are therefore split into row blocks below that size, which stay single-threaded.
 _BLAS_BLOCK = 600_000
 
@@ -475,7 +484,7 @@ def _product_in_blocks(left: np.ndarray, right: np.ndarray) -> np.ndarray:
 
 
 class _Context:
-    """What every chunk shares: the subset geometry, the images, the options."""
+    """The NumPy/BLAS path of :func:`_refine_points_numpy` (benchmark only): what every chunk shares."""
 
     def __init__(self, options, deformed, window, grad_x, grad_y, row0, col0, global_std):
         self.options = options

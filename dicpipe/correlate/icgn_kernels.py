@@ -367,6 +367,7 @@ def warp_positions(active, x, y, matrices, size, scale, offset, x_lo, x_hi, y_lo
     half = size // 2
     n_samples = size * size
     quadratic = matrices.shape[1] == 6
+    offsets = np.arange(-half, half + 1).astype(np.float64)
     for a in prange(active.size):
         p = active[a]
         m = matrices[p]
@@ -382,12 +383,14 @@ def warp_positions(active, x, y, matrices, size, scale, offset, x_lo, x_hi, y_lo
                 ax = ay = 0.0
                 bx, by = m[0, 0], m[1, 0]
                 cx, cy = m[0, 1] * dy + m[0, 2], m[1, 1] * dy + m[1, 2]
+            row_x = map_x[a, r * size:(r + 1) * size]
+            row_y = map_y[a, r * size:(r + 1) * size]
             for c in range(size):
-                dx = np.float64(c - half)
-                ox = (ax * dx + bx) * dx + cx
-                oy = (ay * dx + by) * dx + cy
-                map_x[a, r * size + c] = np.float32((px + ox) * scale + offset)
-                map_y[a, r * size + c] = np.float32((py + oy) * scale + offset)
+                dx = offsets[c]
+                row_x[c] = np.float32((px + ((ax * dx + bx) * dx + cx)) * scale + offset)
+            for c in range(size):
+                dx = offsets[c]
+                row_y[c] = np.float32((py + ((ay * dx + by) * dx + cy)) * scale + offset)
         ok = True
         step = 1 if quadratic else size - 1
         for r in range(0, size, step):
@@ -546,12 +549,16 @@ def gauss_newton_update(active, inside, g, image, grad_x, grad_y, rows, cols, no
     n_params = constant.shape[1]
     size = normalised.size
     dim = matrices.shape[1]
+    # per-point work space, allocated once per call
+    vectors = np.empty((active.size, 3, n_params))
+    matrices_work = np.empty((active.size, 3, dim, dim))
     for a in prange(active.size):
         p = active[a]
         if not inside[a]:
             outcome[a] = LEFT
             continue
-        b = np.empty(n_params)
+        b, scaled_step, step = vectors[a, 0], vectors[a, 1], vectors[a, 2]
+        delta, delta_inverse, work = matrices_work[a, 0], matrices_work[a, 1], matrices_work[a, 2]
         g_mean = _sample_sum(g[a]) / (size * size)
         squares, cross = _deformed_moments(g[a], g_mean, image, grad_x, grad_y, rows[p], cols[p], normalised,
                                            f_mean[p], b)
@@ -560,8 +567,6 @@ def gauss_newton_update(active, inside, g, image, grad_x, grad_y, rows, cols, no
         safe_norm = 1.0 if failed else g_norm
         correlation = cross / (f_norm[p] * safe_norm)
         ratio = f_norm[p] / safe_norm
-        scaled_step = np.empty(n_params)
-        step = np.empty(n_params)
         step_norm2 = 0.0
         step_sum = 0.0
         for i in range(n_params):
@@ -573,9 +578,6 @@ def gauss_newton_update(active, inside, g, image, grad_x, grad_y, rows, cols, no
             step_norm2 += scaled_step[i] * scaled_step[i]
             step_sum += step[i]
         step_norm = np.sqrt(step_norm2)
-        delta = np.empty((dim, dim))
-        delta_inverse = np.empty((dim, dim))
-        work = np.empty((dim, dim))
         _warp_matrix(step, delta)
         if _invert_warp(delta, delta_inverse, work):
             m = matrices[p]
