@@ -397,3 +397,25 @@ def test_absurd_finite_guesses_leave_the_image_without_warnings(pairs, shape_fun
         result = refine_points(reference, deformed, np.full(4, 80.0), np.full(4, 80.0), initial,
                                IcgnOptions(subset_size=31, shape_function=shape_function))
     np.testing.assert_array_equal(result.status, [Status.LEFT_IMAGE] * 4)
+
+
+def test_kernel_linear_algebra_matches_lapack():
+    from dicpipe.correlate import icgn_kernels
+
+    rng = np.random.default_rng(13)
+    for n in (6, 12):
+        a = rng.normal(size=(n, 3 * n)) * np.logspace(0, 2, n)[:, None]  # scales like px-scaled Hessians
+        spd = a @ a.T
+        inverse = np.empty((n, n))
+        assert icgn_kernels._cholesky_inverse(spd, inverse)
+        np.testing.assert_allclose(inverse, np.linalg.inv(spd), rtol=1e-12, atol=1e-14)
+        low, high = icgn_kernels._eigen_extremes(spd)
+        eig = np.linalg.eigvalsh(spd)
+        np.testing.assert_allclose([low, high], [eig[0], eig[-1]], rtol=1e-12)
+        general = rng.normal(size=(n, n))
+        out = np.empty((n, n))
+        det = icgn_kernels._invert_in_place(general.copy(), out)
+        np.testing.assert_allclose(det, np.linalg.det(general), rtol=1e-10)
+        np.testing.assert_allclose(out, np.linalg.inv(general), rtol=1e-9, atol=1e-12)
+    # not positive definite: refused
+    assert not icgn_kernels._cholesky_inverse(np.diag([1.0, -1.0, 2.0]), np.empty((3, 3)))
