@@ -88,6 +88,8 @@ PAPER_STALL_RATIO = 0.5
 # rule on growing increments was measured too and stops good points that start far away.
 EARLY_STOP_ITERATION = 10
 EARLY_STOP_ZNCC = 0.3
+# Below this many active points an iteration's kernels run in the calling thread only.
+PARALLEL_MIN_POINTS = 256
 DEFAULT_CHUNK_POINTS = 2048  # bench_icgn.py --section speed (chunk sizes); about 12 kB per point
 
 # A reference subset whose grey-level standard deviation is below this fraction of the whole
@@ -838,10 +840,15 @@ class _KernelContext:
             m = active.size
             if m == 0:
                 break
-            kernels.warp_positions(active, x, y, matrices, self.size, self.grid_scale, self.grid_offset,
-                                   x_lo, x_hi, y_lo, y_hi, map_x[:m], map_y[:m], inside[:m])
+            # few points: the calling thread alone (handing work to a pool thread that a loaded
+            # machine has descheduled can cost more than the work); the same per-point code
+            parallel = m >= PARALLEL_MIN_POINTS
+            positions = kernels.warp_positions if parallel else kernels.warp_positions_serial
+            update = kernels.gauss_newton_update if parallel else kernels.gauss_newton_update_serial
+            positions(active, x, y, matrices, self.size, self.grid_scale, self.grid_offset,
+                      x_lo, x_hi, y_lo, y_hi, map_x[:m], map_y[:m], inside[:m])
             g = np.ascontiguousarray(self.deformed.sample_grid(map_x[:m], map_y[:m]), dtype=np.float32)
-            kernels.gauss_newton_update(
+            update(
                 active, inside[:m], g, self.window, self.grad_x, self.grad_y, rows, cols, self.normalised, f_mean, f_norm,
                 inverse, constant, self.inv_scales, matrices, zncc, previous_zncc, previous_norm, iteration,
                 self.paper, self.tolerance, PAPER_PARAMETER_CHANGE, PAPER_CORRELATION_CHANGE,

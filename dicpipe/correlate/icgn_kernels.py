@@ -35,8 +35,17 @@ Engineering 65, 73-80, 2015. doi:10.1016/j.optlaseng.2014.05.013
 
 from __future__ import annotations
 
-import numpy as np
-from numba import njit, prange
+import os
+
+# numba's OpenMP thread pool (GNU libgomp) spins by default after each parallel loop; between
+# two kernels the cv2.remap threads then compete with spinning threads for the cores (measured:
+# the muDIC dog-bone command 41 s instead of 11 s on 2 cores, docs/performance.md). Passive
+# waiting is requested unless the user chose otherwise; libgomp reads it when numba first
+# starts its threads.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+from numba import njit, prange  # noqa: E402
 
 # precompute's per-point codes
 USABLE = 0
@@ -353,6 +362,44 @@ def precompute(image, grad_x, grad_y, rows, cols, normalised, n_params, texture_
         code[p] = USABLE
 
 
+@njit(**_OPTIONS)
+def _point_positions(m, px, py, offsets, scale, offset, x_lo, x_hi, y_lo, y_hi, map_x, map_y):
+    """:func:`warp_positions` of one point (warp matrix ``m``) into the rows ``map_x``, ``map_y``; True if inside."""
+    size = offsets.size
+    quadratic = m.shape[0] == 6
+    for r in range(size):
+        dy = offsets[r]
+        if quadratic:
+            ax, ay = m[3, 0], m[4, 0]
+            bx, by = m[3, 1] * dy + m[3, 3], m[4, 1] * dy + m[4, 3]
+            cx = m[3, 2] * (dy * dy) + m[3, 4] * dy + m[3, 5]
+            cy = m[4, 2] * (dy * dy) + m[4, 4] * dy + m[4, 5]
+        else:
+            ax = ay = 0.0
+            bx, by = m[0, 0], m[1, 0]
+            cx, cy = m[0, 1] * dy + m[0, 2], m[1, 1] * dy + m[1, 2]
+        row_x = map_x[r * size:(r + 1) * size]
+        row_y = map_y[r * size:(r + 1) * size]
+        for c in range(size):
+            dx = offsets[c]
+            row_x[c] = np.float32((px + ((ax * dx + bx) * dx + cx)) * scale + offset)
+        for c in range(size):
+            dx = offsets[c]
+            row_y[c] = np.float32((py + ((ay * dx + by) * dx + cy)) * scale + offset)
+    ok = True
+    step = 1 if quadratic else size - 1
+    for r in range(0, size, step):
+        for c in range(0, size, step):
+            gx = map_x[r * size + c]
+            gy = map_y[r * size + c]
+            if not (gx >= x_lo and gx <= x_hi and gy >= y_lo and gy <= y_hi):
+                ok = False
+    if not ok:
+        map_x[:] = np.float32(x_lo)
+        map_y[:] = np.float32(y_lo)
+    return ok
+
+
 @njit(parallel=True, **_OPTIONS)
 def warp_positions(active, x, y, matrices, size, scale, offset, x_lo, x_hi, y_lo, y_hi, map_x, map_y, inside):
     """Positions (on the interpolant's grid, float32) of the warped subset of each active point.
@@ -365,45 +412,22 @@ def warp_positions(active, x, y, matrices, size, scale, offset, x_lo, x_hi, y_lo
     gets the position ``(x_lo, y_lo)`` for all its samples, so that sampling it is harmless.
     """
     half = size // 2
-    n_samples = size * size
-    quadratic = matrices.shape[1] == 6
     offsets = np.arange(-half, half + 1).astype(np.float64)
     for a in prange(active.size):
         p = active[a]
-        m = matrices[p]
-        px, py = x[p], y[p]
-        for r in range(size):
-            dy = np.float64(r - half)
-            if quadratic:
-                ax, ay = m[3, 0], m[4, 0]
-                bx, by = m[3, 1] * dy + m[3, 3], m[4, 1] * dy + m[4, 3]
-                cx = m[3, 2] * (dy * dy) + m[3, 4] * dy + m[3, 5]
-                cy = m[4, 2] * (dy * dy) + m[4, 4] * dy + m[4, 5]
-            else:
-                ax = ay = 0.0
-                bx, by = m[0, 0], m[1, 0]
-                cx, cy = m[0, 1] * dy + m[0, 2], m[1, 1] * dy + m[1, 2]
-            row_x = map_x[a, r * size:(r + 1) * size]
-            row_y = map_y[a, r * size:(r + 1) * size]
-            for c in range(size):
-                dx = offsets[c]
-                row_x[c] = np.float32((px + ((ax * dx + bx) * dx + cx)) * scale + offset)
-            for c in range(size):
-                dx = offsets[c]
-                row_y[c] = np.float32((py + ((ay * dx + by) * dx + cy)) * scale + offset)
-        ok = True
-        step = 1 if quadratic else size - 1
-        for r in range(0, size, step):
-            for c in range(0, size, step):
-                gx = map_x[a, r * size + c]
-                gy = map_y[a, r * size + c]
-                if not (gx >= x_lo and gx <= x_hi and gy >= y_lo and gy <= y_hi):
-                    ok = False
-        inside[a] = ok
-        if not ok:
-            for s in range(n_samples):
-                map_x[a, s] = np.float32(x_lo)
-                map_y[a, s] = np.float32(y_lo)
+        inside[a] = _point_positions(matrices[p], x[p], y[p], offsets, scale, offset, x_lo, x_hi, y_lo, y_hi,
+                                     map_x[a], map_y[a])
+
+
+@njit(**_OPTIONS)
+def warp_positions_serial(active, x, y, matrices, size, scale, offset, x_lo, x_hi, y_lo, y_hi, map_x, map_y, inside):
+    """:func:`warp_positions` in the calling thread (for few points: no thread hand-over)."""
+    half = size // 2
+    offsets = np.arange(-half, half + 1).astype(np.float64)
+    for a in range(active.size):
+        p = active[a]
+        inside[a] = _point_positions(matrices[p], x[p], y[p], offsets, scale, offset, x_lo, x_hi, y_lo, y_hi,
+                                     map_x[a], map_y[a])
 
 
 @njit(**_OPTIONS)
@@ -528,6 +552,72 @@ def _deformed_moments(g, g_mean, image, grad_x, grad_y, r0, c0, normalised, f_me
     return squares, cross
 
 
+@njit(**_OPTIONS)
+def _update_point(a, active, inside, g, image, grad_x, grad_y, rows, cols, normalised, f_mean, f_norm, inverse,
+                  constant, inv_scales, matrices, zncc, previous_zncc, previous_norm, iteration, paper,
+                  tolerance, paper_parameter_change, paper_correlation_change, floor_start, stall_ratio,
+                  early_iteration, early_zncc, outcome, vectors, matrices_work):
+    """:func:`gauss_newton_update` of the point ``active[a]`` (``vectors``, ``matrices_work``: work space)."""
+    n_params = constant.shape[1]
+    size = normalised.size
+    dim = matrices.shape[1]
+    p = active[a]
+    if not inside[a]:
+        outcome[a] = LEFT
+        return
+    b, scaled_step, step = vectors[a, 0], vectors[a, 1], vectors[a, 2]
+    delta, delta_inverse, work = matrices_work[a, 0], matrices_work[a, 1], matrices_work[a, 2]
+    g_mean = _sample_sum(g[a]) / (size * size)
+    squares, cross = _deformed_moments(g[a], g_mean, image, grad_x, grad_y, rows[p], cols[p], normalised,
+                                       f_mean[p], b)
+    g_norm = np.sqrt(squares)
+    failed = not (g_norm > 0.0)
+    safe_norm = 1.0 if failed else g_norm
+    correlation = cross / (f_norm[p] * safe_norm)
+    ratio = f_norm[p] / safe_norm
+    step_norm2 = 0.0
+    step_sum = 0.0
+    for i in range(n_params):
+        acc = 0.0
+        for j in range(n_params):
+            acc += inverse[p, i, j] * b[j]
+        scaled_step[i] = -constant[p, i] + ratio * acc
+        step[i] = scaled_step[i] * inv_scales[i]
+        step_norm2 += scaled_step[i] * scaled_step[i]
+        step_sum += step[i]
+    step_norm = np.sqrt(step_norm2)
+    _warp_matrix(step, delta)
+    if _invert_warp(delta, delta_inverse, work):
+        m = matrices[p]
+        for i in range(dim):
+            for j in range(dim):
+                work[i, j] = m[i, j]
+        for i in range(dim):
+            for j in range(dim):
+                acc = 0.0
+                for k in range(dim):
+                    acc += work[i, k] * delta_inverse[k, j]
+                m[i, j] = acc
+    else:
+        failed = True
+    zncc[p] = correlation
+    if paper:
+        done = abs(step_sum) < paper_parameter_change and abs(correlation - previous_zncc[p]) < paper_correlation_change
+        done = done or (step_norm < floor_start and step_norm > stall_ratio * previous_norm[p])
+        previous_zncc[p] = correlation
+        previous_norm[p] = step_norm
+    else:
+        done = step_norm < tolerance
+    if failed:
+        outcome[a] = DIVERGED
+    elif done:
+        outcome[a] = CONVERGED
+    elif iteration >= early_iteration and not correlation >= early_zncc:
+        outcome[a] = STOPPED
+    else:
+        outcome[a] = RUNNING
+
+
 @njit(parallel=True, **_OPTIONS)
 def gauss_newton_update(active, inside, g, image, grad_x, grad_y, rows, cols, normalised, f_mean, f_norm, inverse,
                         constant, inv_scales, matrices, zncc, previous_zncc, previous_norm, iteration, paper,
@@ -546,65 +636,27 @@ def gauss_newton_update(active, inside, g, image, grad_x, grad_y, rows, cols, no
     DIVERGED, LEFT (``inside[a]`` False: nothing done) or STOPPED (from iteration
     ``early_iteration`` on, a ZNCC below ``early_zncc``: clearly not converging).
     """
-    n_params = constant.shape[1]
-    size = normalised.size
-    dim = matrices.shape[1]
-    # per-point work space, allocated once per call
-    vectors = np.empty((active.size, 3, n_params))
+    n_params, dim = constant.shape[1], matrices.shape[1]
+    vectors = np.empty((active.size, 3, n_params))  # per-point work space, allocated once per call
     matrices_work = np.empty((active.size, 3, dim, dim))
     for a in prange(active.size):
-        p = active[a]
-        if not inside[a]:
-            outcome[a] = LEFT
-            continue
-        b, scaled_step, step = vectors[a, 0], vectors[a, 1], vectors[a, 2]
-        delta, delta_inverse, work = matrices_work[a, 0], matrices_work[a, 1], matrices_work[a, 2]
-        g_mean = _sample_sum(g[a]) / (size * size)
-        squares, cross = _deformed_moments(g[a], g_mean, image, grad_x, grad_y, rows[p], cols[p], normalised,
-                                           f_mean[p], b)
-        g_norm = np.sqrt(squares)
-        failed = not (g_norm > 0.0)
-        safe_norm = 1.0 if failed else g_norm
-        correlation = cross / (f_norm[p] * safe_norm)
-        ratio = f_norm[p] / safe_norm
-        step_norm2 = 0.0
-        step_sum = 0.0
-        for i in range(n_params):
-            acc = 0.0
-            for j in range(n_params):
-                acc += inverse[p, i, j] * b[j]
-            scaled_step[i] = -constant[p, i] + ratio * acc
-            step[i] = scaled_step[i] * inv_scales[i]
-            step_norm2 += scaled_step[i] * scaled_step[i]
-            step_sum += step[i]
-        step_norm = np.sqrt(step_norm2)
-        _warp_matrix(step, delta)
-        if _invert_warp(delta, delta_inverse, work):
-            m = matrices[p]
-            for i in range(dim):
-                for j in range(dim):
-                    work[i, j] = m[i, j]
-            for i in range(dim):
-                for j in range(dim):
-                    acc = 0.0
-                    for k in range(dim):
-                        acc += work[i, k] * delta_inverse[k, j]
-                    m[i, j] = acc
-        else:
-            failed = True
-        zncc[p] = correlation
-        if paper:
-            done = abs(step_sum) < paper_parameter_change and abs(correlation - previous_zncc[p]) < paper_correlation_change
-            done = done or (step_norm < floor_start and step_norm > stall_ratio * previous_norm[p])
-            previous_zncc[p] = correlation
-            previous_norm[p] = step_norm
-        else:
-            done = step_norm < tolerance
-        if failed:
-            outcome[a] = DIVERGED
-        elif done:
-            outcome[a] = CONVERGED
-        elif iteration >= early_iteration and not correlation >= early_zncc:
-            outcome[a] = STOPPED
-        else:
-            outcome[a] = RUNNING
+        _update_point(a, active, inside, g, image, grad_x, grad_y, rows, cols, normalised, f_mean, f_norm, inverse,
+                      constant, inv_scales, matrices, zncc, previous_zncc, previous_norm, iteration, paper, tolerance,
+                      paper_parameter_change, paper_correlation_change, floor_start, stall_ratio, early_iteration,
+                      early_zncc, outcome, vectors, matrices_work)
+
+
+@njit(**_OPTIONS)
+def gauss_newton_update_serial(active, inside, g, image, grad_x, grad_y, rows, cols, normalised, f_mean, f_norm, inverse,
+                        constant, inv_scales, matrices, zncc, previous_zncc, previous_norm, iteration, paper,
+                        tolerance, paper_parameter_change, paper_correlation_change, floor_start, stall_ratio,
+                        early_iteration, early_zncc, outcome):
+    """:func:`gauss_newton_update` in the calling thread (for few points: no thread hand-over)."""
+    n_params, dim = constant.shape[1], matrices.shape[1]
+    vectors = np.empty((active.size, 3, n_params))
+    matrices_work = np.empty((active.size, 3, dim, dim))
+    for a in range(active.size):
+        _update_point(a, active, inside, g, image, grad_x, grad_y, rows, cols, normalised, f_mean, f_norm, inverse,
+                      constant, inv_scales, matrices, zncc, previous_zncc, previous_norm, iteration, paper, tolerance,
+                      paper_parameter_change, paper_correlation_change, floor_start, stall_ratio, early_iteration,
+                      early_zncc, outcome, vectors, matrices_work)
