@@ -469,8 +469,9 @@ def _refine_points(reference, deformed, x, y, initial, options, progress, contex
 
 # The NumPy path (kept for the benchmark's ratio). OpenBLAS runs a matrix product above
 # about 1e6 multiply-adds on several threads; on a loaded 2-core machine that made the
-# (points x terms) @ (terms x samples) product of the warp 100 times slower (measured: 32 ms instead of 0.04 ms for 256 x 6 @ 6 x 961). Products
-# are therefore split into row blocks below that size, which stay single-threaded.
+# (points x terms) @ (terms x samples) product of the warp 100 times slower (measured:
+# 32 ms instead of 0.04 ms for 256 x 6 @ 6 x 961). Products are therefore split into row
+# blocks below that size, which stay single-threaded.
 _BLAS_BLOCK = 600_000
 
 
