@@ -312,10 +312,13 @@ def _where_the_time_goes(reference, interpolant, field, X, Y):
             return out
         return wrapper
 
-    originals = {name: getattr(icgn_kernels, name) for name in ("precompute", "warp_positions", "gauss_newton_update")}
+    kernels = ("precompute", "warp_positions", "gauss_newton_update", "warp_positions_serial",
+               "gauss_newton_update_serial")
+    originals = {name: getattr(icgn_kernels, name) for name in kernels}
     sample_grid = type(interpolant).sample_grid
     for name, function in originals.items():
-        setattr(icgn_kernels, name, timed(name, function))
+        # the serial twins (chunks with few active points left) count with their kernel
+        setattr(icgn_kernels, name, timed(name.removesuffix("_serial"), function))
     type(interpolant).sample_grid = timed("sampling (Interpolant.sample_grid: cv2.remap)", sample_grid)
     try:
         start = time.perf_counter()
@@ -460,23 +463,28 @@ def _trajectories(reference, deformed):
     """ZNCC and outcome of every point at every iteration of correlate_pair (early stop off)."""
     from dicpipe.correlate import CorrelateOptions, correlate_pair, icgn_kernels
 
-    update = icgn_kernels.gauss_newton_update
+    names = ("gauss_newton_update", "gauss_newton_update_serial")  # many points / few points
+    updates = {name: getattr(icgn_kernels, name) for name in names}
     chunks: dict = {}
 
-    def recording(active, *a):
-        update(active, *a)
-        zncc, outcome = a[14], a[-1]
-        trajectories = chunks.setdefault(id(zncc), ({}, zncc))[0]  # keeps the chunk's arrays alive
-        for index, point in enumerate(active):
-            trajectories.setdefault(int(point), []).append((float(zncc[point]), int(outcome[index])))
+    def recording(update):
+        def call(active, *a):
+            update(active, *a)
+            zncc, outcome = a[14], a[-1]
+            trajectories = chunks.setdefault(id(zncc), ({}, zncc))[0]  # keeps the chunk's arrays alive
+            for index, point in enumerate(active):
+                trajectories.setdefault(int(point), []).append((float(zncc[point]), int(outcome[index])))
+        return call
 
-    icgn_kernels.gauss_newton_update = recording
+    for name, update in updates.items():
+        setattr(icgn_kernels, name, recording(update))
     stop = icgn.EARLY_STOP_ITERATION
     icgn.EARLY_STOP_ITERATION = 10**9
     try:
         correlate_pair(reference, deformed, CorrelateOptions(method="extended"))
     finally:
-        icgn_kernels.gauss_newton_update = update
+        for name, update in updates.items():
+            setattr(icgn_kernels, name, update)
         icgn.EARLY_STOP_ITERATION = stop
     return [t for trajectories, _ in chunks.values() for t in trajectories.values()]
 
