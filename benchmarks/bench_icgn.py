@@ -20,8 +20,21 @@ Sections (``--section``, default all):
     Error and iterations against the convergence tolerance (and ``"paper"``).
 ``speed``
     1000 x 1000 blob pair, subset 31, step 5 (37,636 points), refinement only (the
-    interpolant is built beforehand and timed separately): points/s and mean iterations,
-    for several interpolations, chunk sizes and both shape functions.
+    interpolant is built beforehand and timed separately): first the compiled kernels
+    (``refine_points``) against the NumPy/BLAS path they replaced (``_refine_points_numpy``,
+    its default chunk of 256 points) in the same run, alternating, with the ratio; where the
+    kernels' time goes (kernels, ``cv2.remap``, the rest); the JIT costs measured in fresh
+    processes (``import numba``, loading the cached kernels, compiling them into an empty
+    cache); then points/s and mean iterations for several interpolations, chunk sizes and
+    both shape functions.
+``kernel``
+    The first three parts of ``speed`` alone.
+``early-stop``
+    The cheap-failure rule (a point whose ZNCC is below Z from iteration T on stops as
+    NOT_CONVERGED): for several (T, Z), the good points it would stop and the iterations it
+    would save, replayed on the iterations of ``correlate_pair`` on sample_data and, when
+    ../shared/realdata exists, OpenCorr, DIC Challenge and muDIC pairs (the dog-bone has a
+    large background); ``--early-stop-timing`` also times the dog-bone with the rule on and off.
 ``conditioning``
     Condition numbers of the Gauss-Newton Hessians of speckle subsets (justifies the
     ILL_CONDITIONED threshold).
@@ -42,7 +55,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
 import sys
+import tempfile
 import time
 import tracemalloc
 from pathlib import Path
@@ -233,16 +249,156 @@ def speed_pair():
     return reference, deformed, field, X, Y
 
 
+def _initial_guess(field, X, Y):
+    u, v = field(X, Y)
+    initial = np.zeros((X.size, 6))
+    initial[:, 0], initial[:, 1] = np.round(u), np.round(v)
+    return initial
+
+
+def _kernel_against_numpy(args, reference, interpolant, field, X, Y):
+    """Points/s of the compiled kernels and of the NumPy path, alternating in one run."""
+    initial = _initial_guess(field, X, Y)
+    prepared = icgn.prepare_reference(reference)
+    paths = {"kernels (refine_points)": lambda: refine_points(prepared, interpolant, X, Y, initial,
+                                                              IcgnOptions(subset_size=SUBSET)),
+             "NumPy (_refine_points_numpy, chunk 256)": lambda: icgn._refine_points_numpy(
+                 prepared, interpolant, X, Y, initial, IcgnOptions(subset_size=SUBSET, chunk_points=256))}
+    paths["kernels (refine_points)"]()  # JIT cache load outside the timing
+    best = {name: np.inf for name in paths}
+    results = {}
+    for _ in range(args.repeat):
+        for name, call in paths.items():
+            start = time.perf_counter()
+            results[name] = call()
+            best[name] = min(best[name], time.perf_counter() - start)
+    new, old = (results[name] for name in paths)
+    ok = (new.status == Status.OK) & (old.status == Status.OK)
+    difference = np.max(np.abs(new.params[ok, :2] - old.params[ok, :2]))
+    load = os.getloadavg()[0]
+    print(f"## Speed: compiled kernels against the NumPy path, {X.size} points, {DEFAULT_INTERPOLATION}, affine, "
+          f"best of {args.repeat} (alternating; load average {load:.1f} on {os.cpu_count()} cores)")
+    print()
+    print("| path | refine s | points/s | mean iterations |")
+    print("|---|---:|---:|---:|")
+    for name, result in results.items():
+        print(f"| {name} | {best[name]:.2f} | {X.size / best[name]:,.0f} | {result.iterations.mean():.2f} |")
+    names = list(paths)
+    print()
+    print(f"ratio kernels / NumPy: {best[names[1]] / best[names[0]]:.1f}x; largest |u, v| difference between the "
+          f"paths {difference:.1e} px; numba threads {_numba_threads()}")
+    print()
+
+
+def _numba_threads():
+    import numba
+
+    return numba.get_num_threads()
+
+
+def _where_the_time_goes(reference, interpolant, field, X, Y):
+    """Wall time of each kernel, of the sampling (cv2.remap) and of the rest, in one refinement."""
+    from dicpipe.correlate import icgn_kernels
+
+    initial = _initial_guess(field, X, Y)
+    prepared = icgn.prepare_reference(reference)
+    spent = {}
+
+    def timed(name, function):
+        def wrapper(*a):
+            start = time.perf_counter()
+            out = function(*a)
+            spent[name] = spent.get(name, 0.0) + time.perf_counter() - start
+            return out
+        return wrapper
+
+    kernels = ("precompute", "warp_positions", "gauss_newton_update", "warp_positions_serial",
+               "gauss_newton_update_serial")
+    originals = {name: getattr(icgn_kernels, name) for name in kernels}
+    sample_grid = type(interpolant).sample_grid
+    for name, function in originals.items():
+        # the serial twins (chunks with few active points left) count with their kernel
+        setattr(icgn_kernels, name, timed(name.removesuffix("_serial"), function))
+    type(interpolant).sample_grid = timed("sampling (Interpolant.sample_grid: cv2.remap)", sample_grid)
+    try:
+        start = time.perf_counter()
+        refine_points(prepared, interpolant, X, Y, initial, IcgnOptions(subset_size=SUBSET))
+        total = time.perf_counter() - start
+    finally:
+        for name, function in originals.items():
+            setattr(icgn_kernels, name, function)
+        type(interpolant).sample_grid = sample_grid
+    spent["the rest (Python, NumPy bookkeeping)"] = total - sum(spent.values())
+    print(f"## Where the time goes (kernels path, one refinement of {X.size} points: {total:.2f} s)")
+    print()
+    print("| part | s | share |")
+    print("|---|---:|---:|")
+    for name, seconds in spent.items():
+        print(f"| {name} | {seconds:.3f} | {seconds / total:.0%} |")
+    print()
+
+
+_JIT_PROBE = """
+import time
+start = time.perf_counter()
+import numba
+numba_import = time.perf_counter() - start
+import numpy as np
+from dicpipe.correlate.icgn import IcgnOptions, refine_points
+from dicpipe.correlate.interp import build_interpolant
+yy, xx = np.mgrid[0:64, 0:64].astype(float)
+image = (np.sin(xx / 3.1) * np.cos(yy / 2.3) + np.sin((xx + yy) / 4.7)).astype(np.float32)
+deformed = build_interpolant(image, "linear")
+def refine():
+    start = time.perf_counter()
+    refine_points(image, deformed, np.array([32.0]), np.array([32.0]), np.zeros((1, 6)), IcgnOptions(subset_size=21))
+    return time.perf_counter() - start
+first = refine()
+second = refine()
+print(numba_import, first - second)
+"""
+
+
+def _jit_costs():
+    """``import numba``, loading the cached kernels, and compiling them (empty cache), in fresh processes."""
+    def probe(env):
+        out = subprocess.run([sys.executable, "-c", _JIT_PROBE], capture_output=True, text=True, env=env, check=True)
+        return [float(v) for v in out.stdout.split()]
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        _, compile_time = probe(env)  # an empty cache: compile and write it
+        numba_import, load_time = probe(env)  # the cache just written
+    print("## JIT costs (fresh processes; the compile is paid once per machine, the cache is on disk)")
+    print()
+    print("| cost | s |")
+    print("|---|---:|")
+    print(f"| import numba | {numba_import:.2f} |")
+    print(f"| load the cached kernels (first refine_points call minus the second) | {load_time:.2f} |")
+    print(f"| compile the kernels into an empty cache (first call minus the second) | {compile_time:.2f} |")
+    print()
+
+
+def section_kernel(args):
+    reference, deformed, field, X, Y = speed_pair()
+    interpolant = build_interpolant(deformed)
+    _kernel_against_numpy(args, reference, interpolant, field, X, Y)
+    _where_the_time_goes(reference, interpolant, field, X, Y)
+    _jit_costs()
+
+
 def section_speed(args):
+    section_kernel(args)
     reference, deformed, field, X, Y = speed_pair()
     print(f"## Speed: 1000 x 1000 blob pair, subset {SUBSET}, step 5, {X.size} points, refinement only "
           f"(best of {args.repeat}; 2 shared cores: pessimistic)")
     print()
     print("| interpolation | shape function | chunk points | build s | refine s | points/s | mean iterations | RMS error px |")
     print("|---|---|---:|---:|---:|---:|---:|---:|")
-    cases = [(DEFAULT_INTERPOLATION, "affine", c) for c in (64, 128, 256, 512)]
-    cases += [("bspline5-up4", "affine", 256), ("bspline5-up8", "affine", 256), ("linear", "affine", 256),
-              ("bspline3", "affine", 256), ("bspline5", "affine", 256), (DEFAULT_INTERPOLATION, "quadratic", 256)]
+    chunk = icgn.DEFAULT_CHUNK_POINTS
+    cases = [(DEFAULT_INTERPOLATION, "affine", c) for c in (256, 1024, 2048, 4096)]
+    cases += [("bspline5-up4", "affine", chunk), ("bspline5-up8", "affine", chunk), ("linear", "affine", chunk),
+              ("bspline3", "affine", chunk), ("bspline5", "affine", chunk), (DEFAULT_INTERPOLATION, "quadratic", chunk)]
     built = {}
     for method, shape_function, chunk in cases:
         if method not in built:
@@ -284,6 +440,134 @@ def section_conditioning(args):
             eig = np.linalg.eigvalsh(hessian)
             condition = eig[:, -1] / eig[:, 0]
             print(f"| {shape_function} | {subset} | {X.size} | {np.median(condition):.0f} | {condition.max():.0f} |")
+    print()
+
+
+_EARLY_STOP_PAIRS = [
+    ("sample_data (simulated cantilever)", "sample_data/reference.tif", "sample_data/deformed.tif"),
+    ("OpenCorr Pattern_1 Tension", "{real}/opencorr_speckle_affine/Pattern_1.bmp",
+     "{real}/opencorr_speckle_affine/Pattern_1_Tension.bmp"),
+    ("OpenCorr Pattern_10 Shear", "{real}/opencorr_speckle_affine/Pattern_10.bmp",
+     "{real}/opencorr_speckle_affine/Pattern_10_Shear.bmp"),
+    ("DIC Challenge Sample 3 (0.5 px, noise)", "{real}/dicchallenge1_sample3_translation/Sample3 Reference.tif",
+     "{real}/dicchallenge1_sample3_translation/Sample3-005 X0.50 Y0.50 N2 C0 R0.tif"),
+    ("DIC Challenge Sample 14 L5", "{real}/dicchallenge1_sample14_sine_sweep/Sample14 Reference.tif",
+     "{real}/dicchallenge1_sample14_sine_sweep/Sample14 L5 Amp0.1b.tif"),
+    ("muDIC dog-bone 151 -> 190 (background)", "{real}/mudic_tensile_dogbone/ut_151.tif",
+     "{real}/mudic_tensile_dogbone/ut_190.tif"),
+]
+_EARLY_STOP_RULES = [(5, 0.3), (8, 0.2), (8, 0.3), (10, 0.2), (10, 0.3), (12, 0.3), (15, 0.5), (20, 0.3)]
+
+
+def _trajectories(reference, deformed):
+    """ZNCC and outcome of every point at every iteration of correlate_pair (early stop off)."""
+    from dicpipe.correlate import CorrelateOptions, correlate_pair, icgn_kernels
+
+    names = ("gauss_newton_update", "gauss_newton_update_serial")  # many points / few points
+    updates = {name: getattr(icgn_kernels, name) for name in names}
+    chunks: dict = {}
+
+    def recording(update):
+        def call(active, *a):
+            update(active, *a)
+            zncc, outcome = a[14], a[-1]
+            trajectories = chunks.setdefault(id(zncc), ({}, zncc))[0]  # keeps the chunk's arrays alive
+            for index, point in enumerate(active):
+                trajectories.setdefault(int(point), []).append((float(zncc[point]), int(outcome[index])))
+        return call
+
+    for name, update in updates.items():
+        setattr(icgn_kernels, name, recording(update))
+    stop = icgn.EARLY_STOP_ITERATION
+    icgn.EARLY_STOP_ITERATION = 10**9
+    try:
+        correlate_pair(reference, deformed, CorrelateOptions(method="extended"))
+    finally:
+        for name, update in updates.items():
+            setattr(icgn_kernels, name, update)
+        icgn.EARLY_STOP_ITERATION = stop
+    return [t for trajectories, _ in chunks.values() for t in trajectories.values()]
+
+
+def _first_stop(trajectory, iteration, zncc):
+    """The iteration at which the rule would stop this point, or None."""
+    from dicpipe.correlate import icgn_kernels
+
+    for count, (value, outcome) in enumerate(trajectory, start=1):
+        if outcome != icgn_kernels.RUNNING:
+            return None
+        if count >= iteration and not value >= zncc:
+            return count
+    return None
+
+
+def section_early_stop(args):
+    """False stops and iterations saved by the cheap-failure rule, on real and simulated pairs."""
+    from dicpipe.correlate import icgn_kernels
+    from dicpipe.io.images import read_image
+
+    real = os.environ.get("DICPIPE_REALDATA", str(Path(__file__).resolve().parents[2] / "shared" / "realdata"))
+    repo = Path(__file__).resolve().parents[1]
+    print("## Cheap failures: the early-stop rule (ZNCC below Z from iteration T on), replayed on the iterations "
+          "of `correlate_pair` (Extended DIC, defaults) with the rule off")
+    print()
+    print("Good point: converged with a final ZNCC >= 0.8 (the default --zncc-threshold). 'stopped good' counts the "
+          "good points the rule would have stopped; 'saved' the share of all iterations it would have spared.")
+    print()
+    header = " | ".join(f"T={t} Z={z}" for t, z in _EARLY_STOP_RULES)
+    print(f"| pair | trajectories | good | iterations | {header} |")
+    print("|---|---:|---:|---:|" + "---:|" * len(_EARLY_STOP_RULES))
+    for name, ref_path, def_path in _EARLY_STOP_PAIRS:
+        paths = [Path(p.format(real=real)) for p in (ref_path, def_path)]
+        paths = [p if p.is_absolute() else repo / p for p in paths]
+        if not all(p.exists() for p in paths):
+            print(f"| {name} | (not found) |")
+            continue
+        trajectories = _trajectories(*(read_image(p).data for p in paths))
+        good = [t[-1][1] == icgn_kernels.CONVERGED and t[-1][0] >= 0.8 for t in trajectories]
+        total = sum(len(t) for t in trajectories)
+        cells = []
+        for iteration, zncc in _EARLY_STOP_RULES:
+            stopped_good = saved = 0
+            for trajectory, is_good in zip(trajectories, good):
+                stop = _first_stop(trajectory, iteration, zncc)
+                if stop is not None:
+                    saved += len(trajectory) - stop
+                    stopped_good += is_good
+            cells.append(f"{stopped_good} / {saved / total:.0%}")
+        print(f"| {name} | {len(trajectories)} | {sum(good)} | {total} | " + " | ".join(cells) + " |")
+    print()
+    print(f"(cells: stopped good / saved; refine_points uses T={icgn.EARLY_STOP_ITERATION}, "
+          f"Z={icgn.EARLY_STOP_ZNCC})")
+    print()
+    if args.early_stop_timing:
+        _early_stop_timing(real)
+
+
+def _early_stop_timing(real):
+    """The whole dog-bone command with the rule on and off (slow: minutes)."""
+    from dicpipe.correlate import CorrelateOptions, correlate_pair
+    from dicpipe.io.images import read_image
+
+    folder = Path(real) / "mudic_tensile_dogbone"
+    reference, deformed = (read_image(folder / name).data for name in ("ut_151.tif", "ut_190.tif"))
+    print("## Cheap failures: muDIC dog-bone 151 -> 190, correlate_pair defaults (Extended DIC), rule on and off")
+    print()
+    print("| early stop | time s | refinement s | valid points | mean iterations |")
+    print("|---|---:|---:|---:|---:|")
+    stop = icgn.EARLY_STOP_ITERATION
+    for label, iteration in (("on", stop), ("off", 10**9)):
+        icgn.EARLY_STOP_ITERATION = iteration
+        try:
+            start = time.perf_counter()
+            result = correlate_pair(reference, deformed, CorrelateOptions(method="extended"))
+            elapsed = time.perf_counter() - start
+        finally:
+            icgn.EARLY_STOP_ITERATION = stop
+        valid = int(np.sum(result.status == Status.OK))
+        print(f"| {label} | {elapsed:.1f} | {result.meta['timings'].get('refinement', float('nan')):.1f} | {valid} | "
+              f"{result.meta.get('mean_iterations', float('nan')):.2f} |")
+    print(f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
     print()
 
 
@@ -373,10 +657,13 @@ def section_memory_2000(args):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--section", default="all",
-                        choices=["accuracy", "noise", "tolerance", "conditioning", "speed", "memory", "memory2000", "all"])
+                        choices=["accuracy", "noise", "tolerance", "conditioning", "kernel", "speed", "early-stop", "memory",
+                                 "memory2000", "all"])
     parser.add_argument("--repeat", type=int, default=3, help="repetitions of each speed case (best is kept)")
     parser.add_argument("--noise-repeats", type=int, default=3, help="noise draws per noise level")
     parser.add_argument("--memory-points", type=int, default=1_000_000, help="points of the 2000 px memory case")
+    parser.add_argument("--early-stop-timing", action="store_true",
+                        help="early-stop: also time the dog-bone pair with the rule on and off (minutes)")
     parser.add_argument("--memory-child", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.memory_child:
@@ -385,11 +672,14 @@ def main() -> None:
     print("# Extended DIC (IC-GN) benchmark")
     print()
     sections = {"accuracy": section_accuracy, "noise": section_noise, "tolerance": section_tolerance,
-                "conditioning": section_conditioning, "speed": section_speed, "memory": section_memory,
+                "conditioning": section_conditioning, "kernel": section_kernel, "speed": section_speed,
+                "early-stop": section_early_stop, "memory": section_memory,
                 "memory2000": section_memory_2000}
     for name, function in sections.items():
         if args.section in (name, "all"):
             start = time.perf_counter()
+            if name == "kernel" and args.section == "all":
+                continue  # part of "speed"
             function(args)
             print(f"(section {name}: {time.perf_counter() - start:.0f} s)")
             print()

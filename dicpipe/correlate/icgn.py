@@ -20,13 +20,16 @@ so that a reference subset point at offset ``(dx, dy)`` from the point of intere
 
 (a Taylor series of the Lagrangian displacement about the point; CONVENTIONS.md).
 
-How the work is organised (Pan, Li & Tong 2013): the reference subsets, their gradients,
-the steepest-descent images and the inverse Hessians are computed once per point; each
-iteration then warps the subset grid of every active point of a chunk with one matrix
-product, samples the deformed image for the whole chunk in one ``Interpolant.sample_grid``
-(``cv2.remap``) call and obtains the increments and the ZNCC with one batched matrix
-product. Points that converge leave the chunk's active set. Chunks of ``chunk_points``
-points (default 256: 47 MB peak for 37,636 points, benchmarks/bench_icgn.py) bound memory.
+How the work is organised (Pan, Li & Tong 2013): the inverse Hessians and the constant part
+of the increments are computed once per point; each iteration then writes the warped subset
+grid of every active point of a chunk, samples the deformed image for the whole chunk in one
+``Interpolant.sample_grid`` (``cv2.remap``) call and updates every point's warp. Everything
+but the sampling runs in the compiled loops of :mod:`dicpipe.correlate.icgn_kernels` (numba,
+loaded when a refinement runs, compiled once per machine into an on-disk cache), one point
+per thread with float64 sums in a fixed order: a point's result does not depend on its chunk,
+the number of threads or the CPU. Points that converge leave the chunk's active set. Chunks
+of ``chunk_points`` points (default 2048, about 12 kB each: maps, samples, inverse Hessians)
+bound memory; docs/performance.md has the figures.
 
 References
 ----------
@@ -79,7 +82,15 @@ PAPER_CORRELATION_CHANGE = 1e-8
 # has reached the precision floor and counts as converged.
 PAPER_FLOOR_START = 1e-4
 PAPER_STALL_RATIO = 0.5
-DEFAULT_CHUNK_POINTS = 256  # 64-256 within the run-to-run noise, 512 slower (bench_icgn.py --section speed)
+# Cheap failures: a point whose ZNCC is still below EARLY_STOP_ZNCC at iteration
+# EARLY_STOP_ITERATION or later is not converging and stops there as NOT_CONVERGED (instead of
+# running to max_iterations). Chosen with benchmarks/bench_icgn.py --section early-stop; a
+# rule on growing increments was measured too and stops good points that start far away.
+EARLY_STOP_ITERATION = 10
+EARLY_STOP_ZNCC = 0.3
+# Below this many active points an iteration's kernels run in the calling thread only.
+PARALLEL_MIN_POINTS = 256
+DEFAULT_CHUNK_POINTS = 2048  # bench_icgn.py --section speed (chunk sizes); about 12 kB per point
 
 # A reference subset whose grey-level standard deviation is below this fraction of the whole
 # image's is NO_TEXTURE; one whose Gauss-Newton Hessian (px-scaled parameters) has a condition number
@@ -108,8 +119,8 @@ class IcgnOptions:
         below this; ``"paper"`` selects the DISTRESS paper's criteria (change of the sum of
         the parameters < 0.5e-8 and change of ZNCC < 1e-8).
     chunk_points : int
-        Points refined together in one vectorised chunk (bounds the memory: about
-        ``chunk_points * subset_size**2 * (n_params + 8) * 4`` bytes).
+        Points refined together in one chunk (bounds the memory: about
+        ``chunk_points * subset_size**2 * 12`` bytes).
     """
 
     subset_size: int
@@ -359,13 +370,19 @@ def refine_points(
     gradients from the derivative of the quintic B-spline,
     :func:`dicpipe.correlate.interp.reference_gradients`), ``H = sum J^T J``, ``f`` and
     ``g`` the reference and warped deformed subsets and ``df``, ``dg`` their root sums of
-    squared deviations. ``H^-1 J^T`` is computed once per point, so that an iteration costs
-    one sampling and one matrix product. The warp is updated inverse-compositionally,
+    squared deviations. ``H^-1`` and ``H^-1 J^T (f - f_mean)`` are computed once per point;
+    an iteration samples the deformed subset (``cv2.remap``) and forms ``J^T (g - g_mean)``
+    on the fly from the reference gradients and the subset offsets, in compiled loops
+    (:mod:`dicpipe.correlate.icgn_kernels`) with float64 sums in a fixed order, so that the
+    result of a point depends neither on ``chunk_points`` nor on the number of numba threads
+    (``numba.get_num_threads()``). The warp is updated inverse-compositionally,
     ``W(p) <- W(p) o W(dp)^-1`` (3x3 matrices for the affine warp, the 6x6 matrices of Gao
     et al. 2015 for the quadratic one). Status codes: NO_TEXTURE (reference subset without
     grey-level variation), ILL_CONDITIONED (Hessian condition number above
     ``MAX_CONDITION``), LEFT_IMAGE (a warped subset sample outside the deformed image's
-    pixels), NOT_CONVERGED (no convergence within ``max_iterations``).
+    pixels), NOT_CONVERGED (no convergence within ``max_iterations``; or, a cheap failure,
+    a ZNCC still below ``EARLY_STOP_ZNCC`` at iteration ``EARLY_STOP_ITERATION`` or later).
+    ``iterations`` counts the iterations made, the early-stopped ones included.
 
     With ``tolerance="paper"`` a point converges when the change of the sum of its
     parameters is below 0.5e-8 and the change of its ZNCC below 1e-8 (the DISTRESS paper's
@@ -387,6 +404,19 @@ def refine_points(
     >>> np.round(out.params[0, :2], 3).tolist(), int(out.status[0])
     ([0.3, -0.2], 0)
     """
+    return _refine_points(reference, deformed, x, y, initial, options, progress, _KernelContext)
+
+
+def _refine_points_numpy(reference, deformed, x, y, initial, options, *, progress=None) -> IcgnResult:
+    """The NumPy/BLAS implementation that the kernels replaced, kept only for the speed ratio.
+
+    benchmarks/bench_icgn.py --section speed times it against :func:`refine_points` in the
+    same run; its float32 BLAS sums make results depend on the chunk (not for production).
+    """
+    return _refine_points(reference, deformed, x, y, initial, options, progress, _Context)
+
+
+def _refine_points(reference, deformed, x, y, initial, options, progress, context_type) -> IcgnResult:
     ref, x, y, init = _check_inputs(reference, deformed, x, y, initial, options)
     n_points = x.size
     n_params = options.n_params
@@ -422,7 +452,7 @@ def refine_points(
     todo = np.flatnonzero(finite)
     chunk = int(options.chunk_points)
     n_chunks = max(1, -(-todo.size // chunk))
-    context = _Context(options, deformed, window32, grad_x, grad_y, row0, col0, global_std)
+    context = context_type(options, deformed, window32, grad_x, grad_y, row0, col0, global_std)
     skipped = n_points - todo.size
     for index in range(n_chunks):
         sel = todo[index * chunk : (index + 1) * chunk]
@@ -437,10 +467,11 @@ def refine_points(
     return IcgnResult(params, zncc, iterations, status)
 
 
-# OpenBLAS runs a matrix product above about 1e6 multiply-adds on several threads; on a
-# loaded 2-core machine that made the (points x terms) @ (terms x samples) product of the
-# warp 100 times slower (measured: 32 ms instead of 0.04 ms for 256 x 6 @ 6 x 961). Products
-# are therefore split into row blocks below that size, which stay single-threaded.
+# The NumPy path (kept for the benchmark's ratio). OpenBLAS runs a matrix product above
+# about 1e6 multiply-adds on several threads; on a loaded 2-core machine that made the
+# (points x terms) @ (terms x samples) product of the warp 100 times slower (measured:
+# 32 ms instead of 0.04 ms for 256 x 6 @ 6 x 961). Products are therefore split into row
+# blocks below that size, which stay single-threaded.
 _BLAS_BLOCK = 600_000
 
 
@@ -456,7 +487,7 @@ def _product_in_blocks(left: np.ndarray, right: np.ndarray) -> np.ndarray:
 
 
 class _Context:
-    """What every chunk shares: the subset geometry, the images, the options."""
+    """The NumPy/BLAS path of :func:`_refine_points_numpy` (benchmark only): what every chunk shares."""
 
     def __init__(self, options, deformed, window, grad_x, grad_y, row0, col0, global_std):
         self.options = options
@@ -746,3 +777,92 @@ class _Active:
         self.x, self.y = self.x[keep], self.y[keep]
         self.f_norm = self.f_norm[keep]
         self.jac, self.inverse, self.constant = self.jac[keep], self.inverse[keep], self.constant[keep]
+
+
+class _KernelContext:
+    """The compiled path (dicpipe.correlate.icgn_kernels): what every chunk shares."""
+
+    def __init__(self, options, deformed, window, grad_x, grad_y, row0, col0, global_std):
+        from dicpipe.correlate import icgn_kernels  # numba: loaded only when a refinement runs
+
+        self.kernels = icgn_kernels
+        self.options = options
+        self.deformed = deformed
+        self.window = np.ascontiguousarray(window, dtype=np.float32)
+        self.grad_x = np.ascontiguousarray(grad_x, dtype=np.float32)
+        self.grad_y = np.ascontiguousarray(grad_y, dtype=np.float32)
+        self.row0, self.col0 = row0, col0
+        self.quadratic = options.shape_function == "quadratic"
+        self.size = int(options.subset_size)
+        self.half = self.size // 2
+        self.n_samples = self.size * self.size
+        # subset offsets divided by the half-width (xn, yn of the steepest-descent images)
+        self.normalised = np.arange(-self.half, self.half + 1, dtype=np.float64) / self.half
+        self.inv_scales = 1.0 / _param_scales(float(self.half), self.quadratic)
+        self.texture_floor = MIN_RELATIVE_TEXTURE * global_std * np.sqrt(self.n_samples)
+        tol = options.tolerance
+        self.paper = isinstance(tol, str)
+        self.tolerance = 0.0 if self.paper else float(tol)
+        self.grid_scale, self.grid_offset = (float(v) for v in deformed.grid_transform)
+        self.x_range = tuple(v * self.grid_scale + self.grid_offset for v in deformed.x_range)
+        self.y_range = tuple(v * self.grid_scale + self.grid_offset for v in deformed.y_range)
+
+    def _precompute(self, x, y):
+        k, n_params = x.size, self.options.n_params
+        rows = (y - self.row0 - self.half).astype(np.int64)
+        cols = (x - self.col0 - self.half).astype(np.int64)
+        f_mean, f_norm = np.zeros(k), np.zeros(k)
+        inverse, constant = np.zeros((k, n_params, n_params)), np.zeros((k, n_params))
+        code = np.zeros(k, dtype=np.int8)
+        self.kernels.precompute(self.window, self.grad_x, self.grad_y, rows, cols, self.normalised, n_params,
+                                self.texture_floor, MAX_CONDITION, f_mean, f_norm, inverse, constant, code)
+        return rows, cols, f_mean, f_norm, inverse, constant, code
+
+    def refine_chunk(self, x, y, init):
+        kernels, options = self.kernels, self.options
+        k = x.size
+        status = np.full(k, int(Status.OK), dtype=np.int8)
+        iterations = np.zeros(k, dtype=np.int64)
+        zncc = np.full(k, np.nan)
+        rows, cols, f_mean, f_norm, inverse, constant, code = self._precompute(x, y)
+        status[code == kernels.TEXTURELESS] = Status.NO_TEXTURE
+        status[code == kernels.ILL] = Status.ILL_CONDITIONED
+        with np.errstate(over="ignore", invalid="ignore"):
+            matrices = np.ascontiguousarray(_warp_matrices(init, self.quadratic))
+        active = np.flatnonzero(code == kernels.USABLE)
+        previous_zncc = np.full(k, np.nan)
+        previous_norm = np.full(k, np.inf)
+        map_x = np.empty((active.size, self.n_samples), dtype=np.float32)
+        map_y = np.empty_like(map_x)
+        inside = np.empty(active.size, dtype=np.bool_)
+        outcome = np.empty(active.size, dtype=np.int8)
+        (x_lo, x_hi), (y_lo, y_hi) = self.x_range, self.y_range
+        for iteration in range(1, options.max_iterations + 1):
+            m = active.size
+            if m == 0:
+                break
+            # few points: the calling thread alone (handing work to a pool thread that a loaded
+            # machine has descheduled can cost more than the work); the same per-point code
+            parallel = m >= PARALLEL_MIN_POINTS
+            positions = kernels.warp_positions if parallel else kernels.warp_positions_serial
+            update = kernels.gauss_newton_update if parallel else kernels.gauss_newton_update_serial
+            positions(active, x, y, matrices, self.size, self.grid_scale, self.grid_offset,
+                      x_lo, x_hi, y_lo, y_hi, map_x[:m], map_y[:m], inside[:m])
+            g = np.ascontiguousarray(self.deformed.sample_grid(map_x[:m], map_y[:m]), dtype=np.float32)
+            update(
+                active, inside[:m], g, self.window, self.grad_x, self.grad_y, rows, cols, self.normalised, f_mean, f_norm,
+                inverse, constant, self.inv_scales, matrices, zncc, previous_zncc, previous_norm, iteration,
+                self.paper, self.tolerance, PAPER_PARAMETER_CHANGE, PAPER_CORRELATION_CHANGE,
+                PAPER_FLOOR_START, PAPER_STALL_RATIO, EARLY_STOP_ITERATION, EARLY_STOP_ZNCC, outcome[:m])
+            result = outcome[:m]
+            iterations[active] = iteration
+            left = active[result == kernels.LEFT]
+            iterations[left] = iteration - 1
+            status[left] = Status.LEFT_IMAGE
+            status[active[(result == kernels.DIVERGED) | (result == kernels.STOPPED)]] = Status.NOT_CONVERGED
+            active = active[result == kernels.RUNNING]
+        # points still active after the last iteration did not converge
+        status[active] = Status.NOT_CONVERGED
+        with np.errstate(over="ignore", invalid="ignore"):
+            params = _params_from_matrices(matrices, self.quadratic)
+        return params, zncc, iterations, status

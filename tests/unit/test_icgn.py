@@ -176,7 +176,7 @@ def test_chunking_gives_identical_results(pairs):
     reference, deformed, field = pairs["rotation"]
     X, Y = grid_points(step=7.0)
     initial = rounded_guess(field, X, Y)
-    initial[5, 0] = -40.0  # one point leaves the image, to exercise the active-set bookkeeping
+    initial[5, 0] = -60.0  # one point leaves the image, to exercise the active-set bookkeeping
     calls = []
     small = refine_points(
         reference, deformed, X, Y, initial, IcgnOptions(subset_size=31, chunk_points=7),
@@ -190,6 +190,48 @@ def test_chunking_gives_identical_results(pairs):
     assert all(a[0] < b[0] for a, b in zip(calls, calls[1:]))
 
 
+@pytest.mark.parametrize("shape_function, tolerance", [("affine", DEFAULT_TOLERANCE), ("quadratic", "paper")])
+def test_numba_thread_count_does_not_change_results(pairs, shape_function, tolerance):
+    numba = pytest.importorskip("numba")
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has a single thread on this machine")
+    reference, deformed, field = pairs["rotation"]
+    X, Y = grid_points(step=7.0)
+    initial = rounded_guess(field, X, Y)
+    options = IcgnOptions(subset_size=31, shape_function=shape_function, tolerance=tolerance)
+    before = numba.get_num_threads()
+    results = []
+    try:
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            results.append(refine_points(reference, deformed, X, Y, initial, options))
+    finally:
+        numba.set_num_threads(before)
+    for name in ("params", "zncc", "iterations", "status"):
+        np.testing.assert_array_equal(getattr(results[0], name), getattr(results[1], name))
+
+
+@pytest.mark.parametrize("shape_function", ["affine", "quadratic"])
+@pytest.mark.parametrize("name", ["translation", "affine", "rotation", "quadratic"])
+def test_kernels_agree_with_the_numpy_path(pairs, name, shape_function):
+    from dicpipe.correlate.icgn import _refine_points_numpy
+
+    reference, deformed, field = pairs[name]
+    X, Y = grid_points()
+    initial = rounded_guess(field, X, Y)
+    options = IcgnOptions(subset_size=31, shape_function=shape_function)
+    new = refine_points(reference, deformed, X, Y, initial, options)
+    old = _refine_points_numpy(reference, deformed, X, Y, initial, options)
+    np.testing.assert_array_equal(new.status, old.status)
+    # measured on these pairs: |u, v| differences at most 2.0e-5 px (a point that stopped one
+    # iteration apart, both within the 1e-3 px tolerance; 1.7e-6 otherwise), gradients 8.9e-7,
+    # second derivatives 4.6e-7, ZNCC 2.9e-7 (float64 sums against float32 BLAS products)
+    np.testing.assert_allclose(new.params[:, :2], old.params[:, :2], rtol=0, atol=5e-5)
+    np.testing.assert_allclose(new.params[:, 2:6], old.params[:, 2:6], rtol=0, atol=3e-6)
+    np.testing.assert_allclose(new.params[:, 6:], old.params[:, 6:], rtol=0, atol=1.5e-6)
+    np.testing.assert_allclose(new.zncc, old.zncc, rtol=0, atol=1e-6)
+
+
 def test_non_converging_points_are_flagged(pairs):
     reference, deformed, field = pairs["affine"]
     X, Y = grid_points()
@@ -199,6 +241,29 @@ def test_non_converging_points_are_flagged(pairs):
     # one iteration from a whole-pixel guess leaves increments far above 1e-3 px
     assert np.all(result.status == Status.NOT_CONVERGED)
     assert np.all(np.isnan(result.params)) and np.all(result.iterations == 1)
+
+
+def test_points_that_do_not_converge_stop_early(pairs, monkeypatch):
+    from dicpipe.correlate import icgn
+
+    reference, _, _ = pairs["translation"]
+    _, unrelated = pair(SHAPE, FIELDS["translation"], seed=4)  # another speckle pattern: no match
+    deformed = build_interpolant(unrelated.astype(np.float32))
+    X, Y = grid_points()
+    options = IcgnOptions(subset_size=31)
+    early = refine_points(reference, deformed, X, Y, np.zeros((X.size, 6)), options)
+    stop_iteration = icgn.EARLY_STOP_ITERATION
+    monkeypatch.setattr(icgn, "EARLY_STOP_ITERATION", 10**9)
+    full = refine_points(reference, deformed, X, Y, np.zeros((X.size, 6)), options)
+    stopped = (early.status == Status.NOT_CONVERGED) & (early.iterations == stop_iteration)
+    # measured: 101 of 121 points stop at iteration 10 (the true count); run to the end, none of
+    # them converges (107 reach max_iterations, 11 leave the image); 2.7 times fewer iterations
+    assert stopped.sum() >= 0.75 * X.size
+    assert not np.any(full.status[stopped] == Status.OK)
+    assert np.all(full.iterations[stopped] >= stop_iteration)
+    assert full.iterations.sum() > 2 * early.iterations.sum()
+    converged = full.status == Status.OK  # (3 spurious matches) are not lost
+    np.testing.assert_array_equal(early.params[converged], full.params[converged])
 
 
 def test_non_finite_initial_guess_is_no_initial_guess(pairs):
@@ -332,3 +397,25 @@ def test_absurd_finite_guesses_leave_the_image_without_warnings(pairs, shape_fun
         result = refine_points(reference, deformed, np.full(4, 80.0), np.full(4, 80.0), initial,
                                IcgnOptions(subset_size=31, shape_function=shape_function))
     np.testing.assert_array_equal(result.status, [Status.LEFT_IMAGE] * 4)
+
+
+def test_kernel_linear_algebra_matches_lapack():
+    from dicpipe.correlate import icgn_kernels
+
+    rng = np.random.default_rng(13)
+    for n in (6, 12):
+        a = rng.normal(size=(n, 3 * n)) * np.logspace(0, 2, n)[:, None]  # scales like px-scaled Hessians
+        spd = a @ a.T
+        inverse = np.empty((n, n))
+        assert icgn_kernels._cholesky_inverse(spd, inverse)
+        np.testing.assert_allclose(inverse, np.linalg.inv(spd), rtol=1e-12, atol=1e-14)
+        low, high = icgn_kernels._eigen_extremes(spd)
+        eig = np.linalg.eigvalsh(spd)
+        np.testing.assert_allclose([low, high], [eig[0], eig[-1]], rtol=1e-12)
+        general = rng.normal(size=(n, n))
+        out = np.empty((n, n))
+        det = icgn_kernels._invert_in_place(general.copy(), out)
+        np.testing.assert_allclose(det, np.linalg.det(general), rtol=1e-10)
+        np.testing.assert_allclose(out, np.linalg.inv(general), rtol=1e-9, atol=1e-12)
+    # not positive definite: refused
+    assert not icgn_kernels._cholesky_inverse(np.diag([1.0, -1.0, 2.0]), np.empty((3, 3)))
