@@ -47,6 +47,11 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import numpy as np  # noqa: E402
 from numba import njit, prange  # noqa: E402
 
+from dicpipe import threads  # noqa: E402
+
+# numba is loaded lazily, inside a command: the command's --threads budget now reaches its pool too.
+threads.apply_budget()
+
 # precompute's per-point codes
 USABLE = 0
 TEXTURELESS = 1
