@@ -3,7 +3,7 @@
 Points of interest lie on a regular grid; every per-point array has the grid's
 shape ``(n_rows, n_cols)``. Points that could not be measured keep their place
 with ``valid = False``, NaN values and a :class:`Status` code saying why
-(CONVENTIONS.md: "Points that could not be measured keep their place").
+(docs/conventions.md: "Points that could not be measured keep their place").
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Strain from a measured displacement field: five methods, definitions stated.
 
-Every method returns small-strain components in image coordinates (CONVENTIONS.md):
+Every method returns small-strain components in image coordinates (docs/conventions.md):
 ``exx = du/dx``, ``eyy = dv/dy``, ``gxy = du/dy + dv/dx`` (engineering shear, the
 paper's gamma_xy) and ``exy = gxy / 2`` (tensor shear). ``x`` is the column, ``y`` the
 row (down), displacements in pixels, so strains are dimensionless.

@@ -2,7 +2,7 @@
 
 A sum of isotropic Gaussian blobs evaluated exactly at every pixel centre; ``shift``
 moves every blob by ``(u, v)`` px, so the deformed image ``g(x) = f(x - u)`` is exact
-(no interpolation enters the truth; CONVENTIONS.md's Lagrangian sign).
+(no interpolation enters the truth; docs/conventions.md's Lagrangian sign).
 """
 
 from __future__ import annotations

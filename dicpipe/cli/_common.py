@@ -1,7 +1,7 @@
 """What every command shares: error handling, stderr console, progress, options.
 
 Commands parse options, call one library function and write files; no arithmetic
-lives here (see ../shared/STYLE.md). A :class:`~dicpipe.errors.DicpipeError` becomes
+lives here. A :class:`~dicpipe.errors.DicpipeError` becomes
 one sentence on stderr and exit status 2; typer's own usage errors also exit 2.
 """
 

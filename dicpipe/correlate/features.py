@@ -137,7 +137,7 @@ def feature_affine(reference: np.ndarray, deformed: np.ndarray, *, reference_mas
     source = np.float32([keys_ref[m.queryIdx].pt for m in good])
     target = np.float32([keys_def[m.trainIdx].pt for m in good])
     # OpenCV keypoint coordinates are (column, row) with the centre of the first pixel at
-    # (0, 0), as in CONVENTIONS.md.
+    # (0, 0), as in docs/conventions.md.
     affine, inliers = cv2.estimateAffine2D(source, target, method=cv2.RANSAC,
                                            ransacReprojThreshold=float(ransac_threshold), maxIters=5000,
                                            confidence=0.999)

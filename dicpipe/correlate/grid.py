@@ -1,6 +1,6 @@
 """Points of interest: pure geometry of the regular grid, the ROI and the mask.
 
-Everything here is geometry on integer pixel centres (CONVENTIONS.md: x = column,
+Everything here is geometry on integer pixel centres (docs/conventions.md: x = column,
 y = row, centre of the top-left pixel at (0, 0)). Nothing here looks at grey levels
 except :func:`mask_fraction`, which counts mask pixels, and the box-sum helpers,
 which other modules use to evaluate sums over subsets at many points at once.

@@ -18,7 +18,7 @@ so that a reference subset point at offset ``(dx, dy)`` from the point of intere
     x + dx + u + du/dx dx + du/dy dy + 1/2 d2u/dx2 dx^2 + d2u/dxdy dx dy + 1/2 d2u/dy2 dy^2
     y + dy + v + dv/dx dx + dv/dy dy + 1/2 d2v/dx2 dx^2 + d2v/dxdy dx dy + 1/2 d2v/dy2 dy^2
 
-(a Taylor series of the Lagrangian displacement about the point; CONVENTIONS.md).
+(a Taylor series of the Lagrangian displacement about the point; docs/conventions.md).
 
 How the work is organised (Pan, Li & Tong 2013): the inverse Hessians and the constant part
 of the increments are computed once per point; each iteration then writes the warped subset

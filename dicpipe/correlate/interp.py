@@ -2,7 +2,7 @@
 
 An :class:`Interpolant` is built once per deformed image by :func:`build_interpolant` and
 then sampled at float positions (x = column, y = row, pixel centre (0, 0); see
-CONVENTIONS.md) with :meth:`Interpolant.sample`. Every method evaluates through
+docs/conventions.md) with :meth:`Interpolant.sample`. Every method evaluates through
 ``cv2.remap`` (OpenCV >= 5 evaluates linear and cubic interpolation at the exact float
 position; OpenCV 4.x snapped positions to 1/32 px, which ``tests/unit/test_interp.py``
 would catch).

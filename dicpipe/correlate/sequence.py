@@ -2,7 +2,7 @@
 
 :func:`correlate_sequence` measures every image of a sequence and calls back with one
 :class:`~dicpipe.fields.DisplacementField` per image, all of them on the grid of the
-first reference image and relative to it (Lagrangian, CONVENTIONS.md):
+first reference image and relative to it (Lagrangian, docs/conventions.md):
 
 - ``fixed``: each image against the reference;
 - ``incremental``: each image against the previous one, the increments accumulated

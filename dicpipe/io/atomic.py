@@ -1,7 +1,7 @@
 """Atomic output: write to a temporary file beside the target, then rename.
 
 A run that fails leaves no half-written file and never replaces a good output
-with a bad one (CONVENTIONS.md, "Files between stages").
+with a bad one (docs/conventions.md, "Files between stages").
 """
 
 from __future__ import annotations

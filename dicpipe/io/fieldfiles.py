@@ -4,7 +4,7 @@ A result file holds the arrays ``x, y, u, v, valid, status, zncc, iterations`` a
 for Extended DIC, ``dudx, dudy, dvdx, dvdy`` (with the quadratic shape function also
 ``d2udx2, d2udxdy, d2udy2, d2vdx2, d2vdxdy, d2vdy2``; with ``--curvature-correction``
 ``model_error_u, model_error_v``), all of the grid's shape, plus ``meta``:
-a JSON string (CONVENTIONS.md). A strain file holds ``x, y, exx, eyy, gxy, exy,
+a JSON string (docs/conventions.md). A strain file holds ``x, y, exx, eyy, gxy, exy,
 valid`` and ``meta``. Both are written atomically.
 """
 

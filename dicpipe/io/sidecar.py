@@ -1,7 +1,7 @@
 """The ground-truth sidecar of a simulated pair (``truth.json``, schema ``dicpipe.truth/1``).
 
 It holds everything needed to recompute the true displacement and gradients at any
-point (CONVENTIONS.md): the image size and bit depth, the field's name and fully
+point (docs/conventions.md): the image size and bit depth, the field's name and fully
 resolved parameters (for the cantilever these include the physical-to-pixel
 mapping and the magnification), the speckle and camera parameters, the seed, the
 paper's minimum subset size ``ss_min``, the names and SHA-256 of both images and

@@ -2,7 +2,7 @@
 
 A :class:`Truth` gives ``u, v`` (px) and, where known, the four displacement
 gradients at any reference point ``(x, y)`` (x = column, y = row down, Lagrangian,
-CONVENTIONS.md). It is evaluated at the *exact* positions of a result's points,
+docs/conventions.md). It is evaluated at the *exact* positions of a result's points,
 never at pixel centres of a resampled grid.
 
 Where a truth comes from (the ``--truth`` option of ``dicpipe score``):

@@ -1,7 +1,7 @@
 """Analytic displacement fields with exact gradients: the ground truth of ``simulate``.
 
 Every model maps reference pixel coordinates ``(x, y)`` (x = column, y = row down,
-pixel centre (0, 0); CONVENTIONS.md) to the Lagrangian displacement ``(u, v)`` in
+pixel centre (0, 0); docs/conventions.md) to the Lagrangian displacement ``(u, v)`` in
 pixels and its four exact gradients ``dudx, dudy, dvdx, dvdy`` in image
 coordinates. A model has a ``name``, a ``params`` dict holding its *fully resolved*
 parameters (JSON-serialisable) and ``evaluate(x, y)``. :func:`make_field` builds a

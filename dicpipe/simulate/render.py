@@ -1,7 +1,7 @@
 """Area-coverage rendering: the fraction of each pixel covered by the union of speckles.
 
 A pixel with centre ``(x, y)`` is the square ``[x - 0.5, x + 0.5] x [y - 0.5, y + 0.5]``
-(CONVENTIONS.md). Its coverage is the area of the square covered by the *union* of
+(docs/conventions.md). Its coverage is the area of the square covered by the *union* of
 the speckles (overlaps counted once). No image is interpolated: both images of a
 pair are rendered from the speckle geometry.
 
