@@ -7,7 +7,10 @@
    points whose subset leaves the ROI, lies outside the mask or has no texture flagged;
 2. an optional Gaussian prefilter of both images (points whose subset reaches the pixels
    it computed from reflected ones, within its radius of the image edge, are flagged);
-3. Basic DIC (:mod:`dicpipe.correlate.zncc`): integer ZNCC search around zero within the
+   then a background, texture at the image's noise level that matches nowhere in the
+   deformed image, is flagged NO_TEXTURE and reported once (:func:`find_background`);
+3. with an ``initial_field`` (a sequence), the guesses that pass a cheap check at the new
+   image are refined and the other points searched; otherwise Basic DIC (:mod:`dicpipe.correlate.zncc`): integer ZNCC search around zero within the
    search radius and a quadratic peak fit;
 4. if that search fails (peak on the window's edge or ZNCC below the threshold) for more
    than ``fallback_fraction`` of the points, the displacement is larger than the search
@@ -16,6 +19,8 @@
 5. Extended DIC: inverse-compositional Gauss-Newton refinement
    (:mod:`dicpipe.correlate.icgn`) from the Basic DIC displacement (gradients zero);
 6. points that failed are tried once more from their solved neighbours (propagation);
+   if most points are still unsolved, one affine map from matched features is tried at
+   the unsolved ones whose guess from it passes the same check;
 7. optionally (``curvature_correction``), the affine shape function's model error on a
    curved field, estimated from the measured gradients, is subtracted from u and v
    (:mod:`dicpipe.correlate.curvature`).
@@ -36,13 +41,14 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import asdict, dataclass
-from typing import Callable, Literal
+from typing import Callable, Literal, Sequence
 
 import numpy as np
 
 from dicpipe.correlate.grid import make_grid, mask_fraction
 from dicpipe.correlate.seeds import choose_seed_candidates, global_seed, propagate
-from dicpipe.correlate.zncc import SEARCH_METHODS, basic_dic, subset_std
+from dicpipe.correlate.zncc import (SEARCH_METHODS, basic_dic, image_noise_sigma, noise_texture_bound, subset_std,
+                                   warp_zncc)
 from dicpipe.errors import ParameterError
 from dicpipe.fields import GRADIENT_NAMES, SECOND_DERIVATIVE_NAMES, DisplacementField, Status
 from dicpipe.io.images import check_image_array
@@ -81,9 +87,24 @@ RESEED_MIN_FRACTION = 0.05
 # An initial field (the previous image's solution) is kept when at least this fraction of
 # the points it gives a guess for are solved from it; otherwise the normal strategy runs.
 INITIAL_FIELD_MIN_FRACTION = 0.5
+# An initial guess (the previous image's solution, the features' affine map) is refined only
+# where the deformed image sampled at it correlates with the reference subset at least this
+# well (and at least --zncc-threshold): within about half a pixel of the solution on fine
+# speckle, where refining it costs no more iterations than refining the integer search's
+# guess (docs/failures.md). The check samples every 2nd pixel of the subset.
+GUESS_CONFIRM_ZNCC = 0.95
+GUESS_CHECK_STEP = 2
 # auto: the feature-based affine guess is tried when the seeded path leaves more than this
 # fraction of the measurable points unsolved (bench_correlate.py --section features).
 FEATURES_FALLBACK_FRACTION = 0.5
+# Background: points whose subset grey-level std is below this many times the image's noise
+# (or below the ratio at which even the true match misses --zncc-threshold, if lower) are
+# weak; when they are at least BACKGROUND_MIN_FRACTION of the measurable points and none of
+# BACKGROUND_PROBES of them, searched over the whole deformed image, reaches --zncc-threshold,
+# they are a background and flagged NO_TEXTURE before any search or refinement.
+NOISE_TEXTURE_RATIO = 1.5
+BACKGROUND_MIN_FRACTION = 0.05
+BACKGROUND_PROBES = 5
 # Extended DIC: the reference gradients are computed once for the whole image, before the first
 # refinement, when the ROI covers at least this fraction of it.
 PREPARE_REFERENCE_FRACTION = 0.25
@@ -289,6 +310,81 @@ def prefilter_radius(sigma: float) -> int:
     return max(1, int(round(4.0 * sigma)))
 
 
+def find_background(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: np.ndarray,
+                    candidates: np.ndarray, texture: np.ndarray, *, noise_sigma: float, subset_size: int,
+                    zncc_threshold: float) -> tuple[np.ndarray, dict]:
+    """The points of a background: texture at the noise level, and no match in the deformed image.
+
+    A point is *weak* when its reference subset's grey-level standard deviation is below
+    :func:`~dicpipe.correlate.zncc.noise_texture_bound` times the image's noise (the ratio at
+    which even the true match falls short of ``zncc_threshold``, at most
+    ``NOISE_TEXTURE_RATIO``). A fine speckle whose pixels look like noise to the estimate
+    is weak too, so the weak points are flagged only when a probe says they match nowhere:
+    ``BACKGROUND_PROBES`` of them, spread over the weak points in row order, are each searched
+    over the whole deformed image (:func:`~dicpipe.correlate.seeds.global_seed`, the subset as
+    window); if none has a peak that reaches ``zncc_threshold`` and exceeds every other place
+    by ``SEED_MIN_PEAK_GAP`` (a match, not an edge of a saturated area that fits any corner),
+    the weak points are the background. Fewer weak points than ``BACKGROUND_MIN_FRACTION``
+    of the candidates are left to the normal path.
+
+    Parameters
+    ----------
+    reference, deformed : ndarray of float32, shape (H, W)
+    x, y : ndarray of int, grid shape
+        Point positions.
+    candidates : ndarray of bool, grid shape
+        Points still to be measured.
+    texture : ndarray of float, grid shape
+        Subset grey-level standard deviation (NaN where unknown).
+    noise_sigma : float
+        The reference's noise (:func:`~dicpipe.correlate.zncc.image_noise_sigma`).
+    subset_size : int
+    zncc_threshold : float
+
+    Returns
+    -------
+    flagged : ndarray of bool, grid shape
+        The background points (a subset of ``candidates``; all False when none is found).
+    info : dict
+        For ``meta["background"]``: the noise, the ratio bound, the weak count, the probes
+        (position and whole-image peak ZNCC) and the flagged count.
+    """
+    from dicpipe.correlate.seeds import global_seed
+
+    bound = noise_texture_bound(zncc_threshold, ceiling=NOISE_TEXTURE_RATIO)
+    weak = candidates & (texture < bound * noise_sigma)
+    n_weak = int(np.count_nonzero(weak))
+    info = {"noise_sigma": float(noise_sigma), "texture_ratio_bound": bound, "n_weak": n_weak,
+            "probes": [], "n_flagged": 0}
+    flagged = np.zeros(candidates.shape, bool)
+    if n_weak == 0 or n_weak < BACKGROUND_MIN_FRACTION * np.count_nonzero(candidates):
+        return flagged, info
+    weak_index = np.flatnonzero(weak.ravel())
+    picks = weak_index[np.unique(np.linspace(0, n_weak - 1, min(BACKGROUND_PROBES, n_weak)).round().astype(int))]
+    for index in picks:
+        px, py = int(x.ravel()[index]), int(y.ravel()[index])
+        probe = global_seed(reference, deformed, px, py, subset_size=subset_size)
+        peak = float(probe.zncc) if probe.ok else None
+        second = float(probe.second_zncc) if np.isfinite(probe.second_zncc) else None
+        info["probes"].append({"x": px, "y": py, "zncc": peak, "second_zncc": second})
+        unique = second is None or (peak is not None and peak - second >= SEED_MIN_PEAK_GAP)
+        if peak is not None and peak >= zncc_threshold and unique:
+            return flagged, info
+    info["n_flagged"] = n_weak
+    return weak, info
+
+
+def background_warning(info: dict) -> str:
+    """The one warning about a flagged background, with the ``--roi``/``--mask`` hint."""
+    box = info.get("measured_box")
+    where = f"--roi {','.join(str(v) for v in box)} (the box around the measured points)" if box else "--roi"
+    return (f"{info['n_flagged']} of the {info['n_measurable']} measurable points are background: their "
+            f"subsets' grey-level spread is below {info['texture_ratio_bound']:.2f} x the image noise "
+            f"(sigma {info['noise_sigma']:.3g} grey levels) and none of {len(info['probes'])} of them, searched "
+            f"over the whole deformed image, has a match of its own. They are flagged NO_TEXTURE and not "
+            f"correlated; give {where} or a --mask of the specimen to leave them out.")
+
+
 def _check_image(name: str, image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(check_image_array(image, f"{name} image"), dtype=np.float32)
 
@@ -331,7 +427,7 @@ class _Progress:
 
 
 def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: CorrelateOptions | None = None,
-                   *, mask: np.ndarray | None = None, initial_field: DisplacementField | None = None,
+                   *, mask: np.ndarray | None = None, initial_field: DisplacementField | Sequence[DisplacementField] | None = None,
                    progress: Callable[[int, int], None] | None = None) -> DisplacementField:
     """Measure the displacement field between two images (Basic or Extended DIC).
 
@@ -343,12 +439,17 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         Defaults: Extended DIC, subset 31 px, step 5 px, whole image.
     mask : ndarray, shape (H, W), optional
         Non-zero where the specimen is to be measured.
-    initial_field : DisplacementField, optional
+    initial_field : DisplacementField or sequence of them, optional
         An initial guess (e.g. the previous image's solution in a sequence), on any
-        regular grid: interpolated bilinearly at the points (u, v and the gradients),
-        used instead of the search; points it lacks are reached by propagation from the
-        solved ones. If fewer than half of the points it covers are solved from it, the
-        normal ``initial_guess`` strategy runs instead.
+        regular grid: interpolated bilinearly at the points (u, v and the gradients). Each
+        point's guess is first checked cheaply (the ZNCC of the deformed image sampled at
+        its warp, :func:`~dicpipe.correlate.zncc.warp_zncc`, must reach
+        ``GUESS_CONFIRM_ZNCC`` and ``zncc_threshold``); with several fields, the next one is
+        tried where the previous one's guess was rejected. The confirmed guesses are refined
+        instead of searched; the other points are searched as in a pair, then propagation
+        fills in. If fewer than half of the points with a guess have a confirmed one, or
+        fewer than half of those are solved from it, the normal ``initial_guess`` strategy
+        runs instead (for rejected guesses: exactly as without ``initial_field``).
     progress : callable, optional
         ``progress(done, total)``, called as the work advances.
 
@@ -357,7 +458,14 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     DisplacementField
         Grid-shaped ``x, y, u, v, valid, status, zncc, iterations`` (and the gradients
         for Extended DIC); NaN values where ``status`` is not OK. ``meta`` holds the
-        resolved options, versions, timings, counts per status and the guess strategy.
+        resolved options, versions, timings, counts per status, the guess strategy,
+        ``background`` (:func:`find_background`) and ``work``: the work really done,
+        discarded attempts included (``point_solves``: IC-GN refinements or, for Basic
+        DIC, local searches; ``iterations``: their IC-GN iterations; ``points_searched``:
+        points of the integer search around a uniform guess; ``points_seeded``: refined
+        from a confirmed initial field; ``points_from_features``; ``points_propagated``:
+        solved by propagation, retries included; ``guesses_checked`` / ``guesses_rejected``;
+        ``whole_image_searches``: seeds and background probes).
 
     Raises
     ------
@@ -444,6 +552,25 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
                f"subset size and that the region has speckle texture.")
         raise ParameterError(msg)
 
+    # Stage: a background (texture at the noise level that matches nowhere) is flagged
+    # before any search or refinement is spent on it.
+    tick = time.perf_counter()
+    background, background_info = find_background(
+        reference, deformed, grid.x, grid.y, candidates, texture, noise_sigma=image_noise_sigma(roi_pixels),
+        subset_size=options.subset_size, zncc_threshold=options.zncc_threshold)
+    background_info["n_measurable"] = n_candidates
+    if background.any():
+        status[background] = Status.NO_TEXTURE
+        candidates = status == Status.OK
+        n_candidates = int(np.count_nonzero(candidates))
+        if n_candidates == 0:
+            msg = (f"No point of interest can be measured: the texture of all {background_info['n_measurable']} "
+                   f"points is at the image's noise level (grey-level spread below "
+                   f"{background_info['texture_ratio_bound']:.2f} x the noise) and none of them matches anywhere "
+                   f"in the deformed image (NO_TEXTURE); check that the region has speckle texture.")
+            raise ParameterError(msg)
+    timings["background"] = time.perf_counter() - tick
+
     # The integer search sees only the pixels the prefilter computed from the image itself
     # (the whole image without a prefilter); its points are in that crop's coordinates.
     inner_reference = reference[border:height - border, border:width - border]
@@ -496,6 +623,35 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
                               method=options.search_method, progress=report)
             return np.stack([basic.u, basic.v], axis=1), basic.zncc, basic.status, np.zeros(index.size)
 
+    # The work really done, rejected and discarded attempts included (meta["work"]).
+    work = {"point_solves": 0, "iterations": 0, "points_searched": 0, "points_seeded": 0,
+            "points_from_features": 0, "points_propagated": 0, "guesses_checked": 0, "guesses_rejected": 0,
+            "whole_image_searches": len(background_info["probes"])}
+    solve_once = solve
+
+    def solve(index: np.ndarray, initial: np.ndarray, report=None):
+        result = solve_once(index, initial, report)
+        work["point_solves"] += int(index.size)
+        work["iterations"] += int(np.sum(result[3]))
+        return result
+
+    def propagation_solve(index: np.ndarray, initial: np.ndarray):
+        work["points_propagated"] += int(index.size)
+        return solve(index, initial)
+
+    confirm_zncc = max(options.zncc_threshold, GUESS_CONFIRM_ZNCC)
+
+    def check_guesses(index: np.ndarray, initial: np.ndarray) -> np.ndarray:
+        """True where an initial guess is worth refining: its warp's ZNCC reaches ``confirm_zncc``."""
+        tick = time.perf_counter()
+        scores = warp_zncc(reference, deformed, flat_x[index], flat_y[index], initial,
+                           subset_size=options.subset_size, sample_step=GUESS_CHECK_STEP)
+        confirmed = scores >= confirm_zncc
+        work["guesses_checked"] += int(index.size)
+        work["guesses_rejected"] += int(np.count_nonzero(~confirmed))
+        timings["guess_check"] = timings.get("guess_check", 0.0) + time.perf_counter() - tick
+        return confirmed
+
     strategy = options.initial_guess
     search_info: dict = {"method": None, "stride": None, "failed_fraction": [], "centre": []}
     seed_info = None
@@ -505,20 +661,23 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     timings["basic_search"] = 0.0
     timings["refinement"] = 0.0
 
-    def search_stage(shift_x: int, shift_y: int, *, force: bool) -> bool:
+    def search_stage(shift_x: int, shift_y: int, *, force: bool, points: np.ndarray | None = None) -> bool:
         """Integer search around one uniform guess; keep it (and refine) unless it failed.
 
-        The arrays are written only when the search is kept.
+        ``points``: the flat indices searched (default: every candidate). The arrays are
+        written only when the search is kept, and only at those points.
         """
         tick = time.perf_counter()
+        pool = candidate_index if points is None else points
         # Extended DIC needs the integer search only for a guess: it searches every
         # ``stride``-th point in each direction and starts the others from the nearest one.
         stride = 1 if not extended else (options.search_stride or DEFAULT_EXTENDED_SEARCH_STRIDE)
-        grid_rows, grid_cols = np.divmod(candidate_index, n_cols)
+        grid_rows, grid_cols = np.divmod(pool, n_cols)
         sparse = (grid_rows % stride == stride // 2) & (grid_cols % stride == stride // 2)
         if stride > 1 and np.count_nonzero(sparse) < _MIN_SPARSE_POINTS:
-            stride, sparse = 1, np.ones(candidate_index.size, bool)
-        searched = candidate_index[sparse]
+            stride, sparse = 1, np.ones(pool.size, bool)
+        searched = pool[sparse]
+        work["points_searched"] += int(searched.size)
         guess_x = np.full(searched.size, shift_x, np.int64)
         guess_y = np.full(searched.size, shift_y, np.int64)
         basic = basic_dic(inner_reference, inner_deformed, flat_x[searched] - border, flat_y[searched] - border,
@@ -541,9 +700,9 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         search_info["centre"].append([int(shift_x), int(shift_y)])
         if not force and failed_fraction > options.fallback_fraction:
             return False
-        flat_status[candidate_index] = Status.NO_INITIAL_GUESS
-        flat_zncc[candidate_index] = np.nan
-        flat_params[candidate_index] = np.nan
+        flat_status[pool] = Status.NO_INITIAL_GUESS
+        flat_zncc[pool] = np.nan
+        flat_params[pool] = np.nan
         flat_status[searched] = basic.status
         flat_zncc[searched] = basic.zncc
         flat_params[searched, 0] = basic.u
@@ -561,7 +720,9 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
                 found_grid = np.zeros(grid.shape, bool)
                 found_grid.ravel()[found] = True
                 distance, (near_row, near_col) = distance_transform_edt(~found_grid, return_indices=True)
-                targets = np.flatnonzero((candidates & (distance <= stride)).ravel())
+                in_pool = np.zeros(grid.shape, bool)
+                in_pool.ravel()[pool] = True
+                targets = np.flatnonzero((in_pool & (distance <= stride)).ravel())
                 sources = (near_row.ravel() * n_cols + near_col.ravel())[targets]
             else:
                 targets = sources = np.zeros(0, np.int64)
@@ -580,10 +741,11 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         flat_params[candidate_index] = np.nan
         iterations.ravel()[candidate_index] = 0
 
-    def guess_stage(index: np.ndarray, initial: np.ndarray) -> None:
-        """Solve the points ``index`` from the given initial parameters (all others unsolved)."""
+    def guess_stage(index: np.ndarray, initial: np.ndarray, *, reset: bool = True) -> None:
+        """Solve the points ``index`` from the given initial parameters (with ``reset``, all others unsolved)."""
         tick = time.perf_counter()
-        reset_candidates()
+        if reset:
+            reset_candidates()
         if index.size:
             p, z, s, it = solve(index, initial, tracker.stage(0))
             flat_params[index], flat_zncc[index], flat_status[index] = p, z, s
@@ -601,19 +763,53 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     if initial_field is not None:
         from dicpipe.correlate.sequence import sample_field
 
-        sampled, sampled_ok, _ = sample_field(initial_field, flat_x[candidate_index], flat_y[candidate_index])
-        index, initial = guesses_from(sampled, sampled_ok)
-        if index.size:
-            guess_stage(index, initial)
-        solved_fraction = float(np.mean(flat_status[index] == Status.OK)) if index.size else 0.0
-        initial_info = {"n_guessed": int(index.size), "solved_fraction": solved_fraction, "used": False}
-        if index.size and solved_fraction >= INITIAL_FIELD_MIN_FRACTION:
-            initial_info["used"] = True
-            strategy = "initial_field"
-        else:
-            reset_candidates()
+        # Each guess is checked at the new image before it is refined (the fields in order,
+        # the next one only where the previous guess was rejected); when most points have no
+        # confirmed guess (e.g. another load case) the image is measured exactly as a pair.
+        fields = [initial_field] if isinstance(initial_field, DisplacementField) else list(initial_field)
+        guessed = np.zeros(candidate_index.size, bool)
+        confirmed = np.zeros(candidate_index.size, bool)
+        chosen = np.zeros((candidate_index.size, n_params))
+        confirmed_by = []
+        for guess_field in fields:
+            todo = np.flatnonzero(~confirmed)
+            sampled, sampled_ok, _ = sample_field(guess_field, flat_x[candidate_index[todo]],
+                                                  flat_y[candidate_index[todo]])
+            todo = todo[sampled_ok]
+            guessed[todo] = True
+            initial = np.zeros((todo.size, n_params))
+            initial[:, :min(6, n_params)] = sampled[sampled_ok][:, :min(6, n_params)]
+            passed = check_guesses(candidate_index[todo], initial)
+            chosen[todo[passed]] = initial[passed]
+            confirmed[todo[passed]] = True
+            confirmed_by.append(int(np.count_nonzero(passed)))
+        n_guessed = int(np.count_nonzero(guessed))
+        n_confirmed = int(np.count_nonzero(confirmed))
+        initial_info = {"n_guessed": n_guessed, "n_confirmed": n_confirmed, "confirmed_by_field": confirmed_by,
+                        "confirm_zncc": confirm_zncc, "solved_fraction": 0.0, "n_searched": 0, "used": False}
+        index = candidate_index[confirmed]
+        if n_confirmed and n_confirmed >= INITIAL_FIELD_MIN_FRACTION * n_guessed:
+            guess_stage(index, chosen[confirmed])
+            work["points_seeded"] += n_confirmed
+            solved_fraction = float(np.mean(flat_status[index] == Status.OK))
+            initial_info["solved_fraction"] = solved_fraction
+            if solved_fraction >= INITIAL_FIELD_MIN_FRACTION:
+                initial_info["used"] = True
+                strategy = "initial_field"
+                # the points without a confirmed guess are searched as in a pair
+                rest = candidate_index[flat_status[candidate_index] == Status.NO_INITIAL_GUESS]
+                if rest.size:
+                    search_stage(0, 0, force=True, points=rest)
+                initial_info["n_searched"] = int(rest.size)
+            else:
+                reset_candidates()
 
-    def features_stage() -> None:
+    def features_stage(pool: np.ndarray | None = None) -> None:
+        """Solve points from one affine map fitted to matched features.
+
+        ``pool`` None: every candidate from the map (the others unsolved). Otherwise only the
+        points ``pool`` whose guess passes :func:`check_guesses`; the others keep their state.
+        """
         nonlocal features_info
         from dicpipe.correlate.features import feature_affine
 
@@ -627,13 +823,20 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         features_info["seconds"] = time.perf_counter() - tick
         timings["features"] = timings.get("features", 0.0) + features_info["seconds"]
         if not affine.ok:
-            reset_candidates()
+            if pool is None:
+                reset_candidates()
             return
-        values = affine.params_at(flat_x[candidate_index], flat_y[candidate_index])
+        index = candidate_index if pool is None else pool
+        initial = np.zeros((index.size, n_params))
+        initial[:, :min(6, n_params)] = affine.params_at(flat_x[index], flat_y[index])[:, :min(6, n_params)]
         if not extended:
-            values[:, 2:] = 0.0
-        index, initial = guesses_from(values, np.ones(candidate_index.size, bool))
-        guess_stage(index, initial)
+            initial[:, 2:] = 0.0
+        if pool is not None:
+            confirmed = check_guesses(index, initial)
+            index, initial = index[confirmed], initial[confirmed]
+            features_info["n_confirmed"] = int(index.size)
+        work["points_from_features"] += int(index.size)
+        guess_stage(index, initial, reset=pool is None)
 
     # Stage: Basic DIC search around zero.
     solved = np.zeros(grid.shape, bool)
@@ -670,6 +873,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
             # the next seeding round starts elsewhere). A strained subset's peak is a ridge, so
             # the gap rule would reject true seeds at the subset size (OpenCorr 45 % tension).
             for window in dict.fromkeys((SEED_WINDOW_FACTOR * options.subset_size, options.subset_size)):
+                work["whole_image_searches"] += 1
                 seed = global_seed(reference, deformed, int(flat_x[index]), int(flat_y[index]),
                                    subset_size=options.subset_size, index=index, window_size=window)
                 entry = {"x": int(flat_x[index]), "y": int(flat_y[index]), "window_size": seed.window_size,
@@ -735,7 +939,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
                 prepared["reference"] = prepare_reference(reference)
             waves = propagate(grid.x, grid.y, candidates=candidates, solved=solved, attempted=attempted,
                               params=params, zncc=zncc, status=status, iterations=iterations,
-                              solve=solve, layers=options.propagation_layers or (3 if extended else 1),
+                              solve=propagation_solve, layers=options.propagation_layers or (3 if extended else 1),
                               progress=tracker.stage(1))
         timings["propagation"] = timings.get("propagation", 0.0) + time.perf_counter() - tick
         return waves
@@ -785,19 +989,26 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     n_solved = int(np.count_nonzero(status == Status.OK))
     if (options.initial_guess == "auto" and strategy == "seeded"
             and n_solved < (1.0 - FEATURES_FALLBACK_FRACTION) * n_candidates):
-        # The search and the seeded path failed (e.g. a large rotation): try one affine
-        # map from matched features; keep whichever result has more valid points.
-        kept = (params.copy(), zncc.copy(), status.copy(), iterations.copy())
-        features_stage()
-        solved = status == Status.OK
-        feature_waves = propagation_stage(solved, ~candidates | solved)
-        if int(np.count_nonzero(status == Status.OK)) > n_solved:
-            strategy, waves = "features", feature_waves
-        else:
-            params[...], zncc[...], status[...], iterations[...] = kept
+        # The search and the seeded path failed (e.g. a large rotation): one affine map from
+        # matched features, tried only where it can help: at the textured points still
+        # unsolved whose guess from the map is confirmed (check_guesses); then propagation.
+        # The points already solved keep their solution.
+        features_stage(candidate_index[flat_status[candidate_index] != Status.OK])
+        if features_info.get("n_confirmed"):
+            solved = status == Status.OK
+            waves += propagation_stage(solved, ~candidates | solved)
+            gained = int(np.count_nonzero(status == Status.OK)) - n_solved
+            features_info["n_solved"] = gained
+            if gained > n_solved:
+                strategy = "features"
     tracker.finish()
 
     valid = status == Status.OK
+    if background_info["n_flagged"]:
+        kept = valid if valid.any() else candidates
+        background_info["measured_box"] = [int(grid.x[kept].min() - half), int(grid.y[kept].min() - half),
+                                           int(grid.x[kept].max() + half + 1), int(grid.y[kept].max() + half + 1)]
+        warnings.warn(background_warning(background_info), stacklevel=2)
     if not valid.any():
         worst = max(((int(np.count_nonzero(status[candidates] == code)), Status(code).name)
                      for code in np.unique(status[candidates])), default=(0, "none"))
@@ -876,6 +1087,8 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         "features": features_info,
         "propagation_waves": waves,
         "mean_iterations": float(np.mean(iterations[valid])) if extended and valid.any() else 0.0,
+        "work": work,
+        "background": background_info,
         "texture_floor": texture_floor,
         "dynamic_range": dynamic_range,
         "mask": mask is not None,

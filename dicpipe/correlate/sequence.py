@@ -27,8 +27,14 @@ to the exact product (tested).
 Seeding: each image starts from the previous image's solution (``initial_field`` of
 :func:`~dicpipe.correlate.pipeline.correlate_pair`): in fixed mode the previous total,
 in the other modes the previous measurement against the same reference or, right after
-a refresh, the previous increment. When that guess fails at most points the normal
-strategy runs instead.
+a refresh, the previous increment; once two are known, first their constant-rate
+extrapolation and, where that is rejected, the last solution itself. A guess is used only
+where a cheap check confirms it (the ZNCC of the new image sampled at the guessed warp,
+before any refinement); the other points are searched as in a pair, and when most guesses
+are rejected (another load case) the image is measured exactly as a pair, so seeding never
+costs more than the search (``meta["work"]`` counts the points seeded, searched and
+propagated; docs/failures.md). A background found in an image is reported once per
+sequence.
 
 References
 ----------
@@ -407,6 +413,17 @@ def _fixed_worker(reference: np.ndarray, loader: FrameLoader, options, mask) -> 
         return None, str(exc).rstrip("."), time.perf_counter() - started
 
 
+def _report_background(field: DisplacementField, index: int, reported: bool) -> bool:
+    """Warn about a flagged background once per sequence (the images' own warnings are silenced)."""
+    info = field.meta.get("background") or {}
+    if reported or not info.get("n_flagged"):
+        return reported
+    from dicpipe.correlate.pipeline import background_warning
+
+    warnings.warn(f"Image {index}: {background_warning(info)}", stacklevel=3)
+    return True
+
+
 def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], options=None, *,
                        reference_mode: str = "fixed", mask: np.ndarray | None = None, jobs: int = 1,
                        on_result: Callable[[FrameResult], None] | None = None,
@@ -475,6 +492,7 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
 
         return report
 
+    background_reported = False
     if refresh is None and jobs > 1 and n_frames > 1:
         import multiprocessing
 
@@ -487,7 +505,8 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
                 field, error, seconds = future.result()
                 if field is not None:
                     field.meta["sequence"] = {"index": index, "reference_mode": "fixed", "reference": -1,
-                                              "seeded_from_previous": False}
+                                              "seeded_from_previous": False, "seed_used": False}
+                    background_reported = _report_background(field, index, background_reported)
                 emit(FrameResult(index=index, field=field, error=error, reference=-1, seconds=seconds))
                 if progress is not None:
                     progress((index + 1) * scale, total_work)
@@ -513,7 +532,8 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
                 frame_options, frame_mask = options, mask
                 guess = last_total if refresh is None else last_relative
                 if guess is not None and before_last is not None:
-                    guess = extrapolate(before_last, guess)
+                    # the constant-rate guess first, the last solution where it is rejected
+                    guess = [extrapolate(before_last, guess), guess]
             else:
                 roi = _displaced_roi(current_total, reference.shape, subset_size=options.subset_size,
                                      step=options.step)
@@ -557,7 +577,9 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
             meta["mask"] = bool(current_total.meta.get("mask", False))
             meta["accumulation"]["increment_material_mask"] = True
         field.meta["sequence"] = {"index": index, "reference_mode": reference_mode,
-                                  "reference": current_index, "seeded_from_previous": guess is not None}
+                                  "reference": current_index, "seeded_from_previous": guess is not None,
+                                  "seed_used": bool((relative.meta.get("initial_field") or {}).get("used"))}
+        background_reported = _report_background(relative, index, background_reported)
         emit(FrameResult(index=index, field=field, error=None, reference=current_index,
                          seconds=time.perf_counter() - started))
         before_last = last_relative if current_total is None and last_relative is not None else None

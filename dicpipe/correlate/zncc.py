@@ -445,3 +445,173 @@ def basic_dic(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: np.
     u = np.where(ok, search.shift_x + offset_x, np.nan)
     v = np.where(ok, search.shift_y + offset_y, np.nan)
     return BasicResult(u=u, v=v, zncc=search.peak_zncc, status=status, method=used)
+
+
+# Immerkær's noise filter: the difference of two discrete Laplacians, blind to grey-level
+# planes and quadrics; the sum of its squared weights is 36.
+_NOISE_FILTER = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]])
+# median |X| / std of a zero-mean normal variable
+_NORMAL_MEDIAN_ABS = 0.6744897501960817
+
+
+def _median_abs(values: np.ndarray) -> float:
+    """Median of ``|values|``; for whole numbers, interpolated within the unit bins.
+
+    The filter response of an integer image is a whole number: its plain median moves in
+    steps of one, a quarter of a grey level of sigma. The grouped median (the bin of width
+    one around each whole number filled evenly) varies continuously.
+    """
+    magnitude = np.abs(values).ravel()
+    if magnitude.size == 0:
+        return 0.0
+    if magnitude.max() < 2 ** 24 and np.array_equal(magnitude, np.rint(magnitude)):
+        counts = np.bincount(magnitude.astype(np.int64))
+        below = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        half = magnitude.size / 2.0
+        k = int(np.searchsorted(below + counts, half))
+        low_edge = max(k - 0.5, 0.0)
+        width = 0.5 if k == 0 else 1.0
+        return float(low_edge + width * (half - below[k]) / counts[k])
+    return float(np.median(magnitude))
+
+
+def image_noise_sigma(image: np.ndarray) -> float:
+    """Robust estimate of the standard deviation of an image's grey-level noise.
+
+    The image is filtered with Immerkær's 3 x 3 mask ``[[1, -2, 1], [-2, 4, -2], [1, -2, 1]]``
+    (Immerkær 1996), which cancels any grey-level plane (and the quadrics ``x^2``, ``xy``,
+    ``y^2``) over its window and multiplies white noise of standard deviation sigma by 6. The
+    estimate is the median absolute response divided by ``6 x 0.6745`` (the median absolute
+    value of a normal variable), so that edges and speckle, which give large responses at a
+    minority of the pixels, move it little. Pixels whose 3 x 3 neighbourhood is constant at
+    the image's lowest or highest grey level (clipped: they hold no noise) are left out,
+    unless they are half of the image or more (a noise-free binary pattern). Speckle finer
+    than a few pixels does reach the filter and raises the estimate (docs/failures.md).
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+
+    Returns
+    -------
+    float
+        Sigma in grey levels (0 for an image smaller than 3 x 3).
+
+    References
+    ----------
+    J. Immerkær, "Fast noise variance estimation", Computer Vision and Image Understanding 64
+    (1996) 300-302, doi:10.1006/cviu.1996.0060.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(1)
+    >>> y, x = np.mgrid[0:200, 0:200]
+    >>> image = 0.01 * x * y + 3.0 * rng.standard_normal((200, 200))
+    >>> abs(image_noise_sigma(image) - 3.0) < 0.2
+    True
+    """
+    import cv2
+
+    values = np.asarray(image, dtype=np.float64)
+    if values.ndim != 2 or min(values.shape) < 3:
+        return 0.0
+    response = cv2.filter2D(values, cv2.CV_64F, _NOISE_FILTER)[1:-1, 1:-1]
+    box = np.ones((3, 3), np.uint8)
+    highest = cv2.erode(values, box)[1:-1, 1:-1] == values.max()
+    lowest = cv2.dilate(values, box)[1:-1, 1:-1] == values.min()
+    clipped = highest | lowest
+    if np.mean(clipped) < 0.5:
+        response = response[~clipped]
+    return _median_abs(response) / (6.0 * _NORMAL_MEDIAN_ABS)
+
+
+def noise_texture_bound(zncc_threshold: float, *, ceiling: float) -> float:
+    """The subset std / noise ratio below which a subset cannot reach ``zncc_threshold``.
+
+    A subset whose grey-level variance ``s^2`` holds noise of variance ``sigma^2`` in both
+    images correlates with its true match at most ``(s^2 - sigma^2) / s^2`` (the signal's
+    share of the variance): below the ratio ``1 / sqrt(1 - zncc_threshold)`` even the
+    perfect warp gives less than the threshold. ``ceiling`` caps the bound, leaving a
+    margin for a noise estimate raised by fine speckle (:func:`image_noise_sigma`).
+    """
+    if zncc_threshold >= 1.0:
+        return float(ceiling)
+    return float(min(ceiling, 1.0 / np.sqrt(1.0 - zncc_threshold)))
+
+
+def warp_zncc(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: np.ndarray,
+              params: np.ndarray, *, subset_size: int, sample_step: int = 1,
+              chunk_points: int = 2048) -> np.ndarray:
+    """ZNCC of reference subsets with the deformed image sampled at given warps.
+
+    The cheap check of an initial guess before it is refined: the reference subset around
+    each point ``(x, y)`` is compared with the deformed image sampled bilinearly
+    (``cv2.remap``) at the warp ``params`` (``[u, v, dudx, dudy, dvdx, dvdy, ...]``, the
+    order of :mod:`dicpipe.correlate.icgn`; the second-order terms are used when given).
+    One sampling of every subset: about one Gauss-Newton iteration's work.
+
+    Parameters
+    ----------
+    reference, deformed : ndarray, shape (H, W)
+    x, y : ndarray of int, shape (N,)
+        Points whose reference subsets lie inside the image.
+    params : ndarray, shape (N, 2), (N, 6) or (N, 12)
+        Warps; NaN rows give NaN.
+    subset_size : int
+        Odd subset side (px).
+    sample_step : int
+        Use every ``sample_step``-th pixel of the subset in x and y.
+    chunk_points : int
+        Points sampled together (bounds the memory).
+
+    Returns
+    -------
+    ndarray of float64, shape (N,)
+        The ZNCC; NaN where the guess is not finite, a warped sample leaves the area of the
+        deformed image's pixels (``-0.5 .. width - 0.5``, as for
+        :class:`~dicpipe.correlate.interp.Interpolant`; the edge pixels are repeated up to
+        there), or a subset has no grey-level variation.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> import cv2
+    >>> base = cv2.GaussianBlur(rng.random((120, 120)).astype(np.float32), (0, 0), 2)
+    >>> reference, deformed = base[10:110, 10:110], base[7:107, 12:112]
+    >>> scores = warp_zncc(reference, deformed, np.array([50, 50]), np.array([50, 50]),
+    ...                    np.array([[-2.0, 3.0], [2.0, -3.0]]), subset_size=21)
+    >>> round(float(scores[0]), 6), bool(scores[1] < 0.5)
+    (1.0, True)
+    """
+    import cv2
+
+    reference = np.ascontiguousarray(reference, dtype=np.float32)
+    deformed = np.ascontiguousarray(deformed, dtype=np.float32)
+    x = np.asarray(x, dtype=np.int64).ravel()
+    y = np.asarray(y, dtype=np.int64).ravel()
+    params = np.asarray(params, dtype=np.float64)
+    params = params.reshape(x.size, params.shape[-1] if params.ndim > 1 else 2)
+    half = subset_size // 2
+    offsets = np.arange(-half, half + 1, max(1, int(sample_step)), dtype=np.float64)
+    dy, dx = (grid.ravel() for grid in np.meshgrid(offsets, offsets, indexing="ij"))
+    height, width = deformed.shape
+    result = np.full(x.size, np.nan)
+    for start in range(0, x.size, max(1, int(chunk_points))):
+        part = slice(start, start + chunk_points)
+        p = np.zeros((params[part].shape[0], 12))
+        p[:, :params.shape[1]] = params[part][:, :12]
+        px, py = x[part][:, None], y[part][:, None]
+        map_x = (px + dx + p[:, 0:1] + p[:, 2:3] * dx + p[:, 3:4] * dy
+                 + 0.5 * p[:, 6:7] * dx * dx + p[:, 7:8] * dx * dy + 0.5 * p[:, 8:9] * dy * dy)
+        map_y = (py + dy + p[:, 1:2] + p[:, 4:5] * dx + p[:, 5:6] * dy
+                 + 0.5 * p[:, 9:10] * dx * dx + p[:, 10:11] * dx * dy + 0.5 * p[:, 11:12] * dy * dy)
+        inside = np.all((map_x >= -0.5) & (map_x <= width - 0.5) & (map_y >= -0.5) & (map_y <= height - 0.5), axis=1)
+        g = cv2.remap(deformed, map_x.astype(np.float32), map_y.astype(np.float32), cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+        f = reference[(py + dy.astype(np.int64)), (px + dx.astype(np.int64))].astype(np.float64)
+        f -= f.mean(axis=1, keepdims=True)
+        g -= g.mean(axis=1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            score = np.einsum("ij,ij->i", f, g) / np.sqrt(np.einsum("ij,ij->i", f, f) * np.einsum("ij,ij->i", g, g))
+        result[part] = np.where(inside & np.isfinite(score), score, np.nan)
+    return result

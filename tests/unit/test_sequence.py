@@ -158,7 +158,12 @@ def test_sequence_modes_follow_a_growing_stretch(mode):
     seeded = [r.field.meta["sequence"]["seeded_from_previous"] for r in results[1:]]
     assert seeded == ([True, False, True] if mode == "every:2" else [True, True, True])
     if mode == "fixed":
-        assert all(r.field.meta["initial_guess_strategy"] == "initial_field" for r in results[1:])
+        # image 1 from image 0's solution is up to 1.6 px off (ZNCC of the guessed warp below 0.9 at
+        # most points): checked, rejected and measured as a pair; images 2 and 3 from the
+        # constant-rate extrapolation (exact here) are seeded
+        strategies = [r.field.meta["initial_guess_strategy"] for r in results[1:]]
+        assert strategies == ["search", "initial_field", "initial_field"]
+        assert [r.field.meta["sequence"]["seed_used"] for r in results[1:]] == [False, True, True]
 
 
 def test_a_bad_frame_is_reported_and_the_sequence_goes_on():
@@ -190,19 +195,34 @@ def test_sequence_rejects_bad_options():
 
 def test_initial_field_seeds_the_pair_and_bad_guesses_fall_back():
     first = correlate_pair(REFERENCE, FRAMES[0], OPTIONS)
-    seeded = correlate_pair(REFERENCE, FRAMES[1], OPTIONS, initial_field=first)
+    second = correlate_pair(REFERENCE, FRAMES[1], OPTIONS)
+    # the constant-rate guess for image 2 is exact: every point's guess is confirmed and refined
+    seeded = correlate_pair(REFERENCE, FRAMES[2], OPTIONS, initial_field=extrapolate(first, second))
     assert seeded.meta["initial_guess_strategy"] == "initial_field"
-    assert seeded.meta["initial_field"]["used"]
-    plain = correlate_pair(REFERENCE, FRAMES[1], OPTIONS)
+    info = seeded.meta["initial_field"]
+    assert info["used"] and info["n_confirmed"] == info["n_guessed"] == seeded.meta["work"]["points_seeded"]
+    plain = correlate_pair(REFERENCE, FRAMES[2], OPTIONS)
     both = seeded.valid & plain.valid
-    # the same solution from either start: measured max difference 2.4e-4 px (168 points each)
+    assert both.sum() >= 160
+    # the same solution from either start: measured max difference 2.8e-4 px
     np.testing.assert_allclose(seeded.u[both], plain.u[both], rtol=0, atol=1e-3)
-    # a guess 40 px off fails everywhere: the normal strategy runs instead
+    # and less work: no search where the guess was confirmed, fewer iterations
+    assert seeded.meta["work"]["points_searched"] < plain.meta["work"]["points_searched"]
+    assert seeded.meta["work"]["iterations"] < plain.meta["work"]["iterations"]
+    # a guess 40 px off fails the check everywhere: nothing is refined from it, and the image is
+    # measured exactly as a pair
     far = affine_field(np.eye(2), [40.0, 40.0], shape=(20, 20))
-    fallback = correlate_pair(REFERENCE, FRAMES[1], OPTIONS, initial_field=far)
-    assert not fallback.meta["initial_field"]["used"]
+    fallback = correlate_pair(REFERENCE, FRAMES[2], OPTIONS, initial_field=far)
+    assert not fallback.meta["initial_field"]["used"] and fallback.meta["initial_field"]["n_confirmed"] == 0
     assert fallback.meta["initial_guess_strategy"] == "search"
-    np.testing.assert_allclose(fallback.u[both], plain.u[both], rtol=0, atol=1e-9)  # measured: identical
+    np.testing.assert_array_equal(fallback.u, plain.u)
+    np.testing.assert_array_equal(fallback.status, plain.status)
+    assert fallback.meta["work"]["iterations"] == plain.meta["work"]["iterations"]
+    assert fallback.meta["work"]["guesses_rejected"] == fallback.meta["work"]["guesses_checked"] > 0
+    # several fields: the second is tried where the first is rejected
+    both_fields = correlate_pair(REFERENCE, FRAMES[2], OPTIONS, initial_field=[far, extrapolate(first, second)])
+    assert both_fields.meta["initial_field"]["confirmed_by_field"] == [0, info["n_confirmed"]]
+    np.testing.assert_array_equal(both_fields.u, seeded.u)
 
 
 def rotated(angle_degrees: float, centre=(80.0, 75.0)):
