@@ -35,7 +35,7 @@ STATUS_DESCRIPTIONS: dict[Status, str] = {
     Status.OK: "measured",
     Status.OUTSIDE_MASK: "the point lies outside the mask, or its subset is mostly outside it",
     Status.SUBSET_OUTSIDE_IMAGE: "the subset around the point does not fit inside the image or ROI",
-    Status.NO_TEXTURE: "the reference subset has (almost) no grey-level variation",
+    Status.NO_TEXTURE: "the reference subset has (almost) no grey-level variation, or only noise that matches nowhere (a background)",
     Status.LOW_CORRELATION: "the best ZNCC is below the threshold",
     Status.PEAK_ON_SEARCH_EDGE: "Basic DIC: the correlation peak lies on the edge of the search window",
     Status.FIT_NOT_MAXIMUM: "Basic DIC: the 3x3 quadratic fit has no maximum near the peak",

@@ -445,7 +445,9 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         point's guess is first checked cheaply (the ZNCC of the deformed image sampled at
         its warp, :func:`~dicpipe.correlate.zncc.warp_zncc`, must reach
         ``GUESS_CONFIRM_ZNCC`` and ``zncc_threshold``); with several fields, the next one is
-        tried where the previous one's guess was rejected. The confirmed guesses are refined
+        tried where the previous one's guess was rejected (every 3rd point in x and y is
+        checked first; when most of those are rejected, the others are not checked). The
+        confirmed guesses are refined
         instead of searched; the other points are searched as in a pair, then propagation
         fills in. If fewer than half of the points with a guess have a confirmed one, or
         fewer than half of those are solved from it, the normal ``initial_guess`` strategy
@@ -767,26 +769,43 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         # the next one only where the previous guess was rejected); when most points have no
         # confirmed guess (e.g. another load case) the image is measured exactly as a pair.
         fields = [initial_field] if isinstance(initial_field, DisplacementField) else list(initial_field)
-        guessed = np.zeros(candidate_index.size, bool)
-        confirmed = np.zeros(candidate_index.size, bool)
-        chosen = np.zeros((candidate_index.size, n_params))
-        confirmed_by = []
-        for guess_field in fields:
-            todo = np.flatnonzero(~confirmed)
-            sampled, sampled_ok, _ = sample_field(guess_field, flat_x[candidate_index[todo]],
-                                                  flat_y[candidate_index[todo]])
-            todo = todo[sampled_ok]
-            guessed[todo] = True
-            initial = np.zeros((todo.size, n_params))
-            initial[:, :min(6, n_params)] = sampled[sampled_ok][:, :min(6, n_params)]
-            passed = check_guesses(candidate_index[todo], initial)
-            chosen[todo[passed]] = initial[passed]
-            confirmed[todo[passed]] = True
-            confirmed_by.append(int(np.count_nonzero(passed)))
+
+        def choose_guesses(among: np.ndarray):
+            """Per candidate (``among`` them): a guess from some field, and a confirmed one."""
+            guessed = np.zeros(candidate_index.size, bool)
+            confirmed = np.zeros(candidate_index.size, bool)
+            chosen = np.zeros((candidate_index.size, n_params))
+            confirmed_by = []
+            for guess_field in fields:
+                todo = np.flatnonzero(among & ~confirmed)
+                sampled, sampled_ok, _ = sample_field(guess_field, flat_x[candidate_index[todo]],
+                                                      flat_y[candidate_index[todo]])
+                todo = todo[sampled_ok]
+                guessed[todo] = True
+                initial = np.zeros((todo.size, n_params))
+                initial[:, :min(6, n_params)] = sampled[sampled_ok][:, :min(6, n_params)]
+                passed = check_guesses(candidate_index[todo], initial)
+                chosen[todo[passed]] = initial[passed]
+                confirmed[todo[passed]] = True
+                confirmed_by.append(int(np.count_nonzero(passed)))
+            return guessed, confirmed, chosen, confirmed_by
+
+        # A sample first (every 3rd point in x and y, as the search): if most of it is
+        # rejected, the rest is not checked.
+        rows_of, cols_of = np.divmod(candidate_index, n_cols)
+        stride = DEFAULT_EXTENDED_SEARCH_STRIDE
+        sample = (rows_of % stride == stride // 2) & (cols_of % stride == stride // 2)
+        if np.count_nonzero(sample) < _MIN_SPARSE_POINTS:
+            sample = np.ones(candidate_index.size, bool)
+        guessed, confirmed, chosen, confirmed_by = choose_guesses(sample)
+        promising = np.count_nonzero(confirmed) >= max(1.0, INITIAL_FIELD_MIN_FRACTION * np.count_nonzero(guessed))
+        if promising and not sample.all():
+            guessed, confirmed, chosen, confirmed_by = choose_guesses(np.ones(candidate_index.size, bool))
         n_guessed = int(np.count_nonzero(guessed))
         n_confirmed = int(np.count_nonzero(confirmed))
         initial_info = {"n_guessed": n_guessed, "n_confirmed": n_confirmed, "confirmed_by_field": confirmed_by,
-                        "confirm_zncc": confirm_zncc, "solved_fraction": 0.0, "n_searched": 0, "used": False}
+                        "checked_all": bool(promising or sample.all()), "confirm_zncc": confirm_zncc,
+                        "solved_fraction": 0.0, "n_searched": 0, "used": False}
         index = candidate_index[confirmed]
         if n_confirmed and n_confirmed >= INITIAL_FIELD_MIN_FRACTION * n_guessed:
             guess_stage(index, chosen[confirmed])
