@@ -74,8 +74,9 @@ def section_dogbone(realdata: Path) -> None:
     deformed = read_image(folder / "ut_190.tif").data
     rows = []
     timings = {}
-    for label, options in (("defaults (whole image)", CorrelateOptions()),
-                           (f"--roi {','.join(map(str, DOGBONE_ROI))} (gauge section)", CorrelateOptions(roi=DOGBONE_ROI))):
+    runs = (("defaults (whole image)", CorrelateOptions()),
+            (f"--roi {','.join(map(str, DOGBONE_ROI))} (gauge section)", CorrelateOptions(roi=DOGBONE_ROI)))
+    for label, options in runs:
         field, seconds = _timed(correlate_pair, reference, deformed, options)
         timings[label] = seconds
         meta, work = field.meta, field.meta["work"]

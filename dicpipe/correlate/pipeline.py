@@ -10,8 +10,9 @@
    then a background, texture at the image's noise level that matches nowhere in the
    deformed image, is flagged NO_TEXTURE and reported once (:func:`find_background`);
 3. with an ``initial_field`` (a sequence), the guesses that pass a cheap check at the new
-   image are refined and the other points searched; otherwise Basic DIC (:mod:`dicpipe.correlate.zncc`): integer ZNCC search around zero within the
-   search radius and a quadratic peak fit;
+   image are refined and the other points searched; otherwise Basic DIC
+   (:mod:`dicpipe.correlate.zncc`): integer ZNCC search around zero within the search
+   radius and a quadratic peak fit;
 4. if that search fails (peak on the window's edge or ZNCC below the threshold) for more
    than ``fallback_fraction`` of the points, the displacement is larger than the search
    window: a global seed search and reliability-guided propagation replace it
@@ -427,7 +428,8 @@ class _Progress:
 
 
 def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: CorrelateOptions | None = None,
-                   *, mask: np.ndarray | None = None, initial_field: DisplacementField | Sequence[DisplacementField] | None = None,
+                   *, mask: np.ndarray | None = None,
+                   initial_field: DisplacementField | Sequence[DisplacementField] | None = None,
                    progress: Callable[[int, int], None] | None = None) -> DisplacementField:
     """Measure the displacement field between two images (Basic or Extended DIC).
 
@@ -447,9 +449,8 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         ``GUESS_CONFIRM_ZNCC`` and ``zncc_threshold``); with several fields, the next one is
         tried where the previous one's guess was rejected (every 3rd point in x and y is
         checked first; when most of those are rejected, the others are not checked). The
-        confirmed guesses are refined
-        instead of searched; the other points are searched as in a pair, then propagation
-        fills in. If fewer than half of the points with a guess have a confirmed one, or
+        confirmed guesses are refined instead of searched; the other points are searched as
+        in a pair, then propagation fills in. If fewer than half of the points with a guess have a confirmed one, or
         fewer than half of those are solved from it, the normal ``initial_guess`` strategy
         runs instead (for rejected guesses: exactly as without ``initial_field``).
     progress : callable, optional
@@ -753,12 +754,6 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
             flat_params[index], flat_zncc[index], flat_status[index] = p, z, s
             iterations.ravel()[index] = it
         timings["refinement"] += time.perf_counter() - tick
-
-    def guesses_from(values: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        index = candidate_index[ok]
-        initial = np.zeros((index.size, n_params))
-        initial[:, :min(6, n_params)] = values[ok][:, :min(6, n_params)]
-        return index, initial
 
     initial_info = None
     features_info = None

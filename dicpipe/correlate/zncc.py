@@ -512,10 +512,10 @@ def image_noise_sigma(image: np.ndarray) -> float:
     """
     import cv2
 
-    values = np.asarray(image, dtype=np.float64)
+    values = np.asarray(image, dtype=np.float32)  # exact for 8- and 16-bit grey levels and their responses
     if values.ndim != 2 or min(values.shape) < 3:
         return 0.0
-    response = cv2.filter2D(values, cv2.CV_64F, _NOISE_FILTER)[1:-1, 1:-1]
+    response = cv2.filter2D(values, cv2.CV_32F, _NOISE_FILTER.astype(np.float32))[1:-1, 1:-1]
     box = np.ones((3, 3), np.uint8)
     highest = cv2.erode(values, box)[1:-1, 1:-1] == values.max()
     lowest = cv2.dilate(values, box)[1:-1, 1:-1] == values.min()

@@ -313,3 +313,19 @@ def test_seed_zncc_threshold_is_checked_and_recorded(images, tmp_path):
     assert field.meta["seed"]["tries"][0]["status"] == "OK" and field.meta["seed"]["tries"][0]["zncc_solved"] >= 0.95
     # measured: 99 valid and 11 LEFT_IMAGE at the border, the same as with --initial-guess search
     assert field.valid.sum() == 99 and field.meta["status_counts"]["LEFT_IMAGE"] == 11
+
+
+def test_a_background_is_reported_once_on_stderr(tmp_path):
+    from tests.unit.test_failures import strip_pair
+
+    reference, deformed = strip_pair((1.3, -0.6))
+    paths = [write16(tmp_path / f"{name}.tif", 10000 + 40000 * image)
+             for name, image in (("ref", reference), ("def", deformed))]
+    output = tmp_path / "strip.npz"
+    result = run(*paths, "-o", output, "--subset-size", "21", "--step", "6", "-q")
+    assert result.exit_code == 0, result.output
+    lines = [line for line in result.stderr.splitlines() if "background" in line]
+    assert len(lines) == 1 and lines[0].startswith("Warning: ") and "--roi" in lines[0]
+    field = load_result(output)
+    assert field.meta["background"]["n_flagged"] > 0
+    assert np.count_nonzero(field.status == Status.NO_TEXTURE) >= field.meta["background"]["n_flagged"]

@@ -38,10 +38,11 @@ OPTIONS = CorrelateOptions(subset_size=21, step=6)
 
 def on_strip(field, shift):
     """Points whose whole subset lies on the strip, inside the image before and after the shift."""
-    height, width = PAIR_SHAPE
+    height = PAIR_SHAPE[0]
     inside = field.status != Status.SUBSET_OUTSIDE_IMAGE
     moved_y = field.y + shift[1]
-    return inside & (field.x - 10 >= STRIP[0]) & (field.x + 10 < STRIP[1]) & (moved_y - 10 >= 0) & (moved_y + 10 < height)
+    on = (field.x - 10 >= STRIP[0]) & (field.x + 10 < STRIP[1])
+    return inside & on & (moved_y - 10 >= 0) & (moved_y + 10 < height)
 
 
 def off_strip(field):
@@ -92,6 +93,18 @@ def test_a_noisy_background_is_flagged_once_and_the_strip_is_measured(shift):
     assert np.array_equal(roi.x[rows, cols], field.x[strip]) and roi.valid[rows, cols].all()
     np.testing.assert_allclose(field.u[strip], roi.u[rows, cols], rtol=0, atol=1e-6)
     np.testing.assert_allclose(field.v[strip], roi.v[rows, cols], rtol=0, atol=1e-6)
+
+
+def test_a_sequence_reports_its_background_once():
+    reference, deformed = strip_pair((1.3, -0.6))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        results = correlate_sequence(reference, [lambda: deformed, lambda: deformed], OPTIONS)
+    messages = [str(w.message) for w in caught if "background" in str(w.message)]
+    assert len(messages) == 1 and messages[0].startswith("Image 0: ")
+    assert all(r.field.meta["background"]["n_flagged"] > 0 for r in results)
+    # the second image, seeded from the first's solution (the same image): every guess confirmed
+    assert results[1].field.meta["initial_guess_strategy"] == "initial_field"
 
 
 def test_texture_that_looks_like_noise_but_matches_is_not_flagged():
