@@ -533,7 +533,8 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
                 guess = last_total if refresh is None else last_relative
                 if guess is not None and before_last is not None:
                     # the constant-rate guess first, the last solution where it is rejected
-                    guess = [extrapolate(before_last, guess), guess]
+                    extrapolated = extrapolate(before_last, guess)
+                    guess = guess if extrapolated is guess else [extrapolated, guess]
             else:
                 roi = _displaced_roi(current_total, reference.shape, subset_size=options.subset_size,
                                      step=options.step)
