@@ -9,14 +9,13 @@
    it computed from reflected ones, within its radius of the image edge, are flagged);
    then a background, texture at the image's noise level that matches nowhere in the
    deformed image, is flagged NO_TEXTURE and reported once (:func:`find_background`);
-3. with an ``initial_field`` (a sequence), the guesses that pass a cheap check at the new
-   image are refined and the other points searched; otherwise Basic DIC
-   (:mod:`dicpipe.correlate.zncc`): integer ZNCC search around zero within the search
-   radius and a quadratic peak fit;
+3. Basic DIC (:mod:`dicpipe.correlate.zncc`): integer ZNCC search around zero within the
+   search radius and a quadratic peak fit;
 4. if that search fails (peak on the window's edge or ZNCC below the threshold) for more
    than ``fallback_fraction`` of the points, the displacement is larger than the search
-   window: a global seed search and reliability-guided propagation replace it
-   (:mod:`dicpipe.correlate.seeds`);
+   window: the guesses of an ``initial_field`` (a sequence's previous solution) that pass a
+   cheap check at the new image, or else a global seed search, and reliability-guided
+   propagation replace it (:mod:`dicpipe.correlate.seeds`);
 5. Extended DIC: inverse-compositional Gauss-Newton refinement
    (:mod:`dicpipe.correlate.icgn`) from the Basic DIC displacement (gradients zero);
 6. points that failed are tried once more from their solved neighbours (propagation);
@@ -443,16 +442,18 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         Non-zero where the specimen is to be measured.
     initial_field : DisplacementField or sequence of them, optional
         An initial guess (e.g. the previous image's solution in a sequence), on any
-        regular grid: interpolated bilinearly at the points (u, v and the gradients). Each
-        point's guess is first checked cheaply (the ZNCC of the deformed image sampled at
-        its warp, :func:`~dicpipe.correlate.zncc.warp_zncc`, must reach
-        ``GUESS_CONFIRM_ZNCC`` and ``zncc_threshold``); with several fields, the next one is
-        tried where the previous one's guess was rejected (every 3rd point in x and y is
-        checked first; when most of those are rejected, the others are not checked). The
-        confirmed guesses are refined instead of searched; the other points are searched as
-        in a pair, then propagation fills in. If fewer than half of the points with a guess have a confirmed one, or
-        fewer than half of those are solved from it, the normal ``initial_guess`` strategy
-        runs instead (for rejected guesses: exactly as without ``initial_field``).
+        regular grid: interpolated bilinearly at the points (u, v and the gradients). With
+        ``initial_guess`` "auto" or "search" the search around zero runs first, as for a
+        pair, and the field is used only if the search fails (a motion beyond the search
+        radius), in place of the global seed search. Each point's guess is checked cheaply
+        first (the ZNCC of the deformed image sampled at its warp,
+        :func:`~dicpipe.correlate.zncc.warp_zncc`, must reach ``GUESS_CONFIRM_ZNCC`` and
+        ``zncc_threshold``); with several fields, the next one is tried where the previous
+        one's guess was rejected (every 3rd point in x and y is checked first; when most of
+        those are rejected, the others are not checked). The confirmed guesses are refined;
+        propagation fills in the other points. If fewer than half of the points with a
+        guess have a confirmed one, or fewer than half of those are solved from it, the
+        image is measured exactly as without ``initial_field``.
     progress : callable, optional
         ``progress(done, total)``, called as the work advances.
 
@@ -664,14 +665,13 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     timings["basic_search"] = 0.0
     timings["refinement"] = 0.0
 
-    def search_stage(shift_x: int, shift_y: int, *, force: bool, points: np.ndarray | None = None) -> bool:
+    def search_stage(shift_x: int, shift_y: int, *, force: bool) -> bool:
         """Integer search around one uniform guess; keep it (and refine) unless it failed.
 
-        ``points``: the flat indices searched (default: every candidate). The arrays are
-        written only when the search is kept, and only at those points.
+        The arrays are written only when the search is kept.
         """
         tick = time.perf_counter()
-        pool = candidate_index if points is None else points
+        pool = candidate_index
         # Extended DIC needs the integer search only for a guess: it searches every
         # ``stride``-th point in each direction and starts the others from the nearest one.
         stride = 1 if not extended else (options.search_stride or DEFAULT_EXTENDED_SEARCH_STRIDE)
@@ -723,9 +723,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
                 found_grid = np.zeros(grid.shape, bool)
                 found_grid.ravel()[found] = True
                 distance, (near_row, near_col) = distance_transform_edt(~found_grid, return_indices=True)
-                in_pool = np.zeros(grid.shape, bool)
-                in_pool.ravel()[pool] = True
-                targets = np.flatnonzero((in_pool & (distance <= stride)).ravel())
+                targets = np.flatnonzero((candidates & (distance <= stride)).ravel())
                 sources = (near_row.ravel() * n_cols + near_col.ravel())[targets]
             else:
                 targets = sources = np.zeros(0, np.int64)
@@ -757,7 +755,13 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
 
     initial_info = None
     features_info = None
-    if initial_field is not None:
+    def initial_field_stage() -> dict:
+        """Refine the points whose guess from ``initial_field`` passes :func:`check_guesses`.
+
+        Returns ``meta["initial_field"]``; ``used`` is False (and nothing is kept) when fewer
+        than half of the points with a guess have a confirmed one, or fewer than half of
+        those are solved from it.
+        """
         from dicpipe.correlate.sequence import sample_field
 
         # Each guess is checked at the new image before it is refined (the fields in order,
@@ -798,25 +802,38 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
             guessed, confirmed, chosen, confirmed_by = choose_guesses(np.ones(candidate_index.size, bool))
         n_guessed = int(np.count_nonzero(guessed))
         n_confirmed = int(np.count_nonzero(confirmed))
-        initial_info = {"n_guessed": n_guessed, "n_confirmed": n_confirmed, "confirmed_by_field": confirmed_by,
-                        "checked_all": bool(promising or sample.all()), "confirm_zncc": confirm_zncc,
-                        "solved_fraction": 0.0, "n_searched": 0, "used": False}
+        info = {"n_guessed": n_guessed, "n_confirmed": n_confirmed, "confirmed_by_field": confirmed_by,
+                "checked_all": bool(promising or sample.all()), "confirm_zncc": confirm_zncc,
+                "solved_fraction": 0.0, "used": False}
         index = candidate_index[confirmed]
         if n_confirmed and n_confirmed >= INITIAL_FIELD_MIN_FRACTION * n_guessed:
             guess_stage(index, chosen[confirmed])
             work["points_seeded"] += n_confirmed
-            solved_fraction = float(np.mean(flat_status[index] == Status.OK))
-            initial_info["solved_fraction"] = solved_fraction
-            if solved_fraction >= INITIAL_FIELD_MIN_FRACTION:
-                initial_info["used"] = True
-                strategy = "initial_field"
-                # the points without a confirmed guess are searched as in a pair
-                rest = candidate_index[flat_status[candidate_index] == Status.NO_INITIAL_GUESS]
-                if rest.size:
-                    search_stage(0, 0, force=True, points=rest)
-                initial_info["n_searched"] = int(rest.size)
-            else:
+            info["solved_fraction"] = float(np.mean(flat_status[index] == Status.OK))
+            # the points without a confirmed guess are reached by propagation from the solved ones
+            info["used"] = info["solved_fraction"] >= INITIAL_FIELD_MIN_FRACTION
+            if not info["used"]:
                 reset_candidates()
+        return info
+
+    searched_first = False
+    if initial_field is not None and strategy in ("auto", "search"):
+        # The pair's own search first: where it holds, its sub-pixel guesses are closer than a
+        # previous image's solution (which would only add iterations). The seeds stand in for
+        # the global seed search where it fails (a motion beyond the search radius).
+        searched_first = True
+        if search_stage(0, 0, force=strategy == "search"):
+            strategy = "search"
+            initial_info = {"n_guessed": 0, "n_confirmed": 0, "confirmed_by_field": [], "checked_all": False,
+                            "confirm_zncc": confirm_zncc, "solved_fraction": 0.0, "used": False}
+        else:
+            initial_info = initial_field_stage()
+            strategy = "initial_field" if initial_info["used"] else "seeded"
+    elif initial_field is not None:
+        initial_info = initial_field_stage()
+        if initial_info["used"]:
+            strategy = "initial_field"
+
 
     def features_stage(pool: np.ndarray | None = None) -> None:
         """Solve points from one affine map fitted to matched features.
@@ -863,7 +880,8 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         solved = status == Status.OK
         attempted = ~candidates | solved
     if strategy in ("auto", "search"):
-        strategy = "search" if search_stage(0, 0, force=strategy == "search") else "seeded"
+        if not searched_first:
+            strategy = "search" if search_stage(0, 0, force=strategy == "search") else "seeded"
         if strategy == "search":
             solved = status == Status.OK
             # Points whose own search or refinement failed get one more try from a neighbour.

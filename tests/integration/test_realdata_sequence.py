@@ -34,8 +34,10 @@ def test_sample3_sequence_in_fixed_mode_through_the_command_line(realdata, tmp_p
         assert row["image"].endswith(f"Sample3-{k:03d} X{0.1 * k:.2f} Y{0.1 * k:.2f} N2 C0 R0.tif")
         field = load_result(row["file"])
         assert field.valid.sum() == row["n_valid"] == 361
-        # frames 1..10 start from the previous frame's solution
-        assert field.meta["initial_guess_strategy"] == ("search" if k == 0 else "initial_field")
+        # frames 1..10 are offered the previous frames' solution, but the search around zero holds
+        # (shifts up to 1 px): its sub-pixel guesses are closer, so the seeds are not used
+        assert field.meta["initial_guess_strategy"] == "search"
+        assert field.meta["sequence"]["seeded_from_previous"] == (k > 0) and not field.meta["sequence"]["seed_used"]
         # measured |mean error| <= 0.0029 px over the 11 frames (u and v)
         np.testing.assert_allclose([np.nanmean(field.u), np.nanmean(field.v)], 0.1 * k, rtol=0, atol=0.005)
 

@@ -96,15 +96,17 @@ def test_a_noisy_background_is_flagged_once_and_the_strip_is_measured(shift):
 
 
 def test_a_sequence_reports_its_background_once():
-    reference, deformed = strip_pair((1.3, -0.6))
+    reference, deformed = strip_pair((23.0, -14.0))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         results = correlate_sequence(reference, [lambda: deformed, lambda: deformed], OPTIONS)
     messages = [str(w.message) for w in caught if "background" in str(w.message)]
     assert len(messages) == 1 and messages[0].startswith("Image 0: ")
     assert all(r.field.meta["background"]["n_flagged"] > 0 for r in results)
-    # the second image, seeded from the first's solution (the same image): every guess confirmed
+    # the second image (the same, beyond the search radius) is seeded from the first's solution
     assert results[1].field.meta["initial_guess_strategy"] == "initial_field"
+    strip = on_strip(results[1].field, (23.0, -14.0))
+    np.testing.assert_allclose(results[1].field.u[strip], 23.0, rtol=0, atol=0.2)
 
 
 def test_texture_that_looks_like_noise_but_matches_is_not_flagged():
@@ -158,18 +160,20 @@ def deformed_image(forward, inverse):
     return render(SHAPE, BLOBS, inverse=inverse, forward=forward) * 1000.0
 
 
-def tension(strain=0.02, shift=(1.6, -1.0)):
+# Every image also moves 15 px to the right: beyond the search radius, so that a pair takes the
+# seeded path and the previous solution can stand in for its global seed search.
+def tension(strain=0.02, shift=(16.6, -1.0)):
     return (lambda x, y: (strain * (x - 80.0) + shift[0], np.full_like(y, shift[1])),
             lambda xd, yd: ((xd - shift[0] + strain * 80.0) / (1.0 + strain), yd - shift[1]))
 
 
-def shear(gamma, shift=(0.5, 0.3)):
+def shear(gamma, shift=(15.5, 0.3)):
     # u = gamma (Y - 75) + shift_x, v = shift_y
     return (lambda x, y: (gamma * (y - 75.0) + shift[0], np.full_like(y, shift[1])),
             lambda xd, yd: (xd - gamma * (yd - shift[1] - 75.0) - shift[0], yd - shift[1]))
 
 
-def kink(slope=0.05, shift=(0.8, -0.5)):
+def kink(slope=0.05, shift=(15.8, -0.5)):
     # a uniform shift left of x = 80, a stretch to its right: u = shift + slope max(X - 80, 0)
     def forward(x, y):
         return shift[0] + slope * np.maximum(x - 80.0, 0.0), np.full_like(y, shift[1])
@@ -191,28 +195,31 @@ def test_a_seed_from_another_load_case_is_rejected_and_the_image_measured_as_a_p
     results = correlate_sequence(REFERENCE, [lambda f=f: f for f in frames], SEQUENCE_OPTIONS)
     pairs = [correlate_pair(REFERENCE, frame, SEQUENCE_OPTIONS) for frame in frames]
     seeded, after = results[1].field, results[2].field
-    # image 1 (shear after tension): the tension's solution is 1-4 px off; the check rejects
-    # most guesses (measured 0 of 168 confirmed), nothing is refined from them and the image is
-    # measured exactly as the pair on its own, with the same work
+    # image 1 (shear after tension): the search around zero fails (as for the pair); the
+    # tension's solution is 1-4 px off and the check rejects most guesses (measured 0 of 156
+    # confirmed): nothing is refined from them and the image is measured exactly as the pair on
+    # its own (global seed, propagation), with the same work
     info = seeded.meta["initial_field"]
     assert not info["used"] and info["n_confirmed"] < 0.5 * info["n_guessed"]
-    assert seeded.meta["initial_guess_strategy"] == pairs[1].meta["initial_guess_strategy"] == "search"
+    assert seeded.meta["initial_guess_strategy"] == pairs[1].meta["initial_guess_strategy"] == "seeded"
     np.testing.assert_array_equal(seeded.u, pairs[1].u)
     np.testing.assert_array_equal(seeded.status, pairs[1].status)
     work, pair_work = seeded.meta["work"], pairs[1].meta["work"]
     assert work["points_seeded"] == 0 and work["guesses_checked"] == info["n_guessed"]
     assert work["guesses_rejected"] == info["n_guessed"] - info["n_confirmed"]
-    for key in ("iterations", "point_solves", "points_searched", "points_propagated"):
+    for key in ("iterations", "point_solves", "points_searched", "points_propagated", "whole_image_searches"):
         assert work[key] == pair_work[key], key
     # image 2 (more shear): the constant-rate guess across the load cases is rejected, the last
-    # solution confirmed (measured 13 and 164 of 177); refined from it, no search where it was confirmed
+    # solution confirmed (measured 13 and 156 of 169); refined from it instead of the pair's
+    # global seed search and propagation
     info = after.meta["initial_field"]
     assert info["used"] and after.meta["initial_guess_strategy"] == "initial_field"
     first, second = info["confirmed_by_field"]
     assert first < 0.1 * info["n_guessed"] and second > 0.8 * info["n_guessed"]
     work, pair_work = after.meta["work"], pairs[2].meta["work"]
     assert work["points_seeded"] == first + second
-    assert work["points_searched"] == info["n_searched"] < pair_work["points_searched"]
+    assert work["whole_image_searches"] == 0 < pair_work["whole_image_searches"]
+    assert work["points_searched"] <= pair_work["points_searched"]
     assert work["iterations"] < pair_work["iterations"]
     # iterations include every attempt: at least those of the points finally solved
     assert work["iterations"] >= int(after.iterations.sum())
@@ -225,20 +232,22 @@ def test_a_seed_from_another_load_case_is_rejected_and_the_image_measured_as_a_p
     assert np.hypot(after.u - true_u, after.v - true_v)[after.valid].mean() < 0.003
 
 
-def test_where_the_seed_is_wrong_the_region_is_searched():
+def test_where_the_seed_is_wrong_the_points_are_reached_from_the_confirmed_ones():
     previous = correlate_pair(REFERENCE, deformed_image(*kink(slope=0.0)), SEQUENCE_OPTIONS)
     forward, inverse = kink()
     image = deformed_image(forward, inverse)
     field = correlate_pair(REFERENCE, image, SEQUENCE_OPTIONS, initial_field=previous)
     pair = correlate_pair(REFERENCE, image, SEQUENCE_OPTIONS)
     info, work = field.meta["initial_field"], field.meta["work"]
-    # left of the kink the previous solution is right (confirmed), to its right it is up to
-    # 3.5 px off (rejected): those points are searched (measured 116 confirmed, 66 searched)
+    # the search around zero failed (15 px); left of the kink the previous solution is right
+    # (confirmed), to its right it is up to 3.5 px off (rejected): those points are reached by
+    # propagation from the confirmed ones (measured 116 of 169 confirmed, 81 propagated)
     assert info["used"] and 0.5 * info["n_guessed"] <= info["n_confirmed"] < 0.8 * info["n_guessed"]
-    assert info["n_searched"] == field.meta["n_measurable"] - info["n_confirmed"]
-    assert work["points_seeded"] == info["n_confirmed"] and work["points_searched"] == info["n_searched"]
+    assert work["points_seeded"] == info["n_confirmed"]
+    assert work["points_propagated"] >= field.meta["n_measurable"] - info["n_confirmed"]
+    assert work["whole_image_searches"] == 0 < pair.meta["work"]["whole_image_searches"]
     both = field.valid & pair.valid
     assert both.sum() >= 0.9 * field.meta["n_measurable"]
-    # measured max difference to the pair 7e-5 px
+    # measured max difference to the pair 1.7e-4 px
     np.testing.assert_allclose(field.u[both], pair.u[both], rtol=0, atol=1e-3)
     np.testing.assert_allclose(field.v[both], pair.v[both], rtol=0, atol=1e-3)

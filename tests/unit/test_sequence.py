@@ -158,12 +158,11 @@ def test_sequence_modes_follow_a_growing_stretch(mode):
     seeded = [r.field.meta["sequence"]["seeded_from_previous"] for r in results[1:]]
     assert seeded == ([True, False, True] if mode == "every:2" else [True, True, True])
     if mode == "fixed":
-        # image 1 from image 0's solution is up to 1.6 px off (ZNCC of the guessed warp below 0.9 at
-        # most points): checked, rejected and measured as a pair; images 2 and 3 from the
-        # constant-rate extrapolation (exact here) are seeded
+        # the motions are within the search radius: the search around zero holds, as for a pair
+        # (its sub-pixel guesses are closer than the seeds), and the seeds are not needed
         strategies = [r.field.meta["initial_guess_strategy"] for r in results[1:]]
-        assert strategies == ["search", "initial_field", "initial_field"]
-        assert [r.field.meta["sequence"]["seed_used"] for r in results[1:]] == [False, True, True]
+        assert strategies == ["search", "search", "search"]
+        assert not any(r.field.meta["sequence"]["seed_used"] for r in results[1:])
 
 
 def test_a_bad_frame_is_reported_and_the_sequence_goes_on():
@@ -194,35 +193,42 @@ def test_sequence_rejects_bad_options():
 
 
 def test_initial_field_seeds_the_pair_and_bad_guesses_fall_back():
-    first = correlate_pair(REFERENCE, FRAMES[0], OPTIONS)
-    second = correlate_pair(REFERENCE, FRAMES[1], OPTIONS)
+    # the stretch moved 15 px further: beyond the search radius, so a pair takes the seeded path
+    far_frames = [stretched(strain, (shift[0] + 15.0, shift[1])) for strain, shift in STEPS[:3]]
+    first = correlate_pair(REFERENCE, far_frames[0], OPTIONS)
+    second = correlate_pair(REFERENCE, far_frames[1], OPTIONS)
     # the constant-rate guess for image 2 is exact: every point's guess is confirmed and refined
-    seeded = correlate_pair(REFERENCE, FRAMES[2], OPTIONS, initial_field=extrapolate(first, second))
+    seeded = correlate_pair(REFERENCE, far_frames[2], OPTIONS, initial_field=extrapolate(first, second))
     assert seeded.meta["initial_guess_strategy"] == "initial_field"
     info = seeded.meta["initial_field"]
     assert info["used"] and info["n_confirmed"] == info["n_guessed"] == seeded.meta["work"]["points_seeded"]
-    plain = correlate_pair(REFERENCE, FRAMES[2], OPTIONS)
+    plain = correlate_pair(REFERENCE, far_frames[2], OPTIONS)
+    assert plain.meta["initial_guess_strategy"] == "seeded"
     both = seeded.valid & plain.valid
-    assert both.sum() >= 160
-    # the same solution from either start: measured max difference 2.8e-4 px
+    assert both.sum() >= 0.9 * plain.valid.sum()
+    # the same solution from either start (measured max difference 6.6e-5 px), and less work:
+    # no whole-image seed search, fewer iterations
     np.testing.assert_allclose(seeded.u[both], plain.u[both], rtol=0, atol=1e-3)
-    # and less work: no search where the guess was confirmed, fewer iterations
-    assert seeded.meta["work"]["points_searched"] < plain.meta["work"]["points_searched"]
+    assert seeded.meta["work"]["whole_image_searches"] == 0 < plain.meta["work"]["whole_image_searches"]
     assert seeded.meta["work"]["iterations"] < plain.meta["work"]["iterations"]
     # a guess 40 px off fails the check everywhere: nothing is refined from it, and the image is
     # measured exactly as a pair
     far = affine_field(np.eye(2), [40.0, 40.0], shape=(20, 20))
-    fallback = correlate_pair(REFERENCE, FRAMES[2], OPTIONS, initial_field=far)
+    fallback = correlate_pair(REFERENCE, far_frames[2], OPTIONS, initial_field=far)
     assert not fallback.meta["initial_field"]["used"] and fallback.meta["initial_field"]["n_confirmed"] == 0
-    assert fallback.meta["initial_guess_strategy"] == "search"
+    assert fallback.meta["initial_guess_strategy"] == "seeded"
     np.testing.assert_array_equal(fallback.u, plain.u)
     np.testing.assert_array_equal(fallback.status, plain.status)
     assert fallback.meta["work"]["iterations"] == plain.meta["work"]["iterations"]
     assert fallback.meta["work"]["guesses_rejected"] == fallback.meta["work"]["guesses_checked"] > 0
     # several fields: the second is tried where the first is rejected
-    both_fields = correlate_pair(REFERENCE, FRAMES[2], OPTIONS, initial_field=[far, extrapolate(first, second)])
+    both_fields = correlate_pair(REFERENCE, far_frames[2], OPTIONS, initial_field=[far, extrapolate(first, second)])
     assert both_fields.meta["initial_field"]["confirmed_by_field"] == [0, info["n_confirmed"]]
     np.testing.assert_array_equal(both_fields.u, seeded.u)
+    # within the search radius the search holds and the seeds are not used (the pair's path)
+    near = correlate_pair(REFERENCE, FRAMES[2], OPTIONS, initial_field=extrapolate(first, second))
+    assert near.meta["initial_guess_strategy"] == "search" and not near.meta["initial_field"]["used"]
+    np.testing.assert_array_equal(near.u, correlate_pair(REFERENCE, FRAMES[2], OPTIONS).u)
 
 
 def rotated(angle_degrees: float, centre=(80.0, 75.0)):
