@@ -20,7 +20,8 @@ are skipped when the folder is absent). Sections:
 Timings are wall-clock on whatever machine runs this, with one BLAS and OpenCV thread unless
 ``--threads`` says otherwise; on the development machine (2 cores, shared with four other
 engineers' jobs) they are noisy, hence ratios within one run, best of ``repeat`` runs that
-alternate the two sides, and the IC-GN iterations, which do not depend on the machine.
+interleave the two sides image by image, and the IC-GN iterations, which do not depend on the
+machine.
 """
 
 from __future__ import annotations
@@ -95,13 +96,17 @@ def _sequence_rows(title: str, reference, frames: list, names: list[str], option
     sequence_seconds = np.full((repeat, len(frames)), np.inf)
     pair_seconds = np.full((repeat, len(frames)), np.inf)
     for run in range(repeat):
-        # the sequence and the pairs alternate, so that a change of the machine's load hits both
-        results, _ = _timed(correlate_sequence, reference, [lambda f=f: f for f in frames], options)
-        sequence_seconds[run] = [result.seconds for result in results]
+        # each image's pair runs right after the sequence has measured that image (on_result),
+        # so that a change of the machine's load hits both sides alike
         pairs = []
-        for k, frame in enumerate(frames):
-            pair, pair_seconds[run, k] = _timed(correlate_pair, reference, frame, options)
+
+        def pair_after(result, run=run):
+            pair, pair_seconds[run, result.index] = _timed(correlate_pair, reference, frames[result.index], options)
             pairs.append(pair)
+
+        results, _ = _timed(correlate_sequence, reference, [lambda f=f: f for f in frames], options,
+                            on_result=pair_after)
+        sequence_seconds[run] = [result.seconds for result in results]
     rows = []
     ratios = sequence_seconds.min(axis=0) / pair_seconds.min(axis=0)
     for k, (result, pair, name) in enumerate(zip(results, pairs, names)):
@@ -122,7 +127,7 @@ def _sequence_rows(title: str, reference, frames: list, names: list[str], option
     print(f"\nlargest ratio sequence / pair: {ratios.max():.2f}")
 
 
-def section_sequence(realdata: Path, repeat: int = 3) -> None:
+def section_sequence(realdata: Path, repeat: int = 5) -> None:
     options = CorrelateOptions()
     if _present(realdata, "opencorr_speckle_affine"):
         folder = realdata / "opencorr_speckle_affine"

@@ -28,13 +28,14 @@ Seeding: each image starts from the previous image's solution (``initial_field``
 :func:`~dicpipe.correlate.pipeline.correlate_pair`): in fixed mode the previous total,
 in the other modes the previous measurement against the same reference or, right after
 a refresh, the previous increment; once two are known, first their constant-rate
-extrapolation and, where that is rejected, the last solution itself. A guess is used only
-where a cheap check confirms it (the ZNCC of the new image sampled at the guessed warp,
-before any refinement); the other points are searched as in a pair, and when most guesses
-are rejected (another load case) the image is measured exactly as a pair, so seeding never
-costs more than the search (``meta["work"]`` counts the points seeded, searched and
-propagated; docs/failures.md). A background found in an image is reported once per
-sequence.
+extrapolation and, where that is rejected, the last solution itself. Each image is searched
+first as a pair; only where that search fails (a motion beyond the search radius) do the
+seeds replace the pair's global seed search, and a guess is used only where a cheap check
+confirms it (the ZNCC of the new image sampled at the guessed warp, before any refinement).
+When most guesses are rejected (another load case) the image is measured exactly as a pair,
+so seeding never costs more than the search (``meta["work"]`` counts the points seeded,
+searched and propagated; docs/failures.md). A background found in an image is reported once
+per sequence.
 
 References
 ----------
