@@ -222,6 +222,8 @@ def _reference_moments(image, grad_x, grad_y, r0, c0, normalised, mean, degree, 
         f_row = image[r0 + r, c0:c0 + size]
         gx_row = grad_x[r0 + r, c0:c0 + size]
         gy_row = grad_y[r0 + r, c0:c0 + size]
+        # Two copies of the sample loop, the affine one without the higher moments: one loop with
+        # a branch on degree inside was slower (measured with numba 0.68, threads 1, on 36,864 subsets).
         if degree == 2:
             for c in range(size):
                 xn = normalised[c]
