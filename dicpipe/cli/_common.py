@@ -45,6 +45,15 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread as Ctrl-C raises KeyboardInterrupt, so that clean-up runs."""
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT (Ctrl-C) during a command.
+
+    A subclass, not KeyboardInterrupt itself: CPython remembers a bare KeyboardInterrupt
+    that leaves code run by ``exec`` of a string (SciPy's import does that) and then ends
+    the process by SIGINT instead of with the status the command chose.
+    """
+
+
 def fail(message: str, status: int = EXIT_USER_ERROR) -> NoReturn:
     """Print ``message`` as one sentence on stderr and exit with ``status`` (2: a user error)."""
     sys.stderr.write(f"Error: {message}\n")
@@ -57,7 +66,17 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 
 
 def _raise_terminated(signum, frame):
+    from dicpipe.io.atomic import record_interrupt
+
+    record_interrupt(Terminated)
     raise Terminated()
+
+
+def _raise_interrupted(signum, frame):
+    from dicpipe.io.atomic import record_interrupt
+
+    record_interrupt(Interrupted)
+    raise Interrupted()
 
 
 def _interrupt_message(exc: KeyboardInterrupt) -> str:
@@ -72,7 +91,14 @@ def _interrupt_message(exc: KeyboardInterrupt) -> str:
 
 
 class _CommandScope:
-    """The outermost command in progress: SIGTERM handler, and the folders it made (removed if it fails)."""
+    """The outermost command in progress: SIGINT and SIGTERM handlers, and the folders it made.
+
+    The handlers record the signal (:func:`dicpipe.io.atomic.record_interrupt`) as well as
+    raising, so that an interrupt whose exception is lost in a library is raised again
+    before any output is written and when the command returns. SIGINT is taken over only
+    from Python's default handler: a SIGINT ignored (a command started with ``&`` by a
+    script) stays ignored. The folders made are removed if the command fails.
+    """
 
     depth = 0
 
@@ -84,12 +110,15 @@ class _CommandScope:
 
         self.outermost = _CommandScope.depth == 0
         _CommandScope.depth += 1
-        self.previous_handler = None
+        self.previous_handlers = {}
         if self.outermost:
             begin_command()
             warnings.showwarning = _show_warning
-            if threading.current_thread() is threading.main_thread() and hasattr(signal, "SIGTERM"):
-                self.previous_handler = signal.signal(signal.SIGTERM, _raise_terminated)
+            if threading.current_thread() is threading.main_thread():
+                if hasattr(signal, "SIGTERM"):
+                    self.previous_handlers[signal.SIGTERM] = signal.signal(signal.SIGTERM, _raise_terminated)
+                if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+                    self.previous_handlers[signal.SIGINT] = signal.signal(signal.SIGINT, _raise_interrupted)
         return self
 
     def __exit__(self, kind, exc, traceback):
@@ -102,8 +131,8 @@ class _CommandScope:
                                            and getattr(exc, "exit_code", getattr(exc, "code", 1)) in (0, None))
         if failed:
             remove_created_folders()
-        if self.previous_handler is not None:
-            signal.signal(signal.SIGTERM, self.previous_handler)
+        for signum, handler in self.previous_handlers.items():
+            signal.signal(signum, handler)
         return False
 
 
@@ -122,14 +151,19 @@ def handle_errors(func: Callable) -> Callable:
     A :class:`~dicpipe.errors.DicpipeError` exits with status 2, SIGINT (Ctrl-C) with 130 and
     SIGTERM with 143, each after one sentence saying what was written; temporary files are
     removed on the way out (:func:`dicpipe.io.atomic.atomic_outputs`), and so are the output
-    folders the command made that are still empty.
+    folders the command made that are still empty. A signal whose exception a library lost
+    still ends the command with its status (:class:`_CommandScope`).
     """
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
+        from dicpipe.io.atomic import raise_recorded_interrupt
+
         with _CommandScope():
             try:
-                return func(*args, **kwargs)
+                result = func(*args, **kwargs)
+                raise_recorded_interrupt()
+                return result
             except DicpipeError as exc:
                 fail(str(exc))
             except KeyboardInterrupt as exc:

@@ -26,6 +26,8 @@ def _current_umask() -> int:
 _created_folders: list[Path] = []
 # Outputs renamed into place since the command began, for a message after an interrupt.
 _written_outputs: list[Path] = []
+# The interrupts (KeyboardInterrupt or a subclass) whose signal arrived since the command began.
+_interrupts: list[type[KeyboardInterrupt]] = []
 
 
 def make_folder(folder: str | os.PathLike) -> None:
@@ -37,19 +39,39 @@ def make_folder(folder: str | os.PathLike) -> None:
             break
         missing.append(candidate)
     for candidate in reversed(missing):
-        try:
-            candidate.mkdir()
-        except FileExistsError:
-            if not candidate.is_dir():
-                raise
-            continue
-        _created_folders.append(candidate)
+        with signals_deferred():  # an interrupt never falls between making a folder and recording it
+            try:
+                candidate.mkdir()
+            except FileExistsError:
+                if not candidate.is_dir():
+                    raise
+                continue
+            _created_folders.append(candidate)
 
 
 def begin_command() -> None:
     """Start a new command: the folders made and files written so far are kept, whatever happens next."""
     _created_folders.clear()
     _written_outputs.clear()
+    _interrupts.clear()
+
+
+def record_interrupt(kind: type[KeyboardInterrupt]) -> None:
+    """Remember that a signal asked the command to stop with ``kind`` (called by the signal handler).
+
+    The handler raises ``kind`` too, but an exception raised by a signal handler can be lost
+    in code the command does not own: CPython 3.11's import machinery clears whatever error
+    is pending at some points (python/cpython#112660), so a Ctrl-C during a lazy import of
+    SciPy may vanish and the command would run on. :func:`raise_recorded_interrupt` raises
+    it again where it matters.
+    """
+    _interrupts.append(kind)
+
+
+def raise_recorded_interrupt() -> None:
+    """Raise the first interrupt recorded since :func:`begin_command` (see :func:`record_interrupt`), if any."""
+    if _interrupts:
+        raise _interrupts[0]()
 
 
 def written_outputs() -> list[Path]:
@@ -223,7 +245,10 @@ def atomic_outputs(paths: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
     :class:`~dicpipe.errors.OutputError` naming the output. If it succeeds, the
     temporary files are renamed onto their targets. SIGINT and SIGTERM are held back
     while temporary files are created, removed or renamed (:func:`signals_deferred`),
-    so an interrupt never leaves one behind.
+    so an interrupt never leaves one behind; an interrupt recorded by
+    :func:`record_interrupt` whose exception was lost on the way is raised again before
+    the first temporary file is made and before the renames, so no output is written
+    after a signal.
 
     Examples
     --------
@@ -236,6 +261,7 @@ def atomic_outputs(paths: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
     """
     targets = [Path(p) for p in paths]
     temporaries: list[Path] = []
+    raise_recorded_interrupt()
     try:
         for target in targets:
             make_folder(target.parent)
@@ -253,6 +279,11 @@ def atomic_outputs(paths: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
             raise _write_failure(exc, targets, temporaries) from None
         raise
     with signals_deferred():
+        try:
+            raise_recorded_interrupt()
+        except KeyboardInterrupt:
+            _remove(temporaries)
+            raise
         try:
             for tmp, target in zip(temporaries, targets):
                 os.replace(tmp, target)

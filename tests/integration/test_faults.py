@@ -316,6 +316,50 @@ def test_a_signal_mid_run_leaves_no_part_file_and_no_folder_it_made(tmp_path, si
     assert not folder.exists() and leftovers(tmp_path) == []
 
 
+def interrupting_app(body) -> "typer.Typer":
+    """A one-command app whose command (under handle_errors) runs ``body()``."""
+    import typer
+
+    from dicpipe.cli._common import handle_errors
+
+    one = typer.Typer()
+    one.command()(handle_errors(body))
+    return one
+
+
+def test_an_interrupt_lost_by_a_library_still_stops_the_command_before_it_writes(tmp_path):
+    """A library that swallows the KeyboardInterrupt (CPython 3.11's import can) does not make SIGINT lost."""
+    from dicpipe.io.atomic import atomic_outputs
+
+    def body():
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt:
+            pass  # lost, as in a lazy import of SciPy
+        with atomic_outputs([tmp_path / "out.txt"]) as (tmp,):
+            tmp.write_text("written after the signal")
+
+    res = runner.invoke(interrupting_app(body), [])
+    assert res.exit_code == 130 and res.output == "Error: Interrupted; no output was written.\n", res.output
+    assert list(tmp_path.iterdir()) == []
+    quiet = runner.invoke(interrupting_app(lambda: signal.raise_signal(signal.SIGINT)), [])
+    assert quiet.exit_code == 130, quiet.output
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back after the command
+
+
+def test_an_interrupt_raised_through_exec_ends_with_status_130(tmp_path):
+    """SIGINT inside ``exec`` of a string (SciPy's import runs ``from numpy import *`` so) still exits 130."""
+    (tmp_path / "interrupted_command.py").write_text(
+        "import typer\n"
+        "from dicpipe.cli._common import handle_errors\n"
+        "app = typer.Typer()\n"
+        "app.command()(handle_errors(lambda: exec('import os, signal; os.kill(os.getpid(), signal.SIGINT)')))\n"
+        "app()\n")
+    # run with -m, as the dicpipe command is (python -c would exit before CPython's check)
+    done = subprocess.run([sys.executable, "-m", "interrupted_command"], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 130 and done.stderr == "Error: Interrupted; no output was written.\n", done
+
+
 def test_an_interrupted_sequence_says_what_it_wrote(tmp_path):
     frames = tmp_path / "frames"
     frames.mkdir()
@@ -324,14 +368,19 @@ def test_an_interrupted_sequence_says_what_it_wrote(tmp_path):
     out = tmp_path / "out"
     process = start(["correlate", SAMPLE_DATA / "reference.tif", frames / "f*.tif", "-o", out,
                      "--reference-mode", "incremental", "--step", "4", "-q"], tmp_path)
-    wait_for(lambda: (out / "f1.npz").exists(), process)
+    # signalled once the first file is listed on stdout, not as soon as it exists: a signal between
+    # the rename and the print would leave a complete file that stdout never names
+    first_line = process.stdout.readline()  # no time limit: the command's end gives an empty line
+    if not first_line:
+        _, err = process.communicate()
+        pytest.fail(f"the command ended (status {process.returncode}) before the signal: {err}")
     process.send_signal(signal.SIGTERM)
     out_text, err = process.communicate()
     assert process.returncode == 143, err
     assert err.startswith("Error: Terminated (SIGTERM) after writing ") and "no file is half-written" in err, err
     written = sorted(p.name for p in out.iterdir())
     assert "f1.npz" in written and "sequence.json" not in written and leftovers(out) == []
-    assert f"{out / 'f1.npz'}" in err and out_text.splitlines()[0] == str(out / "f1.npz")
+    assert first_line == f"{out / 'f1.npz'}\n" and f"{out / 'f1.npz'}" in err
 
 
 def test_a_signal_while_a_file_is_being_written_keeps_the_old_file(tmp_path):
