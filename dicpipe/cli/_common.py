@@ -124,13 +124,15 @@ class _CommandScope:
     def __exit__(self, kind, exc, traceback):
         import signal
 
-        from dicpipe.io.atomic import remove_created_folders
+        from dicpipe.io.atomic import end_command, remove_created_folders
 
         _CommandScope.depth -= 1
         failed = kind is not None and not (issubclass(kind, (typer.Exit, SystemExit))
                                            and getattr(exc, "exit_code", getattr(exc, "code", 1)) in (0, None))
         if failed:
             remove_created_folders()
+        if self.outermost:
+            end_command()
         for signum, handler in self.previous_handlers.items():
             signal.signal(signum, handler)
         return False

@@ -56,6 +56,11 @@ def begin_command() -> None:
     _interrupts.clear()
 
 
+def end_command() -> None:
+    """End the command in progress: an interrupt it recorded no longer stops anything after it."""
+    _interrupts.clear()
+
+
 def record_interrupt(kind: type[KeyboardInterrupt]) -> None:
     """Remember that a signal asked the command to stop with ``kind`` (called by the signal handler).
 

@@ -345,6 +345,9 @@ def test_an_interrupt_lost_by_a_library_still_stops_the_command_before_it_writes
     quiet = runner.invoke(interrupting_app(lambda: signal.raise_signal(signal.SIGINT)), [])
     assert quiet.exit_code == 130, quiet.output
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back after the command
+    with atomic_outputs([tmp_path / "later.txt"]) as (tmp,):  # the interrupt ended with its command
+        tmp.write_text("written by a later call")
+    assert (tmp_path / "later.txt").read_text() == "written by a later call"
 
 
 def test_an_interrupt_raised_through_exec_ends_with_status_130(tmp_path):
