@@ -65,10 +65,10 @@ def record_interrupt(kind: type[KeyboardInterrupt]) -> None:
     """Remember that a signal asked the command to stop with ``kind`` (called by the signal handler).
 
     The handler raises ``kind`` too, but an exception raised by a signal handler can be lost
-    in code the command does not own: CPython 3.11's import machinery clears whatever error
-    is pending at some points (python/cpython#112660), so a Ctrl-C during a lazy import of
-    SciPy may vanish and the command would run on. :func:`raise_recorded_interrupt` raises
-    it again where it matters.
+    in code the command does not own: with CPython 3.11, a Ctrl-C during the lazy import of
+    SciPy (whose ``array_api_compat`` runs ``exec("from numpy import *")``, importing NumPy
+    submodules) was seen to vanish, and the command ran on to the end.
+    :func:`raise_recorded_interrupt` raises it again where it matters.
     """
     _interrupts.append(kind)
 
