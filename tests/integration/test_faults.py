@@ -288,10 +288,17 @@ def test_a_real_full_disk_appends_no_half_row(tmp_path, small_disk):
 # --------------------------------------------------------------------------- signals
 
 
+def _default_interrupt() -> None:
+    # A shell without job control starts `pytest &` with SIGINT ignored, and children inherit that;
+    # the command rightly keeps an inherited ignore, so the child starts as a terminal would start it.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start(args: list, cwd: Path) -> subprocess.Popen:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen([sys.executable, "-m", "dicpipe.cli.main", *map(str, args)], cwd=cwd, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_interrupt)
 
 
 def wait_for(condition, process: subprocess.Popen) -> None:
@@ -327,7 +334,15 @@ def interrupting_app(body) -> "typer.Typer":
     return one
 
 
-def test_an_interrupt_lost_by_a_library_still_stops_the_command_before_it_writes(tmp_path):
+@pytest.fixture
+def interrupt_as_in_a_terminal():
+    """Python's own SIGINT handler in force, even when pytest was started with SIGINT ignored."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_an_interrupt_lost_by_a_library_still_stops_the_command_before_it_writes(tmp_path, interrupt_as_in_a_terminal):
     """A library that swallows the KeyboardInterrupt (CPython 3.11's import can) does not make SIGINT lost."""
     from dicpipe.io.atomic import atomic_outputs
 
@@ -359,7 +374,8 @@ def test_an_interrupt_raised_through_exec_ends_with_status_130(tmp_path):
         "app.command()(handle_errors(lambda: exec('import os, signal; os.kill(os.getpid(), signal.SIGINT)')))\n"
         "app()\n")
     # run with -m, as the dicpipe command is (python -c would exit before CPython's check)
-    done = subprocess.run([sys.executable, "-m", "interrupted_command"], cwd=tmp_path, capture_output=True, text=True)
+    done = subprocess.run([sys.executable, "-m", "interrupted_command"], cwd=tmp_path, capture_output=True, text=True,
+                          preexec_fn=_default_interrupt)
     assert done.returncode == 130 and done.stderr == "Error: Interrupted; no output was written.\n", done
 
 
