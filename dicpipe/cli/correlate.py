@@ -165,6 +165,12 @@ def command(
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
+    from dicpipe.io.inputs import check_input_file
+
+    # a mistyped path is the commonest error: refused before NumPy and OpenCV load
+    check_input_file(reference)
+    if mask is not None:
+        check_input_file(mask, "Mask")
     from dicpipe.correlate.checks import check_tolerance
     from dicpipe.correlate.pipeline import CorrelateOptions
     from dicpipe.io.atomic import FILE_SUFFIXES

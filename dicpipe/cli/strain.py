@@ -32,6 +32,10 @@ def command(
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:
+    from dicpipe.io.inputs import check_input_file
+
+    # the same words as load_result's, before NumPy loads: a mistyped path costs no import
+    check_input_file(result, "Result file", file_only=False)
     from dicpipe.io.atomic import check_outputs
     from dicpipe.io.fieldfiles import load_result, save_strain
     from dicpipe.io.images import sha256_file

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from dicpipe.errors import InputFileError, ParameterError
+from dicpipe.io.inputs import check_input_file
 
 _TIFF_SUFFIXES = {".tif", ".tiff"}
 
@@ -173,15 +174,9 @@ def read_image(path: str | os.PathLike) -> Image:
         If the file is missing, unreadable or corrupt, is not a 2-D image, has an
         unsupported pixel type, or holds non-finite values.
     """
-    import cv2
+    path = check_input_file(path)
+    import cv2  # after the path check: a missing file costs no OpenCV import
 
-    path = Path(path)
-    if not path.exists():
-        msg = f"Image {path} does not exist."
-        raise InputFileError(msg)
-    if not path.is_file():
-        msg = f"Image {path} is not a file."
-        raise InputFileError(msg)
     is_bgr = False
     try:
         if path.suffix.lower() in _TIFF_SUFFIXES:

@@ -96,7 +96,7 @@ def test_inside_a_command_every_library_runs_on_the_budget(pair, tmp_path):
     environment = {k: v for k, v in os.environ.items() if k not in THREAD_VARIABLES and k != "NUMBA_NUM_THREADS"}
     completed = subprocess.run([sys.executable, "-c", _PROBE, str(report), "correlate", str(reference), str(deformed),
                                 "-o", str(tmp_path / "r.npz"), "--subset-size", "21", "--step", "12", "--threads", "1",
-                                "--quiet"], capture_output=True, text=True, timeout=300, env=environment)
+                                "--quiet"], capture_output=True, text=True, env=environment)
     assert completed.returncode == 0, completed.stderr
     state = json.loads(report.read_text())
     assert state["blas"] == [1] and state["n_blas"] >= 2

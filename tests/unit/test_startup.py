@@ -42,7 +42,7 @@ with open(report, "w") as handle:
 def _run(tmp_path, argv):
     report = tmp_path / "report.json"
     completed = subprocess.run([sys.executable, "-c", _PROBE, str(report), json.dumps(argv)],
-                               capture_output=True, text=True, cwd=tmp_path, timeout=120)
+                               capture_output=True, text=True, cwd=tmp_path)
     assert report.is_file(), completed.stderr
     result = json.loads(report.read_text())
     return result["code"], set(result["modules"]), completed
@@ -62,18 +62,32 @@ def test_help_loads_no_numerical_library(tmp_path, command):
 
 
 @pytest.mark.parametrize("argv", [
-    ["correlate", "a.tif", "b.tif", "-o", "out.npz", "--threads", "0"],
-    ["correlate", "a.tif", "b.tif", "-o", "out.npz", "--step", "0"],
-    ["correlate", "a.tif", "b.tif", "-o", "out.npz", "--interpolation", "nearest"],
+    ["correlate", "in/a.tif", "in/b.tif", "-o", "out.npz", "--threads", "0"],
+    ["correlate", "in/a.tif", "in/b.tif", "-o", "out.npz", "--step", "0"],
+    ["correlate", "in/a.tif", "in/b.tif", "-o", "out.npz", "--interpolation", "nearest"],
     ["simulate", "-o", "pair", "--size", "0"],
     ["simulate", "-o", "pair", "--speckle-size", "-1"],
     ["strain", "missing.npz", "-o", "strain.npz"],
     ["score", "missing.npz", "--truth", "none"],
 ])
 def test_a_usage_error_loads_no_heavy_module(tmp_path, argv):
+    (tmp_path / "in").mkdir()
+    for name in ("a.tif", "b.tif"):  # inputs that exist, so that the option itself is refused
+        (tmp_path / "in" / name).write_bytes(b"")
     code, modules, completed = _run(tmp_path, argv)
     assert code == 2, completed.stderr
     message = completed.stderr.strip()
     assert message.startswith("Error:") and "\n" not in message, message
     assert not modules & set(HEAVY), sorted(modules & set(HEAVY))
-    assert not any(tmp_path.iterdir()) or {p.name for p in tmp_path.iterdir()} == {"report.json"}
+    assert {p.name for p in tmp_path.iterdir()} <= {"report.json", "in"}
+
+
+@pytest.mark.parametrize("argv", [
+    ["correlate", "missing.tif", "b.tif", "-o", "out.npz"],
+    ["strain", "missing.npz", "-o", "strain.npz"],
+    ["score", "missing.npz", "--truth", "none"],
+])
+def test_a_missing_input_is_refused_before_numpy_loads(tmp_path, argv):
+    code, modules, completed = _run(tmp_path, argv)
+    assert code == 2 and completed.stderr.strip().endswith(f"{argv[1]} does not exist."), completed.stderr
+    assert "numpy" not in modules

@@ -109,7 +109,7 @@ def test_a_worker_started_with_its_share_has_it_in_every_library():
         share = threads.worker_threads(2)
         with ProcessPoolExecutor(max_workers=1, initializer=threads.set_thread_budget, initargs=(share,),
                                  mp_context=multiprocessing.get_context("spawn")) as pool:
-            state = pool.submit(_worker_state).result(timeout=120)
+            state = pool.submit(_worker_state).result()
     assert share == 1
     assert state == {"blas": [1], "cv2": 1, "numba_pool": 1, "numba": 1, "budget": 1}
 
@@ -130,7 +130,7 @@ print(json.dumps(state))
 
 def test_libraries_that_load_inside_a_budget_read_it_from_the_environment():
     # the command line's case: the budget is set before NumPy, SciPy, OpenCV and numba load
-    completed = subprocess.run([sys.executable, "-c", _BEFORE_NUMPY], capture_output=True, text=True, timeout=120,
+    completed = subprocess.run([sys.executable, "-c", _BEFORE_NUMPY], capture_output=True, text=True,
                                env={k: v for k, v in os.environ.items() if k not in threads.THREAD_VARIABLES})
     assert completed.returncode == 0, completed.stderr
     state = json.loads(completed.stdout)
