@@ -462,12 +462,7 @@ def _file_table(path: Path, header, rows, result_meta, info) -> Truth:
                f"image; pass --truth translation:u=...,v=... instead.")
         raise SidecarError(msg)
     file_col = lower.index("file")
-    for number, row in enumerate(rows, start=1):
-        if len(row) != len(header):
-            length = "short" if len(row) < len(header) else "long"
-            msg = (f"Truth table {path} has a {length} row: data row {number} has {len(row)} cells under a "
-                   f"header of {len(header)}.")
-            raise SidecarError(msg)
+    _check_row_lengths(path, header, rows)
     matches = [row for row in rows if Path(row[file_col].strip()).name == name]
     if not matches:
         names = ", ".join(Path(row[file_col]).name for row in rows[:6])
@@ -625,15 +620,21 @@ def _profile_table(path: Path, header, rows, options, result_meta, info) -> Trut
                  coverage=coverage, notes=notes, info=info)
 
 
-def _numeric_rows(path: Path, header: list[str], rows: list[list[str]]) -> np.ndarray:
-    """The table's cells as numbers, one row per data row; a short or long row, or a word, named."""
-    values = np.empty((len(rows), len(header)), dtype=np.float64)
+def _check_row_lengths(path: Path, header: list[str], rows: list[list[str]]) -> None:
+    """Refuse a data row with fewer or more cells than the header, naming it."""
     for number, row in enumerate(rows, start=1):
         if len(row) != len(header):
             length = "short" if len(row) < len(header) else "long"
             msg = (f"Truth table {path} has a {length} row: data row {number} has {len(row)} cells under a "
                    f"header of {len(header)}.")
             raise SidecarError(msg)
+
+
+def _numeric_rows(path: Path, header: list[str], rows: list[list[str]]) -> np.ndarray:
+    """The table's cells as numbers, one row per data row; a short or long row, or a word, named."""
+    values = np.empty((len(rows), len(header)), dtype=np.float64)
+    _check_row_lengths(path, header, rows)
+    for number, row in enumerate(rows, start=1):
         for column, cell in enumerate(row):
             try:
                 values[number - 1, column] = float(cell)
