@@ -21,6 +21,8 @@ table on stdout. Sections:
   subsets 31/41/51), on a parabolic field of band-limited blobs, and its cost in noise
   (translation with noise, where there is no model error to remove).
 - ``speed``: whole-pipeline points per second, 1000 x 1000 pair, subset 31, step 5.
+- ``basic-threads``: Basic DIC on the speed pair with a thread budget of 1 (the box search's
+  offsets in one thread) against all cores, alternating rounds; checks the fields' bits agree.
 - ``seeded``: displacements beyond the search radius (translation 12 px, rotation 3 deg).
 - ``seeded-paper``: the paper's 2000 px cantilever images (largest displacement 20 px): the
   uniqueness of the seed's whole-image peak (subset vs 3-subset window) and the seeded path
@@ -376,6 +378,33 @@ def section_speed() -> None:
           ["method", "points", "time s", "points/s", "mean iterations", "search", "stages s"], rows)
 
 
+def section_basic_threads(rounds: int = 3) -> None:
+    """Basic DIC, the speed section's pair, box offsets in one thread (the sequential loop) vs all cores.
+
+    Rounds alternate the two so that the machine's load falls on both; the fields must be
+    the same bits.
+    """
+    from dicpipe.threads import available_cores, thread_budget
+
+    reference, deformed, _ = simulated(1000, "translation", {"u": 0.37, "v": -0.21})
+    cores = available_cores()
+    seconds: dict[int, list[float]] = {1: [], cores: []}
+    fields = {}
+    for _ in range(rounds):
+        for budget in seconds:
+            with thread_budget(budget):
+                started = time.perf_counter()
+                result = correlate_pair(reference, deformed, CorrelateOptions(method="basic"))
+                seconds[budget].append(time.perf_counter() - started)
+            fields[budget] = (result.u, result.v, result.zncc, result.status, result.meta["n_measurable"])
+    one, many = fields[1], fields[cores]
+    same = all(np.array_equal(a, b, equal_nan=True) for a, b in zip(one[:4], many[:4]))
+    rows = [[f"{budget} thread(s)", fields[budget][4], float(np.median(times)), fields[budget][4] / float(np.median(times)),
+             float(np.median(seconds[1])) / float(np.median(times)), same] for budget, times in seconds.items()]
+    table(f"Basic DIC, whole pipeline by thread budget (1000 x 1000, subset 31, step 5; median of {rounds} alternating rounds)",
+          ["budget", "points", "time s", "points/s", "speed-up vs 1 thread", "same bits"], rows)
+
+
 def _memory_child(method: str) -> None:
     reference, deformed, _ = simulated(2000, "translation", {"u": 0.37, "v": -0.21})
     started = time.perf_counter()
@@ -598,8 +627,8 @@ def section_seeded_paper() -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--section", action="append",
-                        choices=["search", "accuracy", "paper", "paper-floor", "curvature", "speed", "seeded", "seeded-paper", "memory", "realdata",
-                                 "threshold", "all"])
+                        choices=["search", "accuracy", "paper", "paper-floor", "curvature", "speed", "basic-threads", "seeded", "seeded-paper", "memory",
+                                 "realdata", "threshold", "all"])
     parser.add_argument("--memory-method", action="append", choices=["basic", "extended", "extended-corrected"])
     parser.add_argument("--memory-child", choices=["basic", "extended", "extended-corrected"], help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -608,7 +637,7 @@ def main() -> None:
         return
     sections = args.section or ["all"]
     if "all" in sections:
-        sections = ["search", "threshold", "accuracy", "paper", "paper-floor", "curvature", "speed", "seeded", "seeded-paper", "memory",
+        sections = ["search", "threshold", "accuracy", "paper", "paper-floor", "curvature", "speed", "basic-threads", "seeded", "seeded-paper", "memory",
                     "realdata"]
     print(f"# bench_correlate ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} CPUs)")
     for name in sections:

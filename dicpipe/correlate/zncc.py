@@ -19,7 +19,10 @@ Two numerically equivalent ways to compute the search (``method``):
 - ``"box"``: for each integer offset, one pass over the image of the product
   ``f(p) g(p + d)`` turned into subset sums at all points at once by an integral image
   (with integral images of f, f^2, g, g^2 computed once); ``(2R + 1)^2`` image-sized
-  passes, evaluated only at the points; fast for small search radii and dense grids.
+  passes, evaluated only at the points; fast for small search radii and dense grids. The
+  offsets are shared among the command's threads (:func:`dicpipe.threads.budget`, else the
+  available cores): NumPy and OpenCV release the GIL on image-sized arrays, and each offset
+  is computed whole by one thread, so the numbers do not depend on the thread count.
 
 ``"auto"`` chooses by a cost model measured on this project's machine (see
 ``benchmarks/bench_correlate.py``). Points are processed in chunks so memory stays bounded.
@@ -41,6 +44,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
+from dicpipe import threads
 from dicpipe.correlate.grid import box_sums, integral_image
 from dicpipe.errors import ParameterError
 from dicpipe.fields import Status
@@ -174,13 +178,16 @@ def _deformed_statistics(def_norm: np.ndarray, half: int) -> tuple[np.ndarray, n
 
 def _scores_box(ref_norm: np.ndarray, def_norm: np.ndarray, sum_g_image: np.ndarray,
                 var_g_image: np.ndarray, x: np.ndarray, y: np.ndarray, shift_x: int, shift_y: int,
-                half: int, radius: int) -> np.ndarray:
+                half: int, radius: int, *, workers: int = 1) -> np.ndarray:
     """ZNCC volume (N, 2R+1, 2R+1) for points sharing one integer guess, by box sums.
 
     ``ref_norm``/``def_norm`` are the images with their global mean removed and scaled
     to unit standard deviation (float32 or float64; the sums are float64), which keeps
     the subset sums well conditioned;
     ``sum_g_image``/``var_g_image`` come from :func:`_deformed_statistics`.
+    ``workers`` threads share the offsets (NumPy and OpenCV release the GIL on these
+    image-sized operations); each offset is computed whole by one thread with its own
+    buffers, so the result does not depend on ``workers``.
     """
     height, width = def_norm.shape
     side = 2 * radius + 1
@@ -201,13 +208,17 @@ def _scores_box(ref_norm: np.ndarray, def_norm: np.ndarray, sum_g_image: np.ndar
     corners = (r1 + c1, r0 + c1, r1 + c0, r0 + c0)
     centre = y * width + x
     scores = np.full((side, side, x.size), np.nan, dtype=np.float32)
-    product = np.zeros(crop.shape, dtype=ref_norm.dtype)
-    for jy in range(side):
-        sy = shift_y + jy - radius
-        for jx in range(side):
+    # Points whose shifted subset lies inside the deformed image, in x for each column of the
+    # window and in y for each row.
+    inside_x = [(x + sx - half >= 0) & (x + sx + half < width) for sx in range(shift_x - radius, shift_x + radius + 1)]
+    inside_y = [(y + sy - half >= 0) & (y + sy + half < height) for sy in range(shift_y - radius, shift_y + radius + 1)]
+
+    def score_offsets(offsets: list[tuple[int, int]]) -> None:
+        product = np.zeros(crop.shape, dtype=ref_norm.dtype)
+        for jy, jx in offsets:
+            sy = shift_y + jy - radius
             sx = shift_x + jx - radius
-            # Points whose shifted subset lies inside the deformed image.
-            ok = (x + sx - half >= 0) & (x + sx + half < width) & (y + sy - half >= 0) & (y + sy + half < height)
+            ok = inside_x[jx] & inside_y[jy]
             if not ok.any():
                 continue
             # Product f(p) g(p + s) over the part of the crop whose partner is in the image.
@@ -229,6 +240,17 @@ def _scores_box(ref_norm: np.ndarray, def_norm: np.ndarray, sum_g_image: np.ndar
             with np.errstate(divide="ignore", invalid="ignore"):
                 value = np.where(ok & (denominator > 1e-9 * n), covariance / denominator, np.nan)
             scores[jy, jx] = value
+
+    offsets = [(jy, jx) for jy in range(side) for jx in range(side)]
+    workers = max(1, min(int(workers), len(offsets)))
+    if workers == 1:
+        score_offsets(offsets)
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            for job in [pool.submit(score_offsets, offsets[w::workers]) for w in range(workers)]:
+                job.result()
     return np.ascontiguousarray(np.moveaxis(scores, 2, 0))
 
 
@@ -239,10 +261,13 @@ def _peaks(scores: np.ndarray, guess_x: np.ndarray, guess_y: np.ndarray, radius:
     best = np.argmax(flat, axis=1)
     peak = flat[np.arange(count), best].astype(np.float64)
     jy, jx = np.divmod(best, side)
-    padded = np.pad(scores, ((0, 0), (1, 1), (1, 1)), constant_values=np.nan)
-    rows = jy[:, None, None] + np.arange(3)[None, :, None]
-    cols = jx[:, None, None] + np.arange(3)[None, None, :]
-    neighbourhood = padded[np.arange(count)[:, None, None], rows, cols].astype(np.float64)
+    # The 3 x 3 values around the peak, NaN outside the window.
+    rows = jy[:, None, None] + np.arange(-1, 2)[None, :, None]
+    cols = jx[:, None, None] + np.arange(-1, 2)[None, None, :]
+    outside = (rows < 0) | (rows >= side) | (cols < 0) | (cols >= side)
+    neighbourhood = scores[np.arange(count)[:, None, None], np.clip(rows, 0, side - 1),
+                           np.clip(cols, 0, side - 1)].astype(np.float64)
+    neighbourhood[outside] = np.nan
     on_edge = (jx == 0) | (jy == 0) | (jx == side - 1) | (jy == side - 1)
     on_edge |= np.isnan(neighbourhood).any(axis=(1, 2))
     peak = np.where(np.isfinite(peak), peak, np.nan)
@@ -306,10 +331,14 @@ def zncc_search(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: n
     deformed = np.ascontiguousarray(deformed, dtype=np.float32)
 
     # Groups of points sharing one integer guess (the box path needs a common shift).
-    keys = np.stack([guess_x, guess_y], axis=1)
-    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.ravel()
-    groups = [np.flatnonzero(inverse == k) for k in range(unique.shape[0])]
+    if np.all(guess_x == guess_x[0]) and np.all(guess_y == guess_y[0]):
+        unique = np.array([[guess_x[0], guess_y[0]]])
+        groups = [np.arange(count)]
+    else:
+        keys = np.stack([guess_x, guess_y], axis=1)
+        unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+        inverse = inverse.ravel()
+        groups = [np.flatnonzero(inverse == k) for k in range(unique.shape[0])]
     if method == "auto":
         box_cost = template_cost = 0.0
         for members in groups:
@@ -332,6 +361,7 @@ def zncc_search(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: n
         # faster per offset than float64, ZNCC unchanged to ~1e-7 (tests/unit/test_zncc.py).
         def_norm = def_norm64.astype(np.float32)
         del def_norm64
+        workers = threads.budget() or threads.available_cores()
     chunk = max(1, _MAX_SCORES_IN_MEMORY // (side * side))
     done = 0
     for k, members in enumerate(groups):
@@ -341,7 +371,7 @@ def zncc_search(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: n
             part = members[start:start + chunk]
             if chosen == "box":
                 scores = _scores_box(ref_norm, def_norm, sum_g_image, var_g_image, x[part], y[part],
-                                     int(unique[k, 0]), int(unique[k, 1]), half, radius)
+                                     int(unique[k, 0]), int(unique[k, 1]), half, radius, workers=workers)
             else:
                 scores = _scores_template(reference, deformed, x[part], y[part], guess_x[part],
                                           guess_y[part], half, radius)

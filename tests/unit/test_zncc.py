@@ -137,3 +137,40 @@ def test_subset_std_equals_numpy(pair):
     expected = [reference[r - 7:r + 8, c - 7:c + 8].astype(np.float64).std() for c, r in zip(x, y)]
     # measured 2.6e-14 relative (float64 integral images of the mean-removed image)
     np.testing.assert_allclose(subset_std(reference, x, y, 15), expected, rtol=1e-9, atol=0)
+
+
+def test_box_scores_do_not_depend_on_the_number_of_threads(pair):
+    """The box search's offsets shared among threads give the same bits as one thread.
+
+    Points near the border and a non-zero guess make some offsets leave the deformed image
+    (the product is then zero outside the partner's part, the score NaN).
+    """
+    reference, deformed = pair
+    half, radius = 10, 4
+    x = np.array([11, 50, 85, 140, 158, 12]); y = np.array([11, 80, 70, 148, 30, 140])
+    ref_n = ((reference - reference.mean()) / reference.std()).astype(np.float32)
+    def_n64 = (deformed - deformed.mean()).astype(np.float64) / deformed.std()
+    sum_g, var_g = _deformed_statistics(def_n64, half)
+    def_n = def_n64.astype(np.float32)
+    for shift in ((0, 0), (3, -2), (-7, 5)):
+        one = _scores_box(ref_n, def_n, sum_g, var_g, x, y, *shift, half, radius)
+        assert np.isnan(one).any() and np.isfinite(one).sum() > 200
+        for workers in (2, 3, 81):
+            many = _scores_box(ref_n, def_n, sum_g, var_g, x, y, *shift, half, radius, workers=workers)
+            assert np.array_equal(one, many, equal_nan=True)
+
+
+def test_basic_dic_does_not_depend_on_the_thread_budget(pair):
+    from dicpipe.threads import thread_budget
+
+    reference, deformed = pair
+    y, x = (grid.ravel() for grid in np.mgrid[12:148:4, 12:158:4])
+    results = []
+    for threads in (1, 2, 3):
+        with thread_budget(threads):
+            results.append(basic_dic(reference, deformed, x, y, subset_size=21, search_radius=3,
+                                     zncc_threshold=0.5, method="box"))
+    assert np.count_nonzero(results[0].status == 0) > 0.8 * x.size
+    for other in results[1:]:
+        for name in ("u", "v", "zncc", "status"):
+            assert np.array_equal(getattr(results[0], name), getattr(other, name), equal_nan=True)
