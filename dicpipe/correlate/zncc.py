@@ -422,7 +422,11 @@ def fit_peak(neighbourhood: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
     (0.3, -0.1, True)
     """
     values = np.asarray(neighbourhood, dtype=np.float64).reshape(-1, 9)
-    coefficients = values @ _FIT.T
+    # The nine terms summed one after the other, not by a BLAS product, whose order of
+    # summation (and so the last bit) changed with the thread count at the array's tail.
+    coefficients = values[:, 0:1] * _FIT[:, 0]
+    for k in range(1, 9):
+        coefficients = coefficients + values[:, k:k + 1] * _FIT[:, k]
     b, c, d, e, f = (coefficients[:, i] for i in range(1, 6))
     determinant = 4.0 * d * f - e * e
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -174,3 +174,22 @@ def test_basic_dic_does_not_depend_on_the_thread_budget(pair):
     for other in results[1:]:
         for name in ("u", "v", "zncc", "status"):
             assert np.array_equal(getattr(results[0], name), getattr(other, name), equal_nan=True)
+
+
+def test_fit_peak_does_not_depend_on_the_chunk_or_the_thread_count():
+    """Each point's fit is the same bits alone, in any chunk and with any BLAS thread count."""
+    from dicpipe.threads import thread_budget
+
+    rng = np.random.default_rng(3)
+    dy, dx = np.mgrid[-1:2, -1:2]
+    centres = rng.uniform(-0.5, 0.5, size=(20_001, 2))
+    values = (1 - (dx - centres[:, 0, None, None]) ** 2 - 2 * (dy - centres[:, 1, None, None]) ** 2
+              + 1e-3 * rng.standard_normal((20_001, 3, 3)))
+    with thread_budget(1):
+        whole = fit_peak(values)
+    assert whole[2].mean() > 0.99
+    with thread_budget(2):
+        assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(whole, fit_peak(values)))
+    for start, stop in ((0, 1), (5, 12), (19_990, 20_001)):
+        part = fit_peak(values[start:stop])
+        assert all(np.array_equal(a[start:stop], b, equal_nan=True) for a, b in zip(whole, part))
