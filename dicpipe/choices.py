@@ -25,6 +25,11 @@ DEFAULT_ZNCC_THRESHOLD = 0.8  # benchmarks/bench_correlate.py --section threshol
 INTERPOLATIONS = ("bspline5-up4", "bspline5-up6", "bspline5-up8", "bspline3", "bspline5", "linear", "cubic")
 DEFAULT_INTERPOLATION = "bspline5-up6"
 
+# Extended DIC's convergence tolerance (dicpipe.correlate.icgn says what it measures and
+# where it was chosen); declared here so that Basic DIC's options resolve it without
+# loading the refinement's modules (SciPy).
+DEFAULT_TOLERANCE = 1e-3
+
 # --------------------------------------------------------------------------------------
 # strain (dicpipe.strain)
 

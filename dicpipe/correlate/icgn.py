@@ -56,6 +56,7 @@ from typing import Callable
 
 import numpy as np
 
+from dicpipe import choices
 from dicpipe.correlate.interp import Interpolant, reference_gradients
 from dicpipe.errors import ParameterError
 from dicpipe.fields import Status
@@ -70,8 +71,9 @@ PARAM_NAMES = (
 
 # Convergence: the Euclidean norm of the increment with every term expressed as the
 # displacement it causes at the subset's half-width h (px): du, dv, h*d(du/dx), ...,
-# h^2/2*d(d2u/dx2), h^2*d(d2u/dxdy), ... Chosen with benchmarks/bench_icgn.py (tolerance sweep).
-DEFAULT_TOLERANCE = 1e-3
+# h^2/2*d(d2u/dx2), h^2*d(d2u/dxdy), ... Chosen with benchmarks/bench_icgn.py (tolerance sweep);
+# declared in dicpipe.choices.
+DEFAULT_TOLERANCE = choices.DEFAULT_TOLERANCE
 # The DISTRESS paper's criteria: change of the sum of the parameters below 0.5e-8 and change
 # of the correlation coefficient below 1e-8.
 PAPER_PARAMETER_CHANGE = 0.5e-8

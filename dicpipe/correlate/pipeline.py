@@ -46,7 +46,8 @@ from typing import Callable, Literal, Sequence
 import numpy as np
 
 from dicpipe.choices import (DEFAULT_INTERPOLATION, DEFAULT_SEARCH_RADIUS, DEFAULT_STEP, DEFAULT_SUBSET_SIZE,
-                             DEFAULT_ZNCC_THRESHOLD, INITIAL_GUESSES, INTERPOLATIONS, METHODS, SHAPE_FUNCTIONS)
+                             DEFAULT_TOLERANCE, DEFAULT_ZNCC_THRESHOLD, INITIAL_GUESSES, INTERPOLATIONS, METHODS,
+                             SHAPE_FUNCTIONS)
 from dicpipe.correlate.grid import make_grid, mask_fraction
 from dicpipe.correlate.seeds import choose_seed_candidates, global_seed, propagate
 from dicpipe.correlate.zncc import (SEARCH_METHODS, basic_dic, image_noise_sigma, noise_texture_bound, subset_std,
@@ -109,8 +110,6 @@ def _default_interpolation() -> str:
 
 
 def _default_tolerance() -> float:
-    from dicpipe.correlate.icgn import DEFAULT_TOLERANCE
-
     return DEFAULT_TOLERANCE
 
 
