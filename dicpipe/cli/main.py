@@ -51,7 +51,8 @@ for _name, _module in COMMANDS.items():
     if importlib.util.find_spec(f"dicpipe.cli.{_module}") is None:
         continue
     _mod = importlib.import_module(f"dicpipe.cli.{_module}")
-    app.command(_name, help=_mod.__doc__)(_mod.command)
+    # the module's docstring is the command's help, shown as plain text (no reST literal marks)
+    app.command(_name, help=_mod.__doc__.replace("``", ""))(_mod.command)
 
 
 def main() -> None:

@@ -57,7 +57,7 @@ def test_importing_the_cli_loads_no_numerical_library(tmp_path):
 def test_help_loads_no_numerical_library(tmp_path, command):
     code, modules, completed = _run(tmp_path, ["--help"] if command is None else [command, "--help"])
     assert code in (0, None), completed.stderr
-    assert "Usage" in completed.stdout
+    assert "Usage" in completed.stdout and "``" not in completed.stdout  # plain words, no reST marks
     assert not modules & set(BEFORE_ANY_COMMAND), sorted(modules & set(BEFORE_ANY_COMMAND))
 
 
