@@ -7,27 +7,13 @@ import struct
 import numpy as np
 import pytest
 import tifffile
-from typer.testing import CliRunner
 
-from dicpipe.cli.main import app
 from dicpipe.errors import InputFileError, ParameterError
 from tests.conftest import SAMPLE_DATA
+from tests._cli import invoke, one_sentence
 
-runner = CliRunner()
 REFERENCE = SAMPLE_DATA / "reference.tif"
 DEFORMED = SAMPLE_DATA / "deformed.tif"
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-def one_sentence(res, *fragments):
-    assert res.exit_code == 2, res.output
-    lines = [line for line in res.output.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("Error: ") and "Traceback" not in res.output, res.output
-    for fragment in fragments:
-        assert fragment in res.output, res.output
 
 
 def tiny_tiff_declaring(path, width, height, bits=64, sample_format=3):

@@ -26,20 +26,9 @@ from dicpipe.cli.main import app
 from dicpipe.fields import DisplacementField
 from dicpipe.io.fieldfiles import save_result
 from tests.conftest import SAMPLE_DATA
+from tests._cli import invoke, one_sentence
 
 runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-def one_sentence(res, *fragments, status=2):
-    assert res.exit_code == status, res.output
-    lines = [line for line in res.output.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("Error: ") and "Traceback" not in res.output, res.output
-    for fragment in fragments:
-        assert fragment in res.output, res.output
 
 
 def leftovers(folder: Path) -> list[str]:

@@ -12,6 +12,7 @@ from dicpipe.cli.main import app
 from dicpipe.errors import InputFileError
 from dicpipe.fields import DisplacementField, StrainField
 from dicpipe.io.fieldfiles import load_result, load_strain, save_result, save_strain
+from tests._cli import one_sentence
 
 SHAPE = (3, 4)
 
@@ -116,14 +117,6 @@ def test_other_files_are_named_by_what_they_are(tmp_path):
 
 
 runner = CliRunner()
-
-
-def one_sentence(res, *fragments):
-    assert res.exit_code == 2, res.output
-    lines = [line for line in res.output.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("Error: ") and "Traceback" not in res.output, res.output
-    for fragment in fragments:
-        assert fragment in res.output, res.output
 
 
 def test_every_command_refuses_a_malformed_result(tmp_path):
