@@ -299,12 +299,13 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
     check_seed_point(options.seed_point, options.roi, reference_image.shape)
     mask_image = _read_mask(mask, reference_image.shape)
 
-    def key(image: Path) -> str:
-        return frame_key(reference_sha256=reference_image.sha256, deformed_sha256=sha256_file(image),
+    def key(deformed_sha256: str | None) -> str:
+        return frame_key(reference_sha256=reference_image.sha256, deformed_sha256=deformed_sha256,
                          mask_sha256=None if mask_image is None else mask_image.sha256, options=options,
                          reference_mode=reference_mode)
 
-    done = completed_frames(outputs, [key(image) for image in images], overwrite=overwrite) if resume else {}
+    done = completed_frames(outputs, [key(sha256_file(image)) for image in images],
+                            overwrite=overwrite) if resume else {}
     console = None if quiet else stderr_console()
     rows: dict[int, dict] = {index: summary_row(field, images[index], outputs[index], reference)
                              for index, field in done.items()}
@@ -334,7 +335,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
                 "deformed": {"path": str(image), "sha256": digest},
                 "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
             }
-            field.meta[RESUME_KEY] = key(image)
+            field.meta[RESUME_KEY] = key(digest)  # the image hashed once, for both records
             save_result(output, field)
             typer.echo(str(output))
             n_valid = int(field.meta["n_valid"])
