@@ -1,7 +1,10 @@
 """Start-up cost of the command line: --help, every command's --help, one-sentence usage errors.
 
 Run ``python benchmarks/bench_startup.py [--repeat N] [--against COMMIT]``. Each case is
-a fresh ``python -c`` process running the console script's ``main()``; the table gives
+a fresh ``python -c`` process running the console script's ``main()``; the last cases are
+whole ``correlate`` commands on a 128 x 128 pair (400 points): process start to exit with
+almost no work, i.e. a command's fixed cost (imports, loading the cached kernels, reading,
+writing), each run once untimed first so that numba's on-disk cache is filled; the table gives
 the median and the fastest of N runs (wall clock), next to two fixed reference
 workloads measured in the same run: a bare interpreter, and an interpreter that imports
 what the command line used to import eagerly (SciPy's ndimage, OpenCV, typer).
@@ -34,6 +37,11 @@ CASES = [
     ("simulate: --size 0", ["simulate", "-o", "pair", "--size", "0"]),
     ("strain: missing result", ["strain", "missing.npz", "-o", "strain.npz"]),
 ]
+TINY_PAIR = ["tiny/reference.tif", "tiny/deformed.tif", "-o", "tiny.npz", "--overwrite", "--quiet", "--threads", "2"]
+WORK_CASES = [
+    ("correlate: Extended DIC, tiny pair (fixed cost)", ["correlate", *TINY_PAIR]),
+    ("correlate: Basic DIC, tiny pair (fixed cost)", ["correlate", *TINY_PAIR, "--method", "basic"]),
+]
 REFERENCES = [
     ("reference: python -c pass", "pass"),
     ("reference: import scipy.ndimage, cv2, typer", "import scipy.ndimage, cv2, typer"),
@@ -63,6 +71,22 @@ def _export(commit: str, folder: Path) -> Path:
     return folder
 
 
+def _make_tiny_pair(folder: Path) -> None:
+    argv = ["simulate", "-o", "tiny", "--size", "128", "--field", "translation", "--param", "u=0.37",
+            "--param", "v=-0.21", "--blur-sigma", "0.9", "--seed", "1", "--quiet"]
+    subprocess.run(_command_line(None, argv), cwd=folder, check=True, stdout=subprocess.DEVNULL)
+
+
+def _alternating(new: list[str], old: list[str] | None, repeat: int, folder: Path) -> tuple[list, list]:
+    """Time the two command lines in turn (new, old, new, old ...) so that both see the same load."""
+    new_times, old_times = [], []
+    for _ in range(repeat):
+        new_times += _seconds(new, 1, folder)
+        if old is not None:
+            old_times += _seconds(old, 1, folder)
+    return new_times, old_times
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=10)
@@ -76,11 +100,15 @@ def main() -> None:
         for label, code in REFERENCES:
             times = _seconds([sys.executable, "-c", code], args.repeat, folder / "run")
             rows.append([label, statistics.median(times), min(times), "", "", ""])
-        for label, argv in CASES:
-            times = _seconds(_command_line(None, argv), args.repeat, folder / "run")
+        _make_tiny_pair(folder / "run")
+        for label, argv in CASES + WORK_CASES:
+            new_line = _command_line(None, argv)
+            old_line = _command_line(old, argv) if old is not None else None
+            if (label, argv) in WORK_CASES:  # untimed first runs: numba's cache, the page cache
+                _alternating(new_line, old_line, 1, folder / "run")
+            times, before = _alternating(new_line, old_line, args.repeat, folder / "run")
             row = [label, statistics.median(times), min(times)]
             if old is not None:
-                before = _seconds(_command_line(old, argv), args.repeat, folder / "run")
                 row += [statistics.median(before), min(before), statistics.median(before) / statistics.median(times)]
             else:
                 row += ["", "", ""]

@@ -203,3 +203,21 @@ def apply_budget() -> None:
     """
     if _budgets:
         _budgets[-1].undo.extend(_limit_loaded_libraries(_budgets[-1].threads))
+
+
+def apply_numba_budget() -> None:
+    """Apply the budget in force to numba in the calling thread (no-op outside one or before numba loads).
+
+    ``numba.set_num_threads`` is per thread: a kernel module loaded by another thread (a
+    background loader) limited only that thread, so the thread that runs the kernels calls
+    this before it does.
+    """
+    numba = sys.modules.get("numba")
+    if not _budgets or numba is None:
+        return
+    target = min(_budgets[-1].threads, numba.config.NUMBA_NUM_THREADS)
+    previous = numba.get_num_threads()
+    if previous != target:
+        numba.set_num_threads(target)
+        _budgets[-1].undo.append(lambda: numba.set_num_threads(previous))
+

@@ -56,7 +56,7 @@ from typing import Callable
 
 import numpy as np
 
-from dicpipe import choices
+from dicpipe import choices, threads
 from dicpipe.correlate.interp import Interpolant, reference_gradients
 from dicpipe.errors import ParameterError
 from dicpipe.fields import Status
@@ -785,7 +785,12 @@ class _KernelContext:
     """The compiled path (dicpipe.correlate.icgn_kernels): what every chunk shares."""
 
     def __init__(self, options, deformed, window, grad_x, grad_y, row0, col0, global_std):
+        from dicpipe.correlate import kernel_loader
+
+        kernel_loader.wait_for_kernels()  # numba's omp/workqueue layers take one calling thread at a time
         from dicpipe.correlate import icgn_kernels  # numba: loaded only when a refinement runs
+
+        threads.apply_numba_budget()  # numba's thread count is per thread: the loader set only its own
 
         self.kernels = icgn_kernels
         self.options = options

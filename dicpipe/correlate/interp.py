@@ -11,8 +11,8 @@ Methods (``INTERPOLATIONS``; the bias figures come from ``benchmarks/bench_inter
 see ``docs/extended-dic.md``):
 
 ``"bspline5-up6"`` (default), ``"bspline5-up4"``, ``"bspline5-up8"``
-    The image is represented by its quintic B-spline (coefficients from
-    ``scipy.ndimage.spline_filter``, mirror boundary), evaluated once on a grid 6 (4, 8)
+    The image is represented by its quintic B-spline (coefficients by
+    :func:`bspline_coefficients`, mirror boundary), evaluated once on a grid 6 (4, 8)
     times finer than the pixels; the correlator then samples that grid bilinearly, at
     ``cv2.remap`` speed. Memory: 36 (16, 64) float32 values per pixel, 145 MB (64, 258 MB)
     for 1000 x 1000. Measured IC-GN bias at most 8.1e-5 px (1.9e-4, 5.0e-5): the 6x grid is
@@ -47,9 +47,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+import functools
+
 import cv2
 import numpy as np
-from scipy import ndimage
 
 from dicpipe.choices import DEFAULT_INTERPOLATION, INTERPOLATIONS
 from dicpipe.errors import ParameterError
@@ -179,7 +180,8 @@ class Interpolant:
     which samples are meaningful: the area covered by the image's pixels,
     ``[-0.5, width - 0.5] x [-0.5, height - 0.5]``; positions outside it belong to no pixel
     (the correlator flags such points LEFT_IMAGE). Inside it, the boundary is handled by
-    mirror extension of the B-spline coefficients (``scipy.ndimage`` mode ``"mirror"``).
+    mirror extension of the B-spline coefficients (whole-sample symmetric, ``scipy.ndimage``'s
+    mode ``"mirror"``).
 
     Attributes
     ----------
@@ -299,12 +301,54 @@ class Interpolant:
         return fetches, pair_weights
 
 
+# The B-spline sampled at the integers (Unser 1999, table I): the image is this kernel
+# convolved with the coefficients, so the coefficients are the image filtered by its inverse.
+_BSPLINE_AT_INTEGERS = {3: (1.0 / 6.0, 4.0 / 6.0, 1.0 / 6.0),
+                        5: (1.0 / 120.0, 26.0 / 120.0, 66.0 / 120.0, 26.0 / 120.0, 1.0 / 120.0)}
+# Half-length of the inverse filter kept: its taps decay as |z1|^k (z1 = sqrt(3) - 2 for the
+# cubic, -0.4306 for the quintic spline), so the first tap left out is below 1e-17 of the
+# centre one.
+_INVERSE_HALF_LENGTH = {3: 30, 5: 48}
+
+
+@functools.lru_cache(maxsize=None)
+def _inverse_bspline_filter(order: int) -> np.ndarray:
+    """Taps ``-K .. K`` of the direct B-spline filter (the inverse of the sampled B-spline).
+
+    Solved once as the middle column of the inverse of the banded Toeplitz matrix of the
+    sampled B-spline on a line eight times longer than the kept taps, whose ends are then
+    far below double-precision resolution at the centre (Unser 1999, section III).
+    """
+    half = _INVERSE_HALF_LENGTH[order]
+    kernel = np.asarray(_BSPLINE_AT_INTEGERS[order])
+    n = 8 * half + 1
+    band = len(kernel) // 2
+    matrix = np.zeros((n, n))
+    for offset, weight in zip(range(-band, band + 1), kernel):
+        matrix += weight * np.eye(n, k=offset)
+    delta = np.zeros(n)
+    delta[n // 2] = 1.0
+    response = np.linalg.solve(matrix, delta)
+    return np.ascontiguousarray(response[n // 2 - half : n // 2 + half + 1])
+
+
 def bspline_coefficients(image: np.ndarray, *, order: int = 5) -> np.ndarray:
     """B-spline coefficients of an image (mirror boundary), float64.
 
-    Thin wrapper of ``scipy.ndimage.spline_filter`` (Unser 1999, doi:10.1109/79.799930).
+    The direct B-spline transform (Unser 1999, doi:10.1109/79.799930) applied along each
+    axis as a finite filter (the inverse filter's taps) over the whole-sample symmetric
+    extension of the image, which is the mirror-boundary recursive filter of
+    ``scipy.ndimage.spline_filter(mode="mirror")`` to double precision
+    (``tests/unit/test_interp.py``); done with ``cv2.sepFilter2D`` so that a command loads no
+    SciPy ndimage, a large part of its start-up (``benchmarks/bench_startup.py``).
     """
-    return ndimage.spline_filter(np.asarray(image, dtype=np.float64), order=order, mode="mirror")
+    taps = _inverse_bspline_filter(order)
+    half = taps.size // 2
+    values = np.asarray(image, dtype=np.float64)
+    # numpy's "reflect" is the whole-sample symmetric extension, repeated for short sides
+    extended = np.pad(values, half, mode="reflect")
+    filtered = cv2.sepFilter2D(extended, cv2.CV_64F, taps, taps, borderType=cv2.BORDER_CONSTANT)
+    return np.ascontiguousarray(filtered[half:-half, half:-half])
 
 
 def build_interpolant(image: np.ndarray, method: str = DEFAULT_INTERPOLATION) -> Interpolant:

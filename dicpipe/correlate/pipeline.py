@@ -49,6 +49,8 @@ from dicpipe.choices import (DEFAULT_INTERPOLATION, DEFAULT_SEARCH_RADIUS, DEFAU
                              DEFAULT_TOLERANCE, DEFAULT_ZNCC_THRESHOLD, INITIAL_GUESSES, INTERPOLATIONS, METHODS,
                              SHAPE_FUNCTIONS)
 from dicpipe.correlate.grid import make_grid, mask_fraction
+from dicpipe.correlate.kernel_loader import start_loading_kernels
+from dicpipe.correlate.nearest import nearest_marked
 from dicpipe.correlate.seeds import choose_seed_candidates, global_seed, propagate
 from dicpipe.correlate.zncc import (SEARCH_METHODS, basic_dic, image_noise_sigma, noise_texture_bound, subset_std,
                                    warp_zncc)
@@ -478,6 +480,8 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     """
     started = time.perf_counter()
     options = CorrelateOptions() if options is None else options
+    if options.method == "extended":
+        start_loading_kernels()  # in the background while the images are prepared and searched
     reference = _check_image("reference", reference)
     deformed = _check_image("deformed", deformed)
     if reference.shape != deformed.shape:
@@ -707,13 +711,11 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
             if stride == 1:
                 targets = sources = found
             elif found.size:
-                from scipy.ndimage import distance_transform_edt
-
                 found_grid = np.zeros(grid.shape, bool)
                 found_grid.ravel()[found] = True
-                distance, (near_row, near_col) = distance_transform_edt(~found_grid, return_indices=True)
-                targets = np.flatnonzero((candidates & (distance <= stride)).ravel())
-                sources = (near_row.ravel() * n_cols + near_col.ravel())[targets]
+                nearest = nearest_marked(found_grid, stride)
+                targets = np.flatnonzero((candidates & (nearest >= 0)).ravel())
+                sources = nearest.ravel()[targets]
             else:
                 targets = sources = np.zeros(0, np.int64)
             if targets.size:

@@ -222,3 +222,15 @@ def test_sample_grid_takes_positions_on_the_sampled_grid(method, smooth_image):
     grid_values = interpolant.sample_grid(xs * np.float32(scale) + np.float32(offset),
                                           ys * np.float32(scale) + np.float32(offset))
     np.testing.assert_array_equal(grid_values, interpolant.sample(xs, ys))
+
+
+@pytest.mark.parametrize("order", [3, 5])
+@pytest.mark.parametrize("shape", [(97, 64), (7, 5), (40, 3), (1, 9), (2, 2)])
+def test_bspline_coefficients_equal_scipys_mirror_spline_filter(order, shape):
+    # the finite inverse filter over the symmetric extension is SciPy's recursive filter to
+    # double precision (measured: at most 6e-15 of the largest coefficient), short sides included
+    image = np.random.default_rng(3).random(shape) * 65535.0
+    expected = ndimage.spline_filter(image, order=order, mode="mirror")
+    got = interp.bspline_coefficients(image, order=order)
+    assert got.dtype == np.float64 and got.shape == shape
+    assert np.max(np.abs(got - expected)) <= 2e-14 * np.max(np.abs(expected))

@@ -1,0 +1,73 @@
+"""Load the refinement's compiled kernels in the background while the command does other work.
+
+A fresh process pays ``import numba`` and the loading of each cached kernel (numba builds
+its typing and lowering registries on the first load) before the first point is refined:
+a large part of a command's fixed cost (``benchmarks/bench_startup.py``). That work is
+Python holding the GIL, while what Extended DIC does before its refinement (reading the
+images, the B-spline prefilter and up-sampled grid, the reference gradients, the integer
+search with ``cv2.matchTemplate``) runs mostly in OpenCV and NumPy with the GIL released.
+:func:`start_loading_kernels` therefore loads and runs the kernels once, on a tiny
+synthetic problem, in a daemon thread; the refinement's own first call then finds them
+loaded (numba's dispatcher lock makes it wait if the thread is not done).
+
+The warm-up goes through :func:`dicpipe.correlate.icgn.refine_points` itself, so it loads
+exactly the kernel signatures a real refinement uses (``tests/unit/test_kernel_loader.py``
+checks that no second signature appears). It changes no result: kernels are pure
+functions of their arguments. On a machine whose numba cache is empty, the thread
+compiles them (the first run's compile then overlaps the search as well).
+"""
+
+from __future__ import annotations
+
+import threading
+
+_started = threading.Event()
+_thread: threading.Thread | None = None
+_lock = threading.Lock()
+
+# The warm-up problem: enough copies of one point to run the kernels' parallel path
+# (icgn.PARALLEL_MIN_POINTS points) and then a few for their serial path.
+_IMAGE_SIDE = 48
+_SUBSET = 11
+
+
+def _warm_up() -> None:
+    import numpy as np
+
+    from dicpipe.correlate.icgn import PARALLEL_MIN_POINTS, IcgnOptions, refine_points
+    from dicpipe.correlate.interp import build_interpolant
+
+    yy, xx = np.mgrid[0:_IMAGE_SIDE, 0:_IMAGE_SIDE].astype(np.float64)
+    reference = np.sin(xx / 2.1) * np.cos(yy / 1.7) + np.sin((xx + yy) / 3.3)
+    deformed = build_interpolant(np.sin((xx - 0.3) / 2.1) * np.cos((yy + 0.2) / 1.7)
+                                 + np.sin((xx + yy - 0.1) / 3.3))
+    options = IcgnOptions(subset_size=_SUBSET)
+    centre = _IMAGE_SIDE / 2
+    for count in (PARALLEL_MIN_POINTS, 2):
+        x = np.full(count, centre)
+        refine_points(reference.astype(np.float32), deformed, x, x.copy(), np.zeros((count, 6)), options)
+
+
+def _load() -> None:
+    try:
+        _warm_up()
+    except BaseException:  # noqa: BLE001 - a failed warm-up only means the refinement loads them itself
+        pass
+
+
+def start_loading_kernels() -> None:
+    """Start loading (or, without a cache, compiling) the IC-GN kernels in a daemon thread, once per process."""
+    global _thread
+    with _lock:
+        if _started.is_set():
+            return
+        _started.set()
+        _thread = threading.Thread(target=_load, name="dicpipe-kernel-loader", daemon=True)
+        _thread.start()
+
+
+def wait_for_kernels() -> None:
+    """Wait until the background load started by :func:`start_loading_kernels` (if any) is done."""
+    thread = _thread
+    if thread is not None and thread is not threading.current_thread():
+        thread.join()
