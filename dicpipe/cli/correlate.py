@@ -58,18 +58,6 @@ def expand_images(arguments: list[Path]) -> tuple[list[Path], bool]:
     return images, pattern_given
 
 
-class _ImageLoader:
-    """Reads one image when called (picklable, for worker processes)."""
-
-    def __init__(self, path: Path):
-        self.path = path
-
-    def __call__(self):
-        from dicpipe.io.images import read_image
-
-        return read_image(self.path).data
-
-
 def _numbers(text: str | None, option: str, count: int, kind: type):
     """Parse ``"a,b,..."`` into ``count`` numbers of ``kind``; None stays None."""
     if text is None:
@@ -100,12 +88,15 @@ def _tolerance(text: str | None):
 @handle_errors
 @with_thread_budget
 def command(
-    reference: Annotated[Path, typer.Argument(help="Reference image (TIFF 8/16-bit/float, PNG, BMP, JPEG).")],
-    deformed: Annotated[list[Path], typer.Argument(
-        help="Deformed image(s), same size as the reference, or a quoted glob pattern ('frames/*.tif').")],
+    reference: Annotated[Path, typer.Argument(help=(
+        "Reference image (TIFF 8/16-bit/float, PNG, BMP, JPEG), or a video (.avi, .mp4, ...) or "
+        "multi-page TIFF given alone: its frames are the sequence."))],
     output: Annotated[Path, typer.Option("--output", "-o", help=(
         "Result file to write (.npz) for one deformed image; a folder for several (one <stem>.npz per "
         "image and sequence.json)."))],
+    deformed: Annotated[Optional[list[Path]], typer.Argument(
+        help="Deformed image(s), same size as the reference, or a quoted glob pattern ('frames/*.tif'); "
+             "a video or multi-page TIFF stands for all its frames.")] = None,
     method: Annotated[str, typer.Option(help="basic or extended.")] = "extended",
     subset_size: Annotated[int, typer.Option(help="Side of the square subset, odd, px.")] = DEFAULT_SUBSET_SIZE,
     step: Annotated[int, typer.Option(help="Distance between points of interest, px.")] = DEFAULT_STEP,
@@ -164,6 +155,15 @@ def command(
     threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
+    reference_index: Annotated[Optional[int], typer.Option(
+        "--reference", metavar="N", help="With a video or multi-page TIFF as the only input: the frame that is "
+        "the reference (0 = first, the default); the frames after it are measured.")] = None,
+    roi_polygon: Annotated[Optional[str], typer.Option(
+        metavar="'X,Y X,Y ...'", help="Measure only inside this polygon (at least 3 vertices, px, pixel "
+        "centres at whole numbers): a pixel is in it when its centre is inside or on the boundary.")] = None,
+    auto_mask: Annotated[bool, typer.Option(
+        "--auto-mask", help="Find the specimen (textured points whose subsets match in the first deformed "
+        "image) and mask the background; what was masked is reported on stderr and in meta.")] = False,
 ) -> None:
     from dicpipe.io.inputs import check_input_file
 
@@ -183,12 +183,18 @@ def command(
         initial_guess=initial_guess, seed_zncc_threshold=seed_zncc_threshold,
         curvature_correction=curvature_correction, curvature_window=curvature_window)
     check_tolerance(options.tolerance)
-    images, pattern_given = expand_images(list(deformed))
+    images, pattern_given = expand_images(list(deformed or []))
+    from dicpipe.correlate.roi import MaskSpec
+    from dicpipe.io.frames import expand_inputs
+
+    reference, images, from_container = expand_inputs(reference, images, reference_index=reference_index)
+    pattern_given = pattern_given or from_container
+    mask = MaskSpec.from_options(mask, roi_polygon, auto_mask)
     if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
         if resume:
             msg = "--resume continues a sequence (several deformed images and an -o folder), not one pair."
             raise ParameterError(msg)
-        _pair(reference, images[0], output, options, mask=mask, overwrite=overwrite, quiet=quiet)
+        _pair(reference.path, images[0].path, output, options, mask=mask, overwrite=overwrite, quiet=quiet)
         return
     if len(images) == 1 and not pattern_given and not output.is_dir() and output.suffix.lower() in FILE_SUFFIXES:
         msg = f"With one deformed image -o is the result file, named .npz, not {output}."
@@ -201,7 +207,7 @@ def command(
               overwrite=overwrite, quiet=quiet, resume=resume)
 
 
-def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path | None, overwrite: bool,
+def _pair(reference: Path, deformed: Path, output: Path, options, *, mask, overwrite: bool,
           quiet: bool) -> None:
     from dicpipe.correlate.checks import check_seed_point
     from dicpipe.correlate.pipeline import correlate_pair
@@ -210,11 +216,10 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
     from dicpipe.io.images import read_image
     from dicpipe.threads import budget
 
-    check_outputs([output], overwrite=overwrite, inputs=[reference, deformed, mask])
+    check_outputs([output], overwrite=overwrite, inputs=[reference, deformed, mask and mask.file])
     started = time.perf_counter()
     reference_image = read_image(reference)
     deformed_image = read_image(deformed)
-    mask_image = read_image(mask) if mask is not None else None
     load_seconds = time.perf_counter() - started
     if reference_image.shape != deformed_image.shape:
         msg = (f"Images {reference} ({reference_image.shape[1]} x {reference_image.shape[0]} px) and "
@@ -222,13 +227,7 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
                f"they must be the same.")
         raise ParameterError(msg)
     check_seed_point(options.seed_point, options.roi, reference_image.shape)
-    if mask_image is not None and mask_image.shape != reference_image.shape:
-        msg = (f"Mask {mask} is {mask_image.shape[1]} x {mask_image.shape[0]} px but the images are "
-               f"{reference_image.shape[1]} x {reference_image.shape[0]} px; they must be the same size.")
-        raise ParameterError(msg)
-    if mask_image is not None and not mask_image.data.any():
-        msg = f"Mask {mask} is empty (no non-zero pixel), so there is nothing to measure."
-        raise ParameterError(msg)
+    mask_image = _build_mask(mask, reference_image.data, deformed_image.data, options, quiet=quiet)
     with progress_bar(f"correlate ({options.method})", quiet=quiet) as callback:
         field = correlate_pair(reference_image.data, deformed_image.data, options,
                                mask=None if mask_image is None else mask_image.data, progress=callback)
@@ -237,7 +236,7 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
                       "bit_depth": reference_image.bit_depth},
         "deformed": {"path": str(deformed), "sha256": deformed_image.sha256,
                      "bit_depth": deformed_image.bit_depth},
-        "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
+        "mask": None if mask_image is None else mask_image.record,
     }
     field.meta["timings"]["load"] = load_seconds
     field.meta["threads"] = budget()
@@ -250,30 +249,23 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
             f"({meta['n_measurable']} measurable), {meta['timings']['total']:.2f} s")
 
 
-def _read_mask(mask: Path | None, shape) -> object:
-    from dicpipe.io.images import read_image
-
+def _build_mask(mask, reference, deformed, options, *, quiet: bool):
+    """The run's mask (``--mask``, ``--roi-polygon``, ``--auto-mask`` combined), None without one."""
     if mask is None:
         return None
-    mask_image = read_image(mask)
-    if mask_image.shape != shape:
-        msg = (f"Mask {mask} is {mask_image.shape[1]} x {mask_image.shape[0]} px but the images are "
-               f"{shape[1]} x {shape[0]} px; they must be the same size.")
-        raise ParameterError(msg)
-    if not mask_image.data.any():
-        msg = f"Mask {mask} is empty (no non-zero pixel), so there is nothing to measure."
-        raise ParameterError(msg)
-    return mask_image
+    built = mask.build(reference, deformed, options)
+    if built.summary and not quiet:
+        stderr_console().print(built.summary)
+    return built
 
 
-def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mask: Path | None,
+def _sequence(reference, images: list, folder: Path, options, *, mask,
               reference_mode: str, jobs: int, overwrite: bool, quiet: bool, resume: bool = False) -> None:
     from dicpipe.cli._common import fail
     from dicpipe.correlate.checks import check_seed_point
     from dicpipe.correlate.sequence import correlate_sequence, parse_reference_mode
     from dicpipe.io.atomic import atomic_outputs, check_output_folder, check_outputs
     from dicpipe.io.fieldfiles import save_result
-    from dicpipe.io.images import read_image, sha256_file
     from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
     from dicpipe.threads import budget
 
@@ -294,17 +286,17 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
             raise ParameterError(msg)
         seen[output] = image
     summary_path = folder / SUMMARY_NAME
-    check_outputs([*outputs, summary_path], overwrite=overwrite or resume, inputs=[reference, *images, mask])
-    reference_image = read_image(reference)
+    check_outputs([*outputs, summary_path], overwrite=overwrite or resume, inputs=[reference.path, *(image.path for image in images), mask and mask.file])
+    reference_image = reference.read()
     check_seed_point(options.seed_point, options.roi, reference_image.shape)
-    mask_image = _read_mask(mask, reference_image.shape)
+    mask_image = _build_mask(mask, reference_image.data, images[0], options, quiet=quiet)
 
     def key(deformed_sha256: str | None) -> str:
-        return frame_key(reference_sha256=reference_image.sha256, deformed_sha256=deformed_sha256,
+        return frame_key(reference_sha256=reference.identity(), deformed_sha256=deformed_sha256,
                          mask_sha256=None if mask_image is None else mask_image.sha256, options=options,
                          reference_mode=reference_mode)
 
-    done = completed_frames(outputs, [key(sha256_file(image)) for image in images],
+    done = completed_frames(outputs, [key(image.identity()) for image in images],
                             overwrite=overwrite) if resume else {}
     console = None if quiet else stderr_console()
     rows: dict[int, dict] = {index: summary_row(field, images[index], outputs[index], reference)
@@ -325,17 +317,16 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
             sys_stderr(f"{image}: {result.error}.")
         else:
             field = result.field
-            try:
-                digest = sha256_file(image)
+            try:  # the file hashed once per process, for both records (dicpipe.io.frames.file_sha256)
+                record, digest = image.record(), image.identity()
             except OSError:
-                digest = None
+                record, digest = {"path": str(image), "sha256": None}, None
             field.meta["inputs"] = {
-                "reference": {"path": str(reference), "sha256": reference_image.sha256,
-                              "bit_depth": reference_image.bit_depth},
-                "deformed": {"path": str(image), "sha256": digest},
-                "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
+                "reference": {**reference.record(), "bit_depth": reference_image.bit_depth},
+                "deformed": record,
+                "mask": None if mask_image is None else mask_image.record,
             }
-            field.meta[RESUME_KEY] = key(digest)  # the image hashed once, for both records
+            field.meta[RESUME_KEY] = key(digest)
             save_result(output, field)
             typer.echo(str(output))
             n_valid = int(field.meta["n_valid"])
@@ -349,7 +340,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
     started = time.perf_counter()
     if len(done) < len(images):
         with progress_bar(f"correlate ({options.method}, {len(images) - len(done)} images)", quiet=quiet) as callback:
-            correlate_sequence(reference_image.data, [_ImageLoader(path) for path in images], options,
+            correlate_sequence(reference_image.data, images, options,
                                reference_mode=reference_mode, mask=None if mask_image is None else mask_image.data,
                                jobs=jobs, on_result=write, progress=callback, completed=done)
     summary = {"reference": str(reference), "reference_mode": reference_mode, "jobs": jobs, "threads": budget(),

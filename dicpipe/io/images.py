@@ -146,13 +146,65 @@ def _read_tiff_page(tif, path: Path) -> np.ndarray:
     full = [k for k in range(len(pages)) if not getattr(pages[k], "is_reduced", False)]
     if len(full) > 1:
         msg = (f"Image {path} is a multi-page TIFF ({len(full)} images); give one image per file "
-               f"(a sequence is given as several files or a quoted pattern such as 'frames/*.tif').")
+               f"(or give the stack as correlate's only input to measure its pages as a sequence).")
         raise InputFileError(msg)
     page = pages[0]
     itemsize = page.dtype.itemsize if page.dtype is not None else None
     samples = int(page.samplesperpixel) * max(1, int(getattr(page, "imagedepth", 1)))
     _check_declared_size(path, page.imagewidth, page.imagelength, itemsize, samples)
     return page.asarray()
+
+
+def gray_levels(array: np.ndarray, source: str | os.PathLike, *, bgr: bool) -> tuple[np.ndarray, int | None]:
+    """Decoded pixels as float32 grey levels and their bit depth: the rules of :func:`read_image`.
+
+    Shared by still images, the pages of a TIFF stack and the frames of a video
+    (:mod:`dicpipe.io.frames`), so that every input is converted to gray the same way.
+
+    Parameters
+    ----------
+    array : ndarray, shape (H, W) or (H, W, C) with C in 1, 3, 4
+        The pixels as decoded.
+    source : str or path-like
+        How messages name the input (a path, or ``path#N`` for a frame).
+    bgr : bool
+        The channels are in OpenCV's blue-green-red order.
+
+    Returns
+    -------
+    data : ndarray of float32, shape (H, W)
+    bit_depth : int or None
+        8 or 16 for integer pixels, None for float.
+
+    Raises
+    ------
+    InputFileError
+        For a shape or pixel type that is not a grayscale or colour image, or non-finite values.
+    """
+    path = Path(str(source))
+    array = np.asarray(array)
+    source_dtype = array.dtype
+    if array.ndim == 3 and array.shape[2] in (1, 3, 4):
+        array = _to_gray(array, path, bgr=bgr) if array.shape[2] != 1 else array[:, :, 0]
+    elif array.ndim != 2:
+        msg = f"Image {path} has shape {array.shape}; a 2-D grayscale image is needed."
+        raise InputFileError(msg)
+    bit_depth: int | None
+    if source_dtype == np.uint8:
+        bit_depth = 8
+    elif source_dtype == np.uint16:
+        bit_depth = 16
+    elif np.issubdtype(source_dtype, np.floating):
+        bit_depth = None
+    elif source_dtype == np.bool_:
+        bit_depth = 8
+        array = array.astype(np.uint8) * 255
+    else:
+        msg = f"Image {path} has pixel type {source_dtype}; 8-bit, 16-bit or float is needed."
+        raise InputFileError(msg)
+    data = np.ascontiguousarray(array, dtype=np.float32)
+    check_image_array(data, f"image {path}", min_side=3, error=InputFileError)
+    return data, bit_depth
 
 
 def read_image(path: str | os.PathLike) -> Image:
@@ -207,28 +259,7 @@ def read_image(path: str | os.PathLike) -> Image:
     except Exception as exc:  # noqa: BLE001 - any decoder failure is a corrupt file to the user
         msg = f"Image {path} cannot be read as an image ({type(exc).__name__}: {exc})."
         raise InputFileError(msg) from None
-    array = np.asarray(array)
-    source_dtype = array.dtype
-    if array.ndim == 3 and array.shape[2] in (1, 3, 4):
-        array = _to_gray(array, path, bgr=is_bgr) if array.shape[2] != 1 else array[:, :, 0]
-    elif array.ndim != 2:
-        msg = f"Image {path} has shape {array.shape}; a 2-D grayscale image is needed."
-        raise InputFileError(msg)
-    bit_depth: int | None
-    if source_dtype == np.uint8:
-        bit_depth = 8
-    elif source_dtype == np.uint16:
-        bit_depth = 16
-    elif np.issubdtype(source_dtype, np.floating):
-        bit_depth = None
-    elif source_dtype == np.bool_:
-        bit_depth = 8
-        array = array.astype(np.uint8) * 255
-    else:
-        msg = f"Image {path} has pixel type {source_dtype}; 8-bit, 16-bit or float is needed."
-        raise InputFileError(msg)
-    data = np.ascontiguousarray(array, dtype=np.float32)
-    check_image_array(data, f"image {path}", min_side=3, error=InputFileError)
+    data, bit_depth = gray_levels(array, path, bgr=is_bgr)
     return Image(data=data, bit_depth=bit_depth, path=str(path), sha256=sha256_file(path))
 
 

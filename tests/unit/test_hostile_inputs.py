@@ -311,13 +311,13 @@ def test_result_loader_on_arbitrary_bytes_and_pickles(tmp_path_factory, data, pi
 def test_masks_of_any_content_and_shape(tmp_path_factory, mask):
     import tifffile
 
-    from dicpipe.cli.correlate import _read_mask
+    from dicpipe.correlate.roi import read_mask_file
 
     path = scratch(tmp_path_factory, "mask.tif")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         tifffile.imwrite(path, mask)
-    read = outcome(_read_mask, path, (64, 64))
+    read = outcome(read_mask_file, path, (64, 64))
     if not isinstance(read, DicpipeError):
         assert read.shape == (64, 64) and read.data.any()
 
