@@ -10,7 +10,7 @@ correlated nor counted. Two tests, both from the measurement's own criteria:
    ``zncc_threshold`` match; the background detection of the pipeline
    (:func:`~dicpipe.correlate.pipeline.find_background`) has already flagged the
    textureless ones. The largest 8-connected group of matching points (holes filled) is
-   the specimen's core.
+   the specimen's core; it must hold :data:`MIN_CORE_POINTS` points.
 2. **Texture** (where its outline runs, to the pixel): the grey-level standard deviation in
    a :data:`TEXTURE_WINDOW` px window over the image noise
    (:func:`~dicpipe.correlate.zncc.image_noise_sigma`) must reach the ratio below which a
@@ -39,6 +39,8 @@ from dicpipe.errors import ParameterError
 
 TEXTURE_WINDOW = 7
 CLOSING_DIAMETER = 15
+# the fewest neighbouring matching points taken for a specimen (a 3 x 3 block); fewer are chance matches
+MIN_CORE_POINTS = 9
 
 
 def _core(reference: np.ndarray, deformed: np.ndarray, options, mask: np.ndarray | None):
@@ -54,12 +56,12 @@ def _core(reference: np.ndarray, deformed: np.ndarray, options, mask: np.ndarray
         warnings.simplefilter("ignore")  # the background warning: the mask is what answers it
         field = correlate_pair(reference, deformed, coarse, mask=mask)
     matched = np.asarray(field.valid, bool) & (np.nan_to_num(field.zncc) >= options.zncc_threshold)
-    if not matched.any():
-        msg = ("--auto-mask found no point whose subset matches in the deformed image, so it cannot tell the "
-               "specimen from the background; give --roi, --roi-polygon or --mask.")
-        raise ParameterError(msg)
     labels, count = ndimage.label(matched, structure=np.ones((3, 3)))
-    sizes = ndimage.sum(matched, labels, range(1, count + 1))
+    sizes = ndimage.sum(matched, labels, range(1, count + 1)) if count else np.zeros(1)
+    if sizes.max() < MIN_CORE_POINTS:
+        msg = (f"--auto-mask found no {MIN_CORE_POINTS} neighbouring points whose subsets match in the deformed "
+               f"image, so it cannot tell the specimen from the background; give --roi, --roi-polygon or --mask.")
+        raise ParameterError(msg)
     core = ndimage.binary_fill_holes(labels == 1 + int(np.argmax(sizes)))
     return field, core, int(np.count_nonzero(matched))
 
