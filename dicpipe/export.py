@@ -15,11 +15,19 @@ Formats:
     (``n_rows x n_cols``), ``status`` as int8 codes, ``status_names`` and ``meta``
     (the result's meta as a JSON string).
 ``vtk``
-    Legacy ASCII VTK, ``DATASET STRUCTURED_POINTS`` with the grid's origin (the
-    first point, z = 0), spacing (the grid step, px) and ``POINT_DATA``: a
-    ``displacement`` VECTORS field (u, v, 0) and one SCALARS field per quantity;
-    NaN for invalid points. ParaView and VisIt read it (VTK file formats,
-    https://vtk.org/wp-content/uploads/2015/04/file-formats.pdf).
+    Legacy ASCII VTK, ``DATASET STRUCTURED_POINTS`` and ``POINT_DATA``: a
+    ``displacement`` VECTORS field and one SCALARS field per quantity; NaN for invalid
+    points. ParaView and VisIt read it (VTK file formats,
+    https://vtk.org/wp-content/uploads/2015/04/file-formats.pdf). **Orientation:**
+    ParaView draws y up, an image has y down (docs/conventions.md), so the file's points
+    are at ``(x, -y, 0)``: the image's rows are written bottom row first, the origin is
+    the last row's first point ``(x0, -y_last, 0)`` and the spacing the grid step (px,
+    positive), and the specimen appears the right way up, as in an image viewer. The
+    ``displacement`` vectors are in the file's axes, ``(u, -v, 0)``, so that ParaView's
+    *Warp By Vector* moves each point where the material went; the scalars keep the
+    image's convention (``v`` and ``dvdy`` positive downwards, the shears as in the
+    CSV), which on the upright picture still reads "positive = down". The header line
+    says so (:data:`VTK_ORIENTATION`).
 """
 
 from __future__ import annotations
@@ -34,6 +42,10 @@ from dicpipe.errors import ParameterError
 from dicpipe.fields import EXTRA_NAMES, GRADIENT_NAMES, DisplacementField, Status, StrainField
 
 EXPORT_FORMATS = ("csv", "mat", "vtk")
+
+# The VTK header's statement of the orientation (the module docstring explains it).
+VTK_ORIENTATION = ("points (x, -y): image rows flipped, y up as ParaView draws; vectors (u, -v, 0); "
+                   "scalars in image axes (y down)")
 ExportFormat = Literal["csv", "mat", "vtk"]
 
 
@@ -177,20 +189,26 @@ def _vtk_number(value: float) -> str:
 
 def write_vtk(handle: TextIO, result: DisplacementField, strain: StrainField | None = None, *,
               title: str = "dicpipe result") -> None:
-    """Write legacy ASCII VTK STRUCTURED_POINTS (see the module docstring) to a text handle."""
+    """Write legacy ASCII VTK STRUCTURED_POINTS, image rows flipped (see the module docstring), to a text handle."""
     (x0, y0), (sx, sy) = _grid_geometry(result)
     columns = export_columns(result, strain)
     n_rows, n_cols = result.x.shape
     n = n_rows * n_cols
+    y_last = y0 + sy * (n_rows - 1)
+
+    def upright(array) -> np.ndarray:  # bottom image row first: VTK's y = -image y increases
+        return np.asarray(array)[::-1].ravel()
+
+    header = f"{title} | {VTK_ORIENTATION}".replace("\n", " ")
     handle.write("# vtk DataFile Version 3.0\n")
-    handle.write(title.replace("\n", " ").encode("ascii", "replace").decode("ascii")[:255] + "\n")
+    handle.write(header.encode("ascii", "replace").decode("ascii")[:255] + "\n")
     handle.write("ASCII\nDATASET STRUCTURED_POINTS\n")
     handle.write(f"DIMENSIONS {n_cols} {n_rows} 1\n")
-    handle.write(f"ORIGIN {x0!r} {y0!r} 0.0\n")
+    handle.write(f"ORIGIN {x0!r} {0.0 - y_last!r} 0.0\n")
     handle.write(f"SPACING {sx!r} {sy!r} 1.0\n")
     handle.write(f"POINT_DATA {n}\n")
-    u = columns["u"].ravel()
-    v = columns["v"].ravel()
+    u = upright(columns["u"])
+    v = 0.0 - upright(columns["v"])  # 0.0 - : no "-0.0" in the file
     handle.write("VECTORS displacement double\n")
     for start in range(0, n, _CHUNK_ROWS):
         stop = min(n, start + _CHUNK_ROWS)
@@ -200,7 +218,7 @@ def write_vtk(handle: TextIO, result: DisplacementField, strain: StrainField | N
             continue
         kind = "int" if name in ("valid", "status", "iterations") else "double"
         handle.write(f"SCALARS {name} {kind} 1\nLOOKUP_TABLE default\n")
-        flat = np.asarray(array).ravel()
+        flat = upright(array)
         for start in range(0, n, _CHUNK_ROWS):
             chunk = flat[start:start + _CHUNK_ROWS]
             if kind == "int":

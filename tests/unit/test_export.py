@@ -100,13 +100,42 @@ def test_vtk_structure_and_values():
     result = make_result()
     dims, origin, spacing, fields = parse_vtk(to_vtk_text(result))
     assert dims == [4, 3, 1]
-    assert origin == [15.0, 11.0, 0.0] and spacing == [8.0, 8.0, 1.0]
+    # rows flipped: the first VTK point is the image's bottom-left point (15, 27), at VTK y = -27
+    assert origin == [15.0, -27.0, 0.0] and spacing == [8.0, 8.0, 1.0]
     disp = fields["displacement"]
-    np.testing.assert_allclose(disp[:, 0], result.u.ravel(), rtol=0, atol=0, equal_nan=True)
-    np.testing.assert_allclose(disp[:, 1], result.v.ravel(), rtol=0, atol=0, equal_nan=True)
-    assert np.isnan(disp[6, 0]) and disp[6, 2] == 0.0
-    assert fields["status"][6] == Status.NOT_CONVERGED
+    np.testing.assert_allclose(disp[:, 0], result.u[::-1].ravel(), rtol=0, atol=0, equal_nan=True)
+    np.testing.assert_allclose(disp[:, 1], -result.v[::-1].ravel(), rtol=0, atol=0, equal_nan=True)
+    invalid = 4 * (2 - 1) + 2  # image row 1, column 2, in VTK row 1 (of 0..2, bottom first)
+    assert np.isnan(disp[invalid, 0]) and disp[invalid, 2] == 0.0
+    assert fields["status"][invalid] == Status.NOT_CONVERGED
+    np.testing.assert_allclose(fields["v"], result.v[::-1].ravel(), rtol=0, atol=0, equal_nan=True)  # image axes
     np.testing.assert_allclose(fields["exx"][0], 0.01, rtol=0, atol=0)
+
+
+def vtk_points(dims, origin, spacing):
+    """The (x, y) of each VTK point in file order: x fastest, then y (VTK's STRUCTURED_POINTS order)."""
+    n_cols, n_rows = dims[0], dims[1]
+    y, x = np.mgrid[0:n_rows, 0:n_cols].astype(float)
+    return origin[0] + spacing[0] * x.ravel(), origin[1] + spacing[1] * y.ravel()
+
+
+def test_vtk_shows_the_specimen_the_right_way_up():
+    """A field that differs top/bottom: the image's top row is the VTK's top row (largest y)."""
+    result = make_result()
+    result.v[...] = np.where(result.y < 12, 1.0, 0.0)  # 1 on the image's top row (y = 11), else 0
+    result.valid[...] = True
+    dims, origin, spacing, fields = parse_vtk(to_vtk_text(result))
+    x, y = vtk_points(dims, origin, spacing)
+    top = y == y.max()
+    assert top.sum() == 4 and (fields["v"][top] == 1.0).all() and (fields["v"][~top] == 0.0).all()
+    # the image's point (x, y) is the VTK's (x, -y), and its motion down (v > 0) is down in VTK too
+    np.testing.assert_array_equal(np.sort(-y[top]), np.full(4, 11.0))
+    assert (fields["displacement"][top, 1] == -1.0).all()
+    # a point moved by its displacement lands where the image says the material went: (x + u, -(y + v))
+    image_y = -y
+    moved = y + fields["displacement"][:, 1]
+    np.testing.assert_allclose(moved, -(image_y + fields["v"]), rtol=0, atol=0)
+    assert "image rows flipped" in to_vtk_text(result).splitlines()[1]
 
 
 def test_vtk_refuses_an_irregular_grid():
@@ -145,7 +174,7 @@ def test_chunked_writing_gives_the_same_text(monkeypatch):
     assert to_csv_text(result) == whole_csv
     chunked_vtk = to_vtk_text(result, title="r\u00e9sultat")
     assert chunked_vtk == whole_vtk
-    assert chunked_vtk.splitlines()[1] == "r?sultat"  # the header line stays ASCII
+    assert chunked_vtk.splitlines()[1].startswith("r?sultat | points (x, -y)")  # the header stays ASCII
 
 
 def test_vtk_file_reads_back_with_vtk(tmp_path):
@@ -153,6 +182,7 @@ def test_vtk_file_reads_back_with_vtk(tmp_path):
     from vtk.util.numpy_support import vtk_to_numpy
 
     result = make_result()
+    result.v[0] = 1.0  # the image's top row differs from the others
     path = tmp_path / "r.vtk"
     path.write_text(to_vtk_text(result), encoding="ascii")
     reader = vtk.vtkStructuredPointsReader()
@@ -162,13 +192,18 @@ def test_vtk_file_reads_back_with_vtk(tmp_path):
     reader.Update()
     data = reader.GetOutput()
     assert data.GetDimensions() == (4, 3, 1)
-    assert data.GetPoint(5) == (result.x[1, 1], result.y[1, 1], 0.0)
+    # VTK point 5 (x fastest, bottom row first) is the image's row 1, column 1, at (x, -y)
+    assert data.GetPoint(5) == (result.x[1, 1], -result.y[1, 1], 0.0)
     point_data = data.GetPointData()
+    points = np.array([data.GetPoint(k) for k in range(data.GetNumberOfPoints())])
+    v = vtk_to_numpy(point_data.GetArray("v"))
+    top = points[:, 1] == points[:, 1].max()
+    assert (v[top] == 1.0).all() and not (v[~top] == 1.0).any()  # the top of the image is the top in ParaView
     u = vtk_to_numpy(point_data.GetArray("u"))
-    np.testing.assert_allclose(u, result.u.ravel(), rtol=0, atol=0, equal_nan=True)
+    np.testing.assert_allclose(u, result.u[::-1].ravel(), rtol=0, atol=0, equal_nan=True)
     displacement = vtk_to_numpy(point_data.GetArray("displacement"))
-    np.testing.assert_allclose(displacement[:, 1], result.v.ravel(), rtol=0, atol=0, equal_nan=True)
-    assert vtk_to_numpy(point_data.GetArray("status"))[6] == Status.NOT_CONVERGED
+    np.testing.assert_allclose(displacement[:, 1], -result.v[::-1].ravel(), rtol=0, atol=0, equal_nan=True)
+    assert vtk_to_numpy(point_data.GetArray("status"))[6] == Status.NOT_CONVERGED  # image (1, 2)
 
 
 def test_mat_export_is_byte_reproducible(tmp_path, monkeypatch):
