@@ -10,6 +10,10 @@ expanded in natural order) -o is a folder: one OUTDIR/<image stem>.npz per image
 OUTDIR/sequence.json, each image against the reference (--reference-mode fixed), the
 previous image (incremental) or a reference refreshed every N images (every:N), the
 fields always relative to REFERENCE.
+
+A video (.avi, .mp4, ...) or multi-page TIFF given alone is a sequence: its first frame,
+or frame --reference N, is the reference, the frames after it the deformed images, each
+written as OUTDIR/<stem>_<N>.npz (dicpipe/io/frames.py).
 """
 
 from __future__ import annotations

@@ -2,7 +2,9 @@
 
 Each result of ``dicpipe correlate`` on a sequence records ``meta["resume_key"]``, the SHA-256
 of what made it: the checksums of the reference, the deformed image and the mask, the
-correlation options and the reference mode. ``--resume`` keeps a frame whose result file
+correlation options and the reference mode; for a frame of a video or TIFF stack the deformed
+image's checksum is that of ``"<file sha256>#<frame index>"`` (:meth:`dicpipe.io.frames.Frame.identity`),
+so the frames of one file have keys of their own. ``--resume`` keeps a frame whose result file
 loads (:func:`dicpipe.io.fieldfiles.load_result`) and carries the key the same run would give
 it now, and measures the others. Results are written atomically, so a file that exists is
 complete; a key that differs means other inputs or options, never a half-written file.

@@ -245,3 +245,40 @@ def test_real_dogbone_frames_as_a_stack_and_a_clip_give_the_pair_results(realdat
     # the stack and the lossless clip hold the same pixels: the same numbers exactly
     np.testing.assert_array_equal(container_frames(tmp_path / "dog.avi")[2](), pages[2].astype(np.float32))
     np.testing.assert_array_equal(measured["dog.tif"].v, measured["dog.avi"].v)
+
+
+def test_frames_are_decoded_lazily_one_at_a_time_in_order(clip, tmp_path, monkeypatch):
+    import dicpipe.io.frames as frames_module
+
+    path, _ = clip
+    decoded = []
+    real = frames_module.read_video_frame
+
+    def counting(file, index):
+        decoded.append(index)
+        return real(file, index)
+
+    monkeypatch.setattr(frames_module, "read_video_frame", counting)
+    found = container_frames(path)
+    assert decoded == []  # listing the frames decodes none
+    result = invoke("correlate", path, "-o", tmp_path / "out", *OPTIONS)
+    assert result.exit_code == 0, result.output
+    assert decoded == [0, 1, 2, 3] and len(found) == 4  # each frame once, when its turn comes
+
+
+def test_mp4_frames_read_out_of_order_are_the_frames_read_in_order(tmp_path):
+    import cv2
+
+    rng = np.random.default_rng(0)
+    base = (rng.random((64, 80)) * 255).astype(np.uint8)
+    path = tmp_path / "clip.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10, (80, 64), isColor=False)
+    if not writer.isOpened():
+        pytest.skip("this OpenCV writes no MPEG-4 video")
+    for k in range(40):  # a lossy codec with predicted frames: out of order needs a seek and decoding forward
+        writer.write(np.roll(base, k, axis=1))
+    writer.release()
+    frames = container_frames(path)
+    in_order = [frame() for frame in frames]
+    for index in (31, 2, 39, 17, 18, 0, 25):
+        np.testing.assert_array_equal(frames[index](), in_order[index])
