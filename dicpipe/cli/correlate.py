@@ -290,7 +290,8 @@ def _sequence(reference, images: list, folder: Path, options, *, mask,
             raise ParameterError(msg)
         seen[output] = image
     summary_path = folder / SUMMARY_NAME
-    check_outputs([*outputs, summary_path], overwrite=overwrite or resume, inputs=[reference.path, *(image.path for image in images), mask and mask.file])
+    check_outputs([*outputs, summary_path], overwrite=overwrite or resume,
+                  inputs=[reference.path, *(image.path for image in images), mask and mask.file])
     reference_image = reference.read()
     check_seed_point(options.seed_point, options.roi, reference_image.shape)
     mask_image = _build_mask(mask, reference_image.data, images[0], options, quiet=quiet)

@@ -65,7 +65,7 @@ def _read_tiff_page(path: Path, index: int):
         pages = tif.pages
         full = [k for k in range(len(pages)) if not getattr(pages[k], "is_reduced", False)]
         if index >= len(full):
-            msg = f"page {index} is missing (the stack holds {len(full)} pages)"
+            msg = f"frame {index} of {path} is missing (the stack holds {len(full)} pages)"
             raise InputFileError(msg)
         return pages[full[index]].asarray()
 
@@ -119,7 +119,8 @@ class Frame:
         Raises
         ------
         InputFileError
-            ``"frame N cannot be decoded ..."`` (or the image file's own message) when it cannot be read.
+            ``"frame N of PATH cannot be decoded ..."`` (or the image file's own message) when it cannot
+            be read.
         """
         if self.index is None:
             from dicpipe.io.images import read_image
@@ -133,7 +134,7 @@ class Frame:
         except InputFileError:
             raise
         except Exception as exc:  # noqa: BLE001 - a decoder failure is a damaged frame to the user
-            msg = f"frame {self.index} cannot be decoded ({type(exc).__name__}: {exc})"
+            msg = f"frame {self.index} of {self.path} cannot be decoded ({type(exc).__name__}: {exc})"
             raise InputFileError(msg) from None
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")

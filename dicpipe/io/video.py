@@ -107,7 +107,7 @@ def read_video_frame(path: str | os.PathLike, index: int) -> np.ndarray:
     Raises
     ------
     InputFileError
-        ``"frame N cannot be decoded ..."`` when OpenCV returns no image for it (a damaged
+        ``"frame N of PATH cannot be decoded ..."`` when OpenCV returns no image for it (a damaged
         frame, or beyond the real end of a clip whose container count is wrong).
     """
     path = Path(path)
@@ -115,7 +115,7 @@ def read_video_frame(path: str | os.PathLike, index: int) -> np.ndarray:
     ok, frame = capture.read() if position == index else (False, None)
     if not ok or frame is None:
         close_video()  # the capture's position is unknown after a failed read
-        msg = f"frame {index} cannot be decoded (OpenCV's video reader returned no image for it)"
+        msg = f"frame {index} of {path} cannot be decoded (OpenCV's video reader returned no image for it)"
         raise InputFileError(msg)
     _open_capture["position"] = index + 1
     return frame

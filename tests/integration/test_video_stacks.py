@@ -152,10 +152,14 @@ def test_a_frame_that_cannot_be_decoded_fails_alone(tmp_path):
     result = invoke("correlate", path, "-o", out, *OPTIONS)
     assert result.exit_code == 2 and "Traceback" not in result.output
     lines = result.stderr.strip().splitlines()
-    assert lines[0].startswith(f"{path}#2: frame 2 cannot be decoded"), lines
+    assert lines[0].startswith(f"{path}#2: frame 2 of {path} cannot be decoded"), lines
     assert lines[-1].startswith("Error: 1 of 3 images could not be measured")
     assert (out / "damaged_1.npz").exists() and (out / "damaged_3.npz").exists()
     assert not (out / "damaged_2.npz").exists()
+    # the same damaged page as the reference: one sentence, nothing written
+    one_sentence(invoke("correlate", path, "--reference", "2", "-o", tmp_path / "ref2"),
+                 f"frame 2 of {path} cannot be decoded")
+    assert not (tmp_path / "ref2").exists() or not any((tmp_path / "ref2").iterdir())
 
 
 def test_a_truncated_clip_fails_its_missing_frames(clip, tmp_path):
@@ -172,7 +176,7 @@ def test_a_truncated_clip_fails_its_missing_frames(clip, tmp_path):
             outcomes.append("ok")
         except Exception as exc:  # noqa: BLE001
             outcomes.append(str(exc))
-    assert outcomes[0] == "ok" and outcomes[-1].startswith("frame 3 cannot be decoded"), outcomes
+    assert outcomes[0] == "ok" and outcomes[-1].startswith(f"frame 3 of {cut} cannot be decoded"), outcomes
 
 
 def test_colour_frames_become_gray_as_still_images_do(tmp_path):
