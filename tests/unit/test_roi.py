@@ -82,3 +82,20 @@ def test_correlate_measures_only_inside_the_polygon(tmp_path):
     one_sentence(invoke("correlate", reference, deformed, "-o", tmp_path / "x.npz", "--roi-polygon",
                         "500,500 600,500 600,600"), "holds no pixel centre")
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_a_mask_file_and_a_polygon_combine_and_say_so_when_nothing_is_left(tmp_path):
+    import tifffile
+
+    mask = np.zeros((40, 50), np.uint8)
+    mask[:, :25] = 255  # the left half
+    tifffile.imwrite(tmp_path / "mask.tif", mask)
+    image = np.zeros((40, 50), np.float32)
+    both = MaskSpec.from_options(tmp_path / "mask.tif", "10,0 40,0 40,39 10,39", False).build(image)
+    assert both.data.sum() == 15 * 40  # columns 10..24 of 40 rows
+    assert both.record["path"] == str(tmp_path / "mask.tif") and both.record["file_sha256"] != both.sha256
+    alone = MaskSpec.from_options(tmp_path / "mask.tif", None, False).build(image)
+    assert alone.record == {"path": str(tmp_path / "mask.tif"), "sha256": alone.sha256}  # as before: the file
+    with pytest.raises(ParameterError, match="leave no pixel to measure"):
+        MaskSpec.from_options(tmp_path / "mask.tif", "30,0 45,0 45,39", False).build(image)
+    assert MaskSpec.from_options(None, None, False) is None
