@@ -61,10 +61,10 @@ from _table import table  # noqa: E402
 
 
 def simulated(width: int, field: str, params: dict, *, blur: float = 0.9, seed: int = 1, preset=None):
-    from dicpipe.simulate.pair import simulate_pair
+    from dicpipe.simulate.pair import simulate_from_options
 
     kwargs = {} if preset else {"width": width, "field": field, "field_params": params}
-    pair = simulate_pair(preset=preset, blur_sigma=blur, seed=seed, **kwargs)
+    pair = simulate_from_options(preset=preset, blur_sigma=blur, seed=seed, **kwargs)
     return pair.reference.astype(np.float32), pair.deformed.astype(np.float32), pair.field
 
 
@@ -168,7 +168,7 @@ def section_paper_floor() -> None:
     run with ``curvature_correction=True``, which estimates that error per subset from the
     measured gradients (no truth; :mod:`dicpipe.correlate.curvature`).
     """
-    from dicpipe.simulate.pair import simulate_pair
+    from dicpipe.simulate.pair import simulate_pair, simulate_from_options
 
     rows, phase_rows = [], []
     edges = np.linspace(0.0, 1.0, 11)
@@ -216,7 +216,7 @@ def section_paper_floor() -> None:
     motion_rows = []
     for largest in (5.0, 1.0):
         for motion in ("rigid", "deform"):
-            pair = simulate_pair(preset="paper-500", speckle_motion=motion, field_params={"max_displacement": largest})
+            pair = simulate_from_options(preset="paper-500", speckle_motion=motion, field_params={"max_displacement": largest})
             options = CorrelateOptions(subset_size=41, step=10, prefilter_sigma=1.0, curvature_correction=True)
             result = correlate_pair(pair.reference.astype(np.float32), pair.deformed.astype(np.float32), options)
             truth = pair.field.evaluate(result.x, result.y)

@@ -97,7 +97,7 @@ def fields_for(size: int):
 
 def simulator_pair(name: str, size: int, blur: float = 1.0):
     """The same fields rendered by dicpipe.simulate (discs of 0.01 L = 5 px, Gaussian blur, 16-bit)."""
-    from dicpipe.simulate import simulate_pair
+    from dicpipe.simulate import simulate_from_options
 
     centre = (size - 1) / 2.0
     if name == "translation":
@@ -110,7 +110,7 @@ def simulator_pair(name: str, size: int, blur: float = 1.0):
         expression_u = f"0.3 + 1.5*((x-{centre})/{centre})**2 + 0.5*((x-{centre})/{centre})*((y-{centre})/{centre})"
         expression_v = f"-0.2 + 1.0*((y-{centre})/{centre})**2 - 0.8*((x-{centre})/{centre})*((y-{centre})/{centre})"
         kwargs = {"field": "expression", "field_params": {"u": expression_u, "v": expression_v}}
-    sim = simulate_pair(width=size, blur_sigma=blur, speckle_motion="deform", seed=1, **kwargs)
+    sim = simulate_from_options(width=size, blur_sigma=blur, speckle_motion="deform", seed=1, **kwargs)
 
     def truth(X, Y):
         values = sim.field.evaluate(X, Y)

@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from dicpipe.simulate import make_field, simulate_pair
+from dicpipe.simulate import make_field, simulate_from_options
 from dicpipe.simulate.camera import Camera, expose
 from dicpipe.simulate.render import render_coverage
 from dicpipe.simulate.speckle import deformed_speckles, make_speckles
@@ -75,7 +75,7 @@ def main() -> None:
     if args.blur_only:
         cases = []
     for name, options in cases:
-        low, mid = _time(lambda: simulate_pair(**options), args.repeats)
+        low, mid = _time(lambda: simulate_from_options(**options), args.repeats)
         print(f"{name:<52} {low:8.3f} {mid:9.3f}", flush=True)
     for name, options in slow:
         if name.endswith("peak MB"):
@@ -83,10 +83,10 @@ def main() -> None:
             print(f"{'  the same over the whole fine grid (before)':<52} "
                   f"{_peak_megabytes(options, whole_fine_grid=True):8.0f}", flush=True)
             continue
-        low, mid = _time(lambda: simulate_pair(**options), max(1, args.repeats // 5))
+        low, mid = _time(lambda: simulate_from_options(**options), max(1, args.repeats // 5))
         print(f"{name:<52} {low:8.3f} {mid:9.3f}", flush=True)
         with _whole_fine_grid():
-            low, mid = _time(lambda: simulate_pair(**options), max(1, args.repeats // 5))
+            low, mid = _time(lambda: simulate_from_options(**options), max(1, args.repeats // 5))
         print(f"{'  the same over the whole fine grid (before)':<52} {low:8.3f} {mid:9.3f}", flush=True)
     for size in (500, 2000):
         pattern = make_speckles(width=size, height=size, speckle_size=0.01, speckle_spacing=0.01,
@@ -142,8 +142,8 @@ def _peak_megabytes(options, *, whole_fine_grid: bool = False) -> float:
 
     patch = ("from dicpipe.simulate import optics, pair\n"
              "pair.render_blurred = optics._render_blurred_fine_grid\n") if whole_fine_grid else ""
-    code = (patch + "from dicpipe.simulate import simulate_pair\n"
-            f"simulate_pair(**{options!r})\n"
+    code = (patch + "from dicpipe.simulate import simulate_from_options\n"
+            f"simulate_from_options(**{options!r})\n"
             "print([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1])")
     output = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     return int(output.split()[-1]) / 1024

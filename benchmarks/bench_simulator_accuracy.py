@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from dicpipe.correlate import CorrelateOptions, correlate_pair
-from dicpipe.simulate import simulate_pair
+from dicpipe.simulate import simulate_from_options
 
 # (label, field, params, speckle motion). Rigid discs under a strain are not an affine image of
 # the reference (the discs keep their shape), so the affine case is also run with "deform"
@@ -68,7 +68,7 @@ def main() -> None:
         for method in args.methods:
             for label, field, params, motion in (FIELDS[name] for name in args.fields):
                 start = time.perf_counter()
-                pair = simulate_pair(width=args.size, field=field, field_params=params, speckle_size=args.speckle,
+                pair = simulate_from_options(width=args.size, field=field, field_params=params, speckle_size=args.speckle,
                                      speckle_spacing=args.speckle, speckle_motion=motion, blur_sigma=blur, blur_method=method,
                                      blur_oversample=args.oversample, seed=7)
                 seconds = time.perf_counter() - start

@@ -41,10 +41,10 @@ def section_strain() -> None:
     from dicpipe.correlate import CorrelateOptions, correlate_pair
     from dicpipe.score.report import score_field
     from dicpipe.score.truth import truth_from_model
-    from dicpipe.simulate import simulate_pair
+    from dicpipe.simulate import simulate_from_options
     from dicpipe.strain import compute_strain
 
-    pair = simulate_pair(preset="paper-500", blur_sigma=0.9, noise_sigma=655.0, seed=7)
+    pair = simulate_from_options(preset="paper-500", blur_sigma=0.9, noise_sigma=655.0, seed=7)
     tick = time.perf_counter()
     field = correlate_pair(pair.reference, pair.deformed, CorrelateOptions(subset_size=31, step=5))
     seconds = time.perf_counter() - tick
@@ -110,14 +110,14 @@ def section_loops() -> None:
     from dicpipe.correlate import CorrelateOptions, correlate_pair
     from dicpipe.score.report import score_field
     from dicpipe.score.truth import truth_from_model
-    from dicpipe.simulate import simulate_pair
+    from dicpipe.simulate import simulate_from_options
     from dicpipe.strain import compute_strain
 
     rows = []
     for field_name, params, seed in [("translation", {"u": 0.37, "v": -0.21}, 1),
                                      ("affine", {"exx": 0.004, "eyy": -0.002, "gxy": 0.003}, 2),
                                      ("cantilever", {}, 3)]:
-        pair = simulate_pair(width=240, field=field_name, field_params=params, speckle_size=0.03,
+        pair = simulate_from_options(width=240, field=field_name, field_params=params, speckle_size=0.03,
                              speckle_spacing=0.03, blur_sigma=1.0, noise_sigma=200.0, seed=seed)
         result = correlate_pair(pair.reference, pair.deformed, CorrelateOptions(subset_size=21, step=8))
         truth = truth_from_model(pair.field, kind="sidecar", description=field_name, noise_sigma=200.0)

@@ -1,34 +1,12 @@
-"""The choices and defaults that the command line shows, each declared once.
+"""Choices that the command line shows besides the settings registry, each declared once.
 
-This module imports nothing, so that ``dicpipe --help``, every command's ``--help``
-and a usage error load no numerical library (``tests/unit/test_startup.py``); the
-library modules import these names from here: :mod:`dicpipe.correlate.pipeline`
-(methods, shape functions, initial guesses, grid and search defaults),
-:mod:`dicpipe.correlate.interp` (interpolations), :mod:`dicpipe.strain` (strain
-methods) and :mod:`dicpipe.simulate.fields` (the displacement fields and their keys).
+The settings of ``correlate`` and ``simulate`` (their choices, defaults, ranges and help)
+are declared in :mod:`dicpipe.settings`. This module holds the strain methods
+(:mod:`dicpipe.strain`) and the displacement fields with their ``--param`` keys
+(:mod:`dicpipe.simulate.fields`). It imports nothing, so that ``dicpipe --help``, every
+command's ``--help`` and a usage error load no numerical library
+(``tests/unit/test_startup.py``).
 """
-
-# --------------------------------------------------------------------------------------
-# correlate (dicpipe.correlate.pipeline, dicpipe.correlate.interp)
-
-METHODS = ("basic", "extended")
-SHAPE_FUNCTIONS = ("affine", "quadratic")
-INITIAL_GUESSES = ("auto", "search", "seeded", "features")
-
-DEFAULT_SUBSET_SIZE = 31
-DEFAULT_STEP = 5
-DEFAULT_SEARCH_RADIUS = 6
-DEFAULT_ZNCC_THRESHOLD = 0.8  # benchmarks/bench_correlate.py --section threshold
-
-# The interpolants of the deformed image (dicpipe.correlate.interp describes each one and
-# why the default is the 6x up-sampled quintic B-spline).
-INTERPOLATIONS = ("bspline5-up4", "bspline5-up6", "bspline5-up8", "bspline3", "bspline5", "linear", "cubic")
-DEFAULT_INTERPOLATION = "bspline5-up6"
-
-# Extended DIC's convergence tolerance (dicpipe.correlate.icgn says what it measures and
-# where it was chosen); declared here so that Basic DIC's options resolve it without
-# loading the refinement's modules (SciPy).
-DEFAULT_TOLERANCE = 1e-3
 
 # --------------------------------------------------------------------------------------
 # strain (dicpipe.strain)

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import inspect
 import sys
 import warnings
-from typing import Annotated, Callable, Iterator, NoReturn, Optional
+from typing import Annotated, Callable, Iterator, List, NoReturn, Optional
 
 import typer
+from typer.core import TyperCommand
 
 from dicpipe.errors import DicpipeError
 
@@ -23,11 +25,86 @@ OverwriteOption = Annotated[bool, typer.Option("--overwrite", help="Replace exis
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or table on stderr.")]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print the report as JSON on stdout.")]
 ThreadsOption = Annotated[Optional[int], typer.Option(
-    "--threads", help="Threads of OpenCV, BLAS and numba together (see dicpipe.threads); with --jobs, "
+    "--threads", metavar="N", help="Threads of OpenCV, BLAS and numba together (see dicpipe.threads); with --jobs, "
                       "divided among the workers. Default: the cores this process may use. Give 1 when "
                       "several commands run at once (xargs -P).")]
 
 ProgressCallback = Callable[[int, int], None]
+
+# Placeholders in --help for options declared without a metavar, by click type name.
+_PLAIN_METAVARS = {"path": "PATH", "integer": "N", "float": "NUMBER", "text": "TEXT"}
+
+
+def plain_metavar(param) -> str:
+    """A placeholder in plain words for ``--help``: ``IMAGE...``, ``PATH``, ``N``; never a Python type."""
+    if isinstance(param, typer.core.TyperArgument):
+        return (param.name or "value").upper() + ("..." if param.nargs != 1 else "")
+    types = getattr(param.type, "types", None) or [param.type]
+    return " ".join(_PLAIN_METAVARS.get(kind.name, "VALUE") for kind in types)
+
+
+class PlainHelpCommand(TyperCommand):
+    """A command whose ``--help`` is in plain words.
+
+    Every option and argument declared without a metavar gets one
+    (:func:`plain_metavar`), and the usage line shows the arguments as ``REFERENCE
+    IMAGE...`` rather than typer's ``{reference} {deformed}...``.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        for param in self.params:
+            if param.metavar is None:
+                param.metavar = plain_metavar(param)
+
+    def collect_usage_pieces(self, ctx) -> list[str]:
+        return [piece.replace("{", "").replace("}", "") for piece in super().collect_usage_pieces(ctx)]
+
+
+def _option_type(setting):
+    """The type typer parses the option's text into (text when the setting parses it itself)."""
+    if setting.kind is list:
+        return Optional[List[str]]
+    kind = str if setting.parse is not None else setting.kind
+    return Optional[kind] if setting.default is None or setting.optional else kind
+
+
+def setting_parameter(setting) -> inspect.Parameter:
+    """The typer option of one registry setting (:mod:`dicpipe.settings`): flag, help, default, metavar."""
+    option = typer.Option(*(setting.flags or (setting.flag,)), help=setting.help,
+                          metavar=None if setting.kind is bool else setting.metavar, show_default=True)
+    return inspect.Parameter(setting.name, inspect.Parameter.KEYWORD_ONLY, default=setting.default,
+                             annotation=Annotated[_option_type(setting), option])
+
+
+def with_settings(registry) -> Callable[[Callable], Callable]:
+    """Decorate a command so that its ``settings`` parameter becomes the registry's options.
+
+    typer sees one option per command-line setting of ``registry`` in place of
+    ``settings``; the command receives them as given, in the dict ``settings``, and
+    parses and checks them when it chooses (:meth:`dicpipe.settings.Registry.parsed`),
+    e.g. after checking that its input files exist. Put it under :func:`handle_errors`,
+    which turns a bad value into one sentence.
+    """
+
+    def decorate(func: Callable) -> Callable:
+        names = registry.names(scope={"options", "command"})
+        parameters = []
+        for parameter in inspect.signature(func, eval_str=True).parameters.values():
+            if parameter.name == "settings":
+                parameters += [setting_parameter(registry[name]) for name in names]
+            else:
+                parameters.append(parameter.replace(kind=inspect.Parameter.KEYWORD_ONLY))
+
+        @functools.wraps(func)
+        def wrapper(**kwargs):
+            settings = {name: kwargs.pop(name, registry.default(name)) for name in names}
+            return func(settings=settings, **kwargs)
+
+        wrapper.__signature__ = inspect.Signature(parameters)
+        return wrapper
+
+    return decorate
 
 
 def stderr_console():

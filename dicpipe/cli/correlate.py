@@ -19,15 +19,14 @@ import json
 import re
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from dicpipe.cli._common import (OverwriteOption, QuietOption, ThreadsOption, handle_errors, progress_bar,
-                                 stderr_console, with_thread_budget)
-from dicpipe.choices import (DEFAULT_INTERPOLATION, DEFAULT_SEARCH_RADIUS, DEFAULT_STEP, DEFAULT_SUBSET_SIZE,
-                             DEFAULT_ZNCC_THRESHOLD, INITIAL_GUESSES, INTERPOLATIONS)
+                                 stderr_console, with_settings, with_thread_budget)
 from dicpipe.errors import ParameterError
+from dicpipe.settings import CORRELATE
 
 SUMMARY_NAME = "sequence.json"
 _GLOB_CHARACTERS = re.compile(r"[*?\[]")
@@ -70,97 +69,22 @@ class _ImageLoader:
         return read_image(self.path).data
 
 
-def _numbers(text: str | None, option: str, count: int, kind: type):
-    """Parse ``"a,b,..."`` into ``count`` numbers of ``kind``; None stays None."""
-    if text is None:
-        return None
-    parts = [part.strip() for part in text.split(",")]
-    try:
-        values = tuple(kind(part) for part in parts)
-    except ValueError:
-        values = ()
-    if len(values) != count:
-        names = "X0,Y0,X1,Y1" if count == 4 else "X,Y"
-        what = "whole numbers" if kind is int else "numbers"
-        msg = f"{option} must be {count} {what} {names} separated by commas, not {text!r}."
-        raise ParameterError(msg)
-    return values
-
-
-def _tolerance(text: str | None):
-    if text is None or text == "paper":
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        msg = f"--tolerance must be a positive number or 'paper', not {text!r}."
-        raise ParameterError(msg) from None
+OPTION_NAMES = frozenset(CORRELATE.names(scope={"options"}))
 
 
 @handle_errors
 @with_thread_budget
+@with_settings(CORRELATE)
 def command(
-    reference: Annotated[Path, typer.Argument(help="Reference image (TIFF 8/16-bit/float, PNG, BMP, JPEG).")],
+    reference: Annotated[Path, typer.Argument(metavar="REFERENCE",
+                                              help="Reference image (TIFF 8/16-bit/float, PNG, BMP, JPEG).")],
     deformed: Annotated[list[Path], typer.Argument(
+        metavar="IMAGE...",
         help="Deformed image(s), same size as the reference, or a quoted glob pattern ('frames/*.tif').")],
-    output: Annotated[Path, typer.Option("--output", "-o", help=(
+    output: Annotated[Path, typer.Option("--output", "-o", metavar="PATH", help=(
         "Result file to write (.npz) for one deformed image; a folder for several (one <stem>.npz per "
         "image and sequence.json)."))],
-    method: Annotated[str, typer.Option(help="basic or extended.")] = "extended",
-    subset_size: Annotated[int, typer.Option(help="Side of the square subset, odd, px.")] = DEFAULT_SUBSET_SIZE,
-    step: Annotated[int, typer.Option(help="Distance between points of interest, px.")] = DEFAULT_STEP,
-    roi: Annotated[Optional[str], typer.Option(
-        help="X0,Y0,X1,Y1: pixel bounds, inclusive-exclusive (columns X0..X1-1, rows Y0..Y1-1); "
-             "points and their whole subsets lie inside. Default: the whole image.")] = None,
-    mask: Annotated[Optional[Path], typer.Option(
-        help="Mask image, same size: non-zero = measure. A point is measured if its centre and at "
-             "least 90 % of its subset are in the mask.")] = None,
-    search_radius: Annotated[int, typer.Option(
-        help="Integer search window -R..R px around zero; larger displacements switch to a "
-             "seeded search automatically.")] = DEFAULT_SEARCH_RADIUS,
-    interpolation: Annotated[str, typer.Option(
-        help=f"Interpolation of the deformed image (Extended DIC): {', '.join(INTERPOLATIONS)}.")
-    ] = DEFAULT_INTERPOLATION,
-    prefilter_sigma: Annotated[float, typer.Option(help="Gaussian prefilter of both images, px; 0 = off.")] = 0.0,
-    max_iterations: Annotated[int, typer.Option(help="Gauss-Newton iteration limit per point.")] = 40,
-    tolerance: Annotated[Optional[str], typer.Option(
-        help="Convergence tolerance (a number, px) or 'paper' (the DISTRESS paper's criteria). "
-             "Default: the IC-GN module's measured default.")] = None,
-    shape_function: Annotated[str, typer.Option(help="affine or quadratic (Extended DIC).")] = "affine",
-    seed_point: Annotated[Optional[str], typer.Option(
-        help="X,Y of the seed for the seeded search; default: a well-textured point near the ROI centre.")
-    ] = None,
-    zncc_threshold: Annotated[float, typer.Option(
-        help="Points with a lower ZNCC are flagged LOW_CORRELATION.")] = DEFAULT_ZNCC_THRESHOLD,
-    seed_zncc_threshold: Annotated[Optional[float], typer.Option(
-        help="ZNCC a seed of the seeded path must reach after solving (at least --zncc-threshold); "
-             "default 0.9. Particle (PIV) images correlate less: see the README.")] = None,
-    initial_guess: Annotated[str, typer.Option(
-        help=f"One of {', '.join(INITIAL_GUESSES)}. auto: search around zero, falling back to "
-             "seeded when the search fails at more than 10 % of the points, and to features when "
-             "the seeded path leaves more than half of the points unsolved; search: only the "
-             "search; seeded: a global seed search and reliability-guided propagation; features: "
-             "one affine map from matched ORB keypoints (large rotations).")] = "auto",
-    curvature_correction: Annotated[bool, typer.Option(
-        "--curvature-correction/--no-curvature-correction",
-        help="Extended DIC, affine: subtract the shape function's model error on a curved field, "
-             "1/2 (u_xx + u_yy) (S^2 - 1)/12, with the second derivatives fitted to the measured "
-             "gradients. For smooth fields in low-noise images (with --prefilter-sigma 1 on unblurred "
-             "synthetic images).")] = False,
-    curvature_window: Annotated[Optional[int], typer.Option(
-        help="Width (px) of the window the second derivatives are fitted over (at least two steps); "
-             "default: three subsets.")] = None,
-    reference_mode: Annotated[str, typer.Option(
-        help="Sequences: fixed (each image against REFERENCE), incremental (each against the previous "
-             "image, accumulated back to REFERENCE) or every:N (reference refreshed every N images).")
-    ] = "fixed",
-    jobs: Annotated[int, typer.Option(
-        help="Sequences in fixed mode: images measured in N worker processes, each with --threads / N "
-             "threads (at least 1); other modes run in order, since each image depends on the previous "
-             "one.")] = 1,
-    resume: Annotated[bool, typer.Option(
-        "--resume", help="Sequences in fixed mode: keep the results of an interrupted run that are complete "
-                         "(same images and options, by content hash) and measure the others.")] = False,
+    settings: dict,
     threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
@@ -169,19 +93,15 @@ def command(
 
     # a mistyped path is the commonest error: refused before NumPy and OpenCV load
     check_input_file(reference)
-    if mask is not None:
-        check_input_file(mask, "Mask")
+    if settings["mask"] is not None:
+        check_input_file(settings["mask"], "Mask")
+    settings = CORRELATE.parsed(settings)
+    mask, reference_mode, jobs, resume = (settings[name] for name in ("mask", "reference_mode", "jobs", "resume"))
     from dicpipe.correlate.checks import check_tolerance
-    from dicpipe.correlate.pipeline import CorrelateOptions
+    from dicpipe.correlate.options import CorrelateOptions
     from dicpipe.io.atomic import FILE_SUFFIXES
 
-    options = CorrelateOptions(
-        method=method, subset_size=subset_size, step=step, roi=_numbers(roi, "--roi", 4, int),
-        search_radius=search_radius, interpolation=interpolation, prefilter_sigma=prefilter_sigma,
-        max_iterations=max_iterations, tolerance=_tolerance(tolerance), shape_function=shape_function,
-        seed_point=_numbers(seed_point, "--seed-point", 2, float), zncc_threshold=zncc_threshold,
-        initial_guess=initial_guess, seed_zncc_threshold=seed_zncc_threshold,
-        curvature_correction=curvature_correction, curvature_window=curvature_window)
+    options = CorrelateOptions(**{name: value for name, value in settings.items() if name in OPTION_NAMES})
     check_tolerance(options.tolerance)
     images, pattern_given = expand_images(list(deformed))
     if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":

@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from dicpipe import __version__
+from dicpipe.cli._common import PlainHelpCommand
 
 # Command name -> module in dicpipe.cli; each module defines ``command``.
 COMMANDS = {
@@ -52,7 +53,7 @@ for _name, _module in COMMANDS.items():
         continue
     _mod = importlib.import_module(f"dicpipe.cli.{_module}")
     # the module's docstring is the command's help, shown as plain text (no reST literal marks)
-    app.command(_name, help=_mod.__doc__.replace("``", ""))(_mod.command)
+    app.command(_name, help=_mod.__doc__.replace("``", ""), cls=PlainHelpCommand)(_mod.command)
 
 
 def main() -> None:

@@ -9,6 +9,7 @@ that the float32 arithmetic of IC-GN (:mod:`dicpipe.correlate.icgn`) cannot reac
 from __future__ import annotations
 
 from dicpipe.errors import ParameterError
+from dicpipe.settings import DEFAULT_TOLERANCE
 
 # Smallest --tolerance (px) accepted: the increments of IC-GN have a float32 noise floor, below
 # which (nearly) no point converges; measured, with the command, in docs/faults.md.
@@ -21,7 +22,7 @@ def check_tolerance(tolerance) -> None:
         return
     if 0 < tolerance < MIN_TOLERANCE:
         msg = (f"--tolerance {tolerance:g} px cannot be reached: IC-GN computes in float32, whose rounding "
-               f"alone moves the increments by more; give at least {MIN_TOLERANCE:g} px (default 1e-3).")
+               f"alone moves the increments by more; give at least {MIN_TOLERANCE:g} px (default {DEFAULT_TOLERANCE:g}).")
         raise ParameterError(msg)
 
 

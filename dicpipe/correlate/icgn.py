@@ -56,13 +56,13 @@ from typing import Callable
 
 import numpy as np
 
-from dicpipe import choices
 from dicpipe.correlate.interp import Interpolant, reference_gradients
 from dicpipe.errors import ParameterError
 from dicpipe.fields import Status
 from dicpipe.io.images import check_image_array
+from dicpipe.settings import CORRELATE, DEFAULT_TOLERANCE
 
-SHAPE_FUNCTIONS = ("affine", "quadratic")
+SHAPE_FUNCTIONS = CORRELATE["shape_function"].choices
 N_PARAMS = {"affine": 6, "quadratic": 12}
 PARAM_NAMES = (
     "u", "v", "dudx", "dudy", "dvdx", "dvdy",
@@ -71,9 +71,8 @@ PARAM_NAMES = (
 
 # Convergence: the Euclidean norm of the increment with every term expressed as the
 # displacement it causes at the subset's half-width h (px): du, dv, h*d(du/dx), ...,
-# h^2/2*d(d2u/dx2), h^2*d(d2u/dxdy), ... Chosen with benchmarks/bench_icgn.py (tolerance sweep);
-# declared in dicpipe.choices.
-DEFAULT_TOLERANCE = choices.DEFAULT_TOLERANCE
+# h^2/2*d(d2u/dx2), h^2*d(d2u/dxdy), ... The default, DEFAULT_TOLERANCE, was chosen with
+# benchmarks/bench_icgn.py (tolerance sweep) and is declared in dicpipe.settings.
 # The DISTRESS paper's criteria: change of the sum of the parameters below 0.5e-8 and change
 # of the correlation coefficient below 1e-8.
 PAPER_PARAMETER_CHANGE = 0.5e-8
@@ -126,31 +125,17 @@ class IcgnOptions:
     """
 
     subset_size: int
-    shape_function: str = "affine"
-    max_iterations: int = 40
+    shape_function: str = CORRELATE.default("shape_function")
+    max_iterations: int = CORRELATE.default("max_iterations")
     tolerance: float | str = DEFAULT_TOLERANCE
     chunk_points: int = DEFAULT_CHUNK_POINTS
 
     def __post_init__(self) -> None:
-        size = self.subset_size
-        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 5 or size % 2 == 0:
-            msg = f"subset_size must be an odd integer of at least 5 pixels, got {size!r}."
-            raise ParameterError(msg)
-        if self.shape_function not in SHAPE_FUNCTIONS:
-            msg = f"shape_function must be 'affine' or 'quadratic', got {self.shape_function!r}."
-            raise ParameterError(msg)
-        iters = self.max_iterations
-        if isinstance(iters, bool) or not isinstance(iters, (int, np.integer)) or iters < 1:
-            msg = f"max_iterations must be a positive integer, got {iters!r}."
-            raise ParameterError(msg)
-        tol = self.tolerance
-        if isinstance(tol, str):
-            if tol != "paper":
-                msg = f"tolerance must be a positive number of pixels or 'paper', got {tol!r}."
-                raise ParameterError(msg)
-        elif isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)) or not (tol > 0) or not np.isfinite(tol):
-            msg = f"tolerance must be a positive number of pixels or 'paper', got {tol!r}."
-            raise ParameterError(msg)
+        if self.tolerance is None:
+            object.__setattr__(self, "tolerance", DEFAULT_TOLERANCE)
+        # the settings' checks (dicpipe.settings.CORRELATE), naming them as in Python
+        CORRELATE.check({name: getattr(self, name) for name in ("subset_size", "shape_function", "max_iterations",
+                                                               "tolerance")}, style="name")
         chunk = self.chunk_points
         if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
             msg = f"chunk_points must be a positive integer, got {chunk!r}."

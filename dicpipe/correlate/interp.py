@@ -51,9 +51,11 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from dicpipe.choices import DEFAULT_INTERPOLATION, INTERPOLATIONS
 from dicpipe.errors import ParameterError
 from dicpipe.io.images import check_image_array
+from dicpipe.settings import CORRELATE, INTERPOLATIONS
+
+DEFAULT_INTERPOLATION = CORRELATE.default("interpolation")  # declared in dicpipe.settings
 
 
 # cv2.remap refuses maps with a side of SHRT_MAX (32767) or more; tile below that.

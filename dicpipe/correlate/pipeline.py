@@ -40,26 +40,18 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import asdict, dataclass
-from typing import Callable, Literal, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
-from dicpipe.choices import (DEFAULT_INTERPOLATION, DEFAULT_SEARCH_RADIUS, DEFAULT_STEP, DEFAULT_SUBSET_SIZE,
-                             DEFAULT_TOLERANCE, DEFAULT_ZNCC_THRESHOLD, INITIAL_GUESSES, INTERPOLATIONS, METHODS,
-                             SHAPE_FUNCTIONS)
 from dicpipe.correlate.grid import make_grid, mask_fraction
+from dicpipe.correlate.options import CorrelateOptions  # declared from dicpipe.settings; re-exported here
 from dicpipe.correlate.seeds import choose_seed_candidates, global_seed, propagate
-from dicpipe.correlate.zncc import (SEARCH_METHODS, basic_dic, image_noise_sigma, noise_texture_bound, subset_std,
-                                   warp_zncc)
+from dicpipe.correlate.zncc import basic_dic, image_noise_sigma, noise_texture_bound, subset_std, warp_zncc
 from dicpipe.errors import ParameterError
 from dicpipe.fields import GRADIENT_NAMES, SECOND_DERIVATIVE_NAMES, DisplacementField, Status
 from dicpipe.io.images import check_image_array
 
-DEFAULT_TEXTURE_THRESHOLD = 0.01
-DEFAULT_MIN_MASK_FRACTION = 0.9
-DEFAULT_FALLBACK_FRACTION = 0.1
-DEFAULT_LOCAL_SEARCH_RADIUS = 3
 # Extended DIC searches every 3rd point in x and y for its initial guesses (benchmarks/bench_correlate.py).
 DEFAULT_EXTENDED_SEARCH_STRIDE = 3
 _MIN_SPARSE_POINTS = 50
@@ -103,187 +95,6 @@ BACKGROUND_PROBES = 5
 # Extended DIC: the reference gradients are computed once for the whole image, before the first
 # refinement, when the ROI covers at least this fraction of it.
 PREPARE_REFERENCE_FRACTION = 0.25
-
-
-def _default_interpolation() -> str:
-    return DEFAULT_INTERPOLATION
-
-
-def _default_tolerance() -> float:
-    return DEFAULT_TOLERANCE
-
-
-@dataclass(frozen=True)
-class CorrelateOptions:
-    """Options of :func:`correlate_pair` (the ``dicpipe correlate`` options, same names).
-
-    Attributes
-    ----------
-    method : {"basic", "extended"}
-        Basic DIC (integer search + quadratic peak fit) or Extended DIC (IC-GN refinement).
-    subset_size : int
-        Odd side of the square subset, px.
-    step : int
-        Distance between points of interest, px.
-    roi : tuple of int or None
-        ``(x0, y0, x1, y1)``, inclusive-exclusive pixel bounds; None for the whole image.
-    search_radius : int
-        Integer search window ``-R..R`` px around zero (Basic DIC, initial guesses).
-    interpolation : str or None
-        Interpolant of the deformed image for Extended DIC (None: the default of
-        :mod:`dicpipe.correlate.interp`).
-    prefilter_sigma : float
-        Standard deviation (px) of a Gaussian applied to both images; 0 = none.
-    max_iterations : int
-        IC-GN iteration limit.
-    tolerance : float, "paper" or None
-        IC-GN convergence tolerance (None: the default of :mod:`dicpipe.correlate.icgn`).
-    shape_function : {"affine", "quadratic"}
-        Subset shape function of Extended DIC.
-    seed_point : tuple of float or None
-        ``(x, y)`` of the seed for propagation; None chooses one near the ROI centre.
-    zncc_threshold : float
-        Points whose ZNCC is below it are ``LOW_CORRELATION``.
-    initial_guess : {"auto", "search", "seeded", "features"}
-        "search": Basic DIC around zero; "seeded": global seed + propagation; "features":
-        one affine map from matched ORB keypoints (:mod:`dicpipe.correlate.features`) for
-        every point, then propagation into the points it misses; "auto": search, falling
-        back to seeded when it fails at more than ``fallback_fraction``, and to features
-        when the seeded path leaves more than half of the points unsolved (the result with
-        more valid points is kept).
-    search_method : {"auto", "box", "template"}
-        How the integer search is computed (same numbers; see :mod:`zncc`).
-    texture_threshold : float
-        NO_TEXTURE below this fraction of the image's dynamic range (subset std).
-    min_mask_fraction : float
-        With a mask: the fraction of a subset's pixels that must be in the mask.
-    fallback_fraction : float
-        See ``initial_guess``.
-    local_search_radius : int
-        Search radius (px) around a neighbour's displacement during propagation (Basic DIC).
-    search_stride : int or None
-        Extended DIC: the integer search runs at every ``search_stride``-th grid point in x
-        and y; the other points start IC-GN from the nearest searched point's displacement.
-        None: 3 (1 when fewer than 50 points would be searched). Basic DIC searches every point.
-    propagation_layers : int or None
-        Rings of grid points solved per propagation wave (:func:`seeds.propagate`); None: 3
-        for Extended DIC (guesses carried with the gradients), 1 for Basic DIC.
-    seed_zncc_threshold : float or None
-        The ZNCC a seed must reach after Basic or Extended DIC to start propagation (at
-        least ``zncc_threshold``); None: ``SEED_MIN_ZNCC`` = 0.9. Lower it with
-        ``zncc_threshold`` for images that correlate less, e.g. particle images (PIV).
-    curvature_correction : bool
-        Extended DIC with the affine shape function: subtract the shape function's model
-        error on a curved field, ``1/2 (u_xx + u_yy) (S^2 - 1) / 12`` (Schreier & Sutton
-        2002), with the second derivatives fitted to the measured gradients
-        (:mod:`dicpipe.correlate.curvature`). Pays on smooth fields in images with little
-        noise and no aliasing (with a prefilter on unblurred synthetic images).
-    curvature_window : int or None
-        Width (px) of the square window of grid points the second derivatives are fitted
-        over; None: three subsets (:func:`dicpipe.correlate.curvature.default_window`).
-    """
-
-    method: Literal["basic", "extended"] = "extended"
-    subset_size: int = DEFAULT_SUBSET_SIZE
-    step: int = DEFAULT_STEP
-    roi: tuple[int, int, int, int] | None = None
-    search_radius: int = DEFAULT_SEARCH_RADIUS
-    interpolation: str | None = None
-    prefilter_sigma: float = 0.0
-    max_iterations: int = 40
-    tolerance: float | str | None = None
-    shape_function: Literal["affine", "quadratic"] = "affine"
-    seed_point: tuple[float, float] | None = None
-    zncc_threshold: float = DEFAULT_ZNCC_THRESHOLD
-    initial_guess: Literal["auto", "search", "seeded", "features"] = "auto"
-    search_method: Literal["auto", "box", "template"] = "auto"
-    texture_threshold: float = DEFAULT_TEXTURE_THRESHOLD
-    min_mask_fraction: float = DEFAULT_MIN_MASK_FRACTION
-    fallback_fraction: float = DEFAULT_FALLBACK_FRACTION
-    local_search_radius: int = DEFAULT_LOCAL_SEARCH_RADIUS
-    search_stride: int | None = None
-    propagation_layers: int | None = None
-    seed_zncc_threshold: float | None = None
-    curvature_correction: bool = False
-    curvature_window: int | None = None
-
-    def __post_init__(self) -> None:
-        def choice(name: str, value, allowed) -> None:
-            if value not in allowed:
-                flag = name.replace("_", "-")
-                msg = f"--{flag} must be one of {', '.join(allowed)}, not {value!r}."
-                raise ParameterError(msg)
-
-        def whole(name: str, value, minimum: int) -> None:
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-                flag = name.replace("_", "-")
-                msg = f"--{flag} must be a whole number >= {minimum}, not {value!r}."
-                raise ParameterError(msg)
-
-        def number(name: str, value, low: float, high: float, *, low_open: bool = False) -> None:
-            flag = name.replace("_", "-")
-            ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
-            ok = ok and np.isfinite(value) and (value > low if low_open else value >= low) and value <= high
-            if not ok:
-                side = "(" if low_open else "["
-                msg = f"--{flag} must be a number in {side}{low}, {high}], not {value!r}."
-                raise ParameterError(msg)
-
-        choice("method", self.method, METHODS)
-        choice("shape_function", self.shape_function, SHAPE_FUNCTIONS)
-        choice("initial_guess", self.initial_guess, INITIAL_GUESSES)
-        choice("search_method", self.search_method, SEARCH_METHODS)
-        whole("step", self.step, 1)
-        whole("search_radius", self.search_radius, 1)
-        whole("max_iterations", self.max_iterations, 1)
-        if self.max_iterations > 10_000:
-            msg = f"--max-iterations must be at most 10000 (iterations are stored as int16), not {self.max_iterations}."
-            raise ParameterError(msg)
-        whole("local_search_radius", self.local_search_radius, 1)
-        if self.search_stride is not None:
-            whole("search_stride", self.search_stride, 1)
-        if self.propagation_layers is not None:
-            whole("propagation_layers", self.propagation_layers, 1)
-        number("prefilter_sigma", self.prefilter_sigma, 0.0, 100.0)
-        number("zncc_threshold", self.zncc_threshold, -1.0, 1.0)
-        number("texture_threshold", self.texture_threshold, 0.0, 1.0)
-        number("min_mask_fraction", self.min_mask_fraction, 0.0, 1.0, low_open=True)
-        number("fallback_fraction", self.fallback_fraction, 0.0, 1.0)
-        if self.seed_zncc_threshold is not None:
-            number("seed_zncc_threshold", self.seed_zncc_threshold, -1.0, 1.0)
-        if self.tolerance is not None and self.tolerance != "paper":
-            number("tolerance", self.tolerance, 0.0, 1.0, low_open=True)
-        if self.curvature_window is not None:
-            whole("curvature_window", self.curvature_window, 1)
-        if self.curvature_correction and (self.method != "extended" or self.shape_function != "affine"):
-            msg = ("--curvature-correction corrects the affine shape function of Extended DIC (it needs the "
-                   "measured gradients); it does not apply to "
-                   + ("--method basic." if self.method != "extended" else "--shape-function quadratic, "
-                      "which has no such model error."))
-            raise ParameterError(msg)
-        if self.interpolation is not None:
-            choice("interpolation", self.interpolation, INTERPOLATIONS)
-        if self.seed_point is not None:
-            values = tuple(self.seed_point)
-            if len(values) != 2 or not all(np.isfinite(float(v)) for v in values):
-                msg = f"--seed-point must be two numbers X,Y, not {self.seed_point!r}."
-                raise ParameterError(msg)
-
-    def resolved(self) -> dict:
-        """The options with the defaults of other modules filled in (for ``meta``)."""
-        values = asdict(self)
-        if values["interpolation"] is None:
-            values["interpolation"] = _default_interpolation()
-        if values["tolerance"] is None:
-            values["tolerance"] = _default_tolerance()
-        if values["curvature_correction"] and values["curvature_window"] is None:
-            from dicpipe.correlate.curvature import default_window
-
-            values["curvature_window"] = default_window(self.subset_size)
-        for key in ("roi", "seed_point"):
-            if values[key] is not None:
-                values[key] = list(values[key])
-        return values
 
 
 def prefilter_radius(sigma: float) -> int:

@@ -20,6 +20,9 @@ _API = {
     "dense_truth": "dicpipe.simulate.pair",
     "minimum_subset_size": "dicpipe.simulate.pair",
     "simulate_pair": "dicpipe.simulate.pair",
+    "simulate_from_options": "dicpipe.simulate.pair",
+    "SpeckleOptions": "dicpipe.simulate.pair",
+    "Camera": "dicpipe.simulate.camera",
     "PRESETS": "dicpipe.simulate.presets",
 }
 

@@ -39,10 +39,12 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from dicpipe.errors import ParameterError
+from dicpipe.settings import SIMULATE
 
 BLUR_TRUNCATE = 4.0
-BLUR_METHODS = ("continuous", "discrete")
+BLUR_METHODS = SIMULATE["blur_method"].choices
+# The defaults (and ranges and help) of the fields are declared once, in dicpipe.settings.SIMULATE.
+_DEFAULTS = SIMULATE.group_defaults("camera")
 
 
 @dataclass(frozen=True)
@@ -72,46 +74,19 @@ class Camera:
         (:func:`dicpipe.simulate.optics.choose_oversample`).
     """
 
-    bit_depth: int = 16
-    background: float = 0.1
-    speckle: float = 0.9
-    blur_sigma: float = 0.0
-    noise_sigma: float = 0.0
-    full_well: float = 0.0
-    brightness: float = 0.0
-    contrast: float = 1.0
-    blur_method: str = "continuous"
-    blur_oversample: int = 0
+    bit_depth: int = _DEFAULTS["bit_depth"]
+    background: float = _DEFAULTS["background"]
+    speckle: float = _DEFAULTS["speckle"]
+    blur_sigma: float = _DEFAULTS["blur_sigma"]
+    noise_sigma: float = _DEFAULTS["noise_sigma"]
+    full_well: float = _DEFAULTS["full_well"]
+    brightness: float = _DEFAULTS["brightness"]
+    contrast: float = _DEFAULTS["contrast"]
+    blur_method: str = _DEFAULTS["blur_method"]
+    blur_oversample: int = _DEFAULTS["blur_oversample"]
 
     def __post_init__(self) -> None:
-        if self.blur_method not in BLUR_METHODS:
-            msg = f"--blur-method must be continuous or discrete, not {self.blur_method!r}."
-            raise ParameterError(msg)
-        if (isinstance(self.blur_oversample, bool) or not isinstance(self.blur_oversample, (int, np.integer))
-                or not 0 <= self.blur_oversample <= 64):
-            msg = (f"--blur-oversample must be a whole number of cells per pixel from 1 to 64 (0 = automatic), "
-                   f"not {self.blur_oversample!r}.")
-            raise ParameterError(msg)
-        if self.bit_depth not in (8, 16):
-            msg = f"--bit-depth must be 8 or 16, not {self.bit_depth}."
-            raise ParameterError(msg)
-        for name in ("background", "speckle"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and 0.0 <= value <= 1.0):
-                msg = f"--{name} must be a fraction of full scale in [0, 1], not {value:g}."
-                raise ParameterError(msg)
-        for name, option in (("blur_sigma", "--blur-sigma"), ("noise_sigma", "--noise-sigma"),
-                             ("full_well", "--shot-noise")):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                msg = f"{option} must be zero or positive, not {value:g}."
-                raise ParameterError(msg)
-        if not math.isfinite(self.brightness):
-            msg = f"--brightness must be a finite fraction of full scale, not {self.brightness:g}."
-            raise ParameterError(msg)
-        if not (math.isfinite(self.contrast) and self.contrast > 0):
-            msg = f"--contrast must be a positive factor, not {self.contrast:g}."
-            raise ParameterError(msg)
+        SIMULATE.check_group("camera", self)  # the --background, --bit-depth, ... checks (dicpipe.settings)
 
     @property
     def full_scale(self) -> int:

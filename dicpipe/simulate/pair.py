@@ -22,6 +22,7 @@ from typing import Any, Callable, Mapping, Optional
 import numpy as np
 
 from dicpipe.errors import ParameterError
+from dicpipe.settings import SIMULATE, options_dataclass
 from dicpipe.simulate.camera import Camera, expose
 from dicpipe.simulate.fields import make_field
 from dicpipe.simulate.optics import render_blurred
@@ -35,8 +36,17 @@ REFERENCE_NAME = "reference.tif"
 DEFORMED_NAME = "deformed.tif"
 SIDECAR_NAME = "truth.json"
 DENSE_TRUTH_NAME = "truth.npz"
-MOTIONS = ("rigid", "deform")
+MOTIONS = SIMULATE["speckle_motion"].choices
 MAX_PIXELS = 100_000_000
+
+
+@options_dataclass(SIMULATE, "speckles")
+class SpeckleOptions:
+    """The speckle pattern of :func:`simulate_pair`: sizes are fractions of the specimen length ``L``.
+
+    ``size`` and ``spacing`` None take the preset's values, or 0.01 (:mod:`dicpipe.simulate.presets`).
+    Fields, defaults and checks: :data:`dicpipe.settings.SIMULATE`.
+    """
 
 
 @dataclass(frozen=True)
@@ -142,12 +152,8 @@ def _place_speckles(field, *, width, height, speckle_size, speckle_spacing, size
 
 def simulate_pair(*, preset: str | None = None, width: int | None = None, height: int | None = None,
                   field: Any = None, field_params: Mapping[str, float | str] | None = None,
-                  speckle_size: float | None = None, speckle_spacing: float | None = None,
-                  speckle_size_jitter: float = 0.0, speckle_motion: str = "rigid",
-                  background: float = 0.1, speckle_grey: float = 0.9, bit_depth: int = 16,
-                  blur_sigma: float = 0.0, noise_sigma: float = 0.0, shot_noise: float = 0.0,
-                  brightness: float = 0.0, contrast: float = 1.0, blur_method: str = "continuous",
-                  blur_oversample: int = 0, seed: int = 0, with_dense_truth: bool = False, progress: Optional[ProgressCallback] = None) -> SimulatedPair:
+                  speckles: SpeckleOptions | None = None, camera: Camera | None = None, seed: int = 0,
+                  with_dense_truth: bool = False, progress: Optional[ProgressCallback] = None) -> SimulatedPair:
     """Render a reference and a deformed speckle image and describe their exact truth.
 
     Parameters
@@ -163,27 +169,16 @@ def simulate_pair(*, preset: str | None = None, width: int | None = None, height
         ``translation``), or a model built for this image size.
     field_params : mapping, optional
         The field's keys (``--param``).
-    speckle_size, speckle_spacing : float, optional
-        Speckle diameter and mean centre spacing, fractions of ``L`` (default 0.01).
-    speckle_size_jitter : float
-        Relative standard deviation of the diameters (default 0).
-    speckle_motion : {"rigid", "deform"}
-        Hard discs moved by the displacement of their centres (the paper), or discs
+    speckles : SpeckleOptions, optional
+        Speckle diameter and mean centre spacing (fractions of ``L``; default the
+        preset's, or 0.01), the relative spread of the diameters, and how the discs move:
+        ``rigid``, moved by the displacement of their centres (the paper), or ``deform``,
         mapped to ellipses by the local affine map of the field.
-    background, speckle_grey : float
-        Grey levels (fractions of full scale) of the surface and of the speckles.
-    bit_depth : {8, 16}
-    blur_sigma, noise_sigma, shot_noise, brightness, contrast : float
-        The camera model (:class:`~dicpipe.simulate.camera.Camera`); ``shot_noise`` is
-        the full-well capacity in electrons (0 = off).
-    blur_method : {"continuous", "discrete"}
-        ``continuous`` (default): the Gaussian PSF acts on the continuous pattern and is
-        integrated over each pixel (:mod:`~dicpipe.simulate.optics`); ``discrete``: the
-        first method, a Gaussian filter of the pixel-sampled coverage (aliased; kept for
-        comparison).
-    blur_oversample : int
-        Cells per pixel side of the continuous blur; 0 (default) chooses it from
-        ``blur_sigma`` (:func:`~dicpipe.simulate.optics.choose_oversample`).
+    camera : Camera, optional
+        Grey levels, bit depth, optics blur (``continuous``, on the continuous pattern and
+        integrated over each pixel, :mod:`~dicpipe.simulate.optics`; or ``discrete``, the
+        first, aliased method), noise and the deformed image's lighting change
+        (:class:`~dicpipe.simulate.camera.Camera`; default: the ideal camera of the paper).
     seed : int
         Seed (>= 0) of the speckle geometry and of the noise.
     with_dense_truth : bool
@@ -202,12 +197,15 @@ def simulate_pair(*, preset: str | None = None, width: int | None = None, height
 
     Examples
     --------
-    >>> pair = simulate_pair(width=64, field="translation", field_params={"u": 0.3}, speckle_size=0.08,
-    ...                      speckle_spacing=0.08, seed=1)
+    >>> pair = simulate_pair(width=64, field="translation", field_params={"u": 0.3},
+    ...                      speckles=SpeckleOptions(size=0.08, spacing=0.08), seed=1)
     >>> pair.reference.shape, pair.reference.dtype.name, pair.sidecar["field"]["params"]["u"]
     ((64, 64), 'uint16', 0.3)
     """
-    given = {"width": width, "height": height, "speckle_size": speckle_size, "speckle_spacing": speckle_spacing,
+    speckles = SpeckleOptions() if speckles is None else speckles
+    camera = Camera() if camera is None else camera
+    speckle_size_jitter, speckle_motion = speckles.size_jitter, speckles.motion
+    given = {"width": width, "height": height, "speckle_size": speckles.size, "speckle_spacing": speckles.spacing,
              "field": field if isinstance(field, (str, type(None))) else "model"}
     options = resolve_preset(preset, given)
     width, height = options["width"], options["height"]
@@ -220,17 +218,9 @@ def simulate_pair(*, preset: str | None = None, width: int | None = None, height
         msg = f"Image size {width} x {height} px is more than the {MAX_PIXELS:,} px this simulator renders."
         raise ParameterError(msg)
     speckle_size, speckle_spacing = float(options["speckle_size"]), float(options["speckle_spacing"])
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        msg = f"--seed must be a non-negative integer, not {seed!r}."
-        raise ParameterError(msg)
-    if speckle_motion not in MOTIONS:
-        msg = f"--speckle-motion must be rigid or deform, not {speckle_motion!r}."
-        raise ParameterError(msg)
+    SIMULATE["seed"].check(seed)
     check_pattern(width=width, speckle_size=speckle_size, speckle_spacing=speckle_spacing,
                   size_jitter=speckle_size_jitter)
-    camera = Camera(bit_depth=bit_depth, background=background, speckle=speckle_grey, blur_sigma=blur_sigma,
-                    noise_sigma=noise_sigma, full_well=shot_noise, brightness=brightness, contrast=contrast,
-                    blur_method=blur_method, blur_oversample=blur_oversample)
     if isinstance(field, str) or field is None:
         model = make_field(options["field"], field_params or {}, width=width, height=height)
     else:
@@ -280,6 +270,22 @@ def simulate_pair(*, preset: str | None = None, width: int | None = None, height
     truth = dense_truth(model, width=width, height=height) if with_dense_truth else None
     return SimulatedPair(reference=reference, deformed=deformed, sidecar=sidecar, field=model,
                          reference_speckles=reference_speckles, deformed_speckles=moved_speckles, truth=truth)
+
+
+def simulate_from_options(**options) -> SimulatedPair:
+    """:func:`simulate_pair` with the pattern and camera named as the options of ``dicpipe simulate``.
+
+    ``simulate_from_options(width=96, speckle_size=0.05, blur_sigma=0.9, seed=4)`` is
+    ``simulate_pair(width=96, speckles=SpeckleOptions(size=0.05), camera=Camera(blur_sigma=0.9), seed=4)``:
+    the names of :data:`dicpipe.settings.SIMULATE` that go into the
+    :class:`SpeckleOptions` and the :class:`~dicpipe.simulate.camera.Camera` (their
+    ``into``) make those; every other keyword goes to :func:`simulate_pair` unchanged.
+    """
+    for group, make in (("speckles", SpeckleOptions), ("camera", Camera)):
+        fields = SIMULATE.group(group)
+        values = {field: options.pop(setting.name) for field, setting in fields.items() if setting.name in options}
+        options[group] = make(**values)
+    return simulate_pair(**options)
 
 
 def _versions() -> dict[str, str]:

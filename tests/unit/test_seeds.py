@@ -233,9 +233,9 @@ def test_a_wrong_seed_that_stalls_propagation_is_followed_by_another_round(monke
 def test_paper_2000_subset_21_seeded_path_reaches_the_whole_specimen():
     """The study's report: Basic DIC, subset 21, step 32 left 3838 of 3843 points unreached."""
     from dicpipe.correlate.pipeline import CorrelateOptions, correlate_pair
-    from dicpipe.simulate.pair import simulate_pair
+    from dicpipe.simulate.pair import simulate_from_options
 
-    pair = simulate_pair(preset="paper-2000", seed=0, blur_sigma=0.0)  # `dicpipe simulate --preset paper-2000`
+    pair = simulate_from_options(preset="paper-2000", seed=0, blur_sigma=0.0)  # `dicpipe simulate --preset paper-2000`
     field = correlate_pair(pair.reference.astype(np.float32), pair.deformed.astype(np.float32),
                            CorrelateOptions(method="basic", subset_size=21, step=32, initial_guess="seeded"))
     seed = field.meta["seed"]["tries"][0]

@@ -10,7 +10,7 @@ import pytest
 from scipy.special import erf
 
 from dicpipe.errors import ParameterError
-from dicpipe.simulate import simulate_pair
+from dicpipe.simulate import simulate_from_options
 from dicpipe.simulate.camera import Camera, expose
 from dicpipe.simulate.optics import (blur_halo, cell_weights, choose_oversample, pixel_kernel_integral,
                                      render_blurred)
@@ -100,7 +100,7 @@ def test_strips_of_the_whole_fine_grid_give_the_same_image_as_one_piece(pattern,
 
 
 def test_simulated_pair_uses_the_continuous_blur_and_records_it():
-    pair = simulate_pair(**SMALL, field="translation", field_params={"u": 0.37, "v": -0.21}, blur_sigma=0.9, seed=4)
+    pair = simulate_from_options(**SMALL, field="translation", field_params={"u": 0.37, "v": -0.21}, blur_sigma=0.9, seed=4)
     camera = pair.sidecar["camera"]
     assert camera["blur_method"] == "continuous" and camera["blur_oversample"] == 8
     assert "erf" in camera["blur_description"] and json.loads(json.dumps(camera)) == camera
@@ -109,7 +109,7 @@ def test_simulated_pair_uses_the_continuous_blur_and_records_it():
     expected = expose(render_blurred(shifted, width=96, height=80, blur_sigma=0.9), Camera(blur_sigma=0.9),
                       rng=np.random.default_rng(0), deformed=True)
     np.testing.assert_array_equal(pair.deformed, expected)
-    discrete = simulate_pair(**SMALL, field="translation", field_params={"u": 0.37, "v": -0.21}, blur_sigma=0.9,
+    discrete = simulate_from_options(**SMALL, field="translation", field_params={"u": 0.37, "v": -0.21}, blur_sigma=0.9,
                              blur_method="discrete", seed=4)
     assert discrete.sidecar["camera"]["blur_method"] == "discrete"
     assert discrete.sidecar["camera"]["blur_oversample"] == 0
@@ -117,7 +117,7 @@ def test_simulated_pair_uses_the_continuous_blur_and_records_it():
     # full scale at most here).
     gap = np.max(np.abs(pair.reference.astype(float) - discrete.reference)) / 65535
     assert 1e-3 < gap < 0.05
-    no_blur = simulate_pair(**SMALL, seed=4)
+    no_blur = simulate_from_options(**SMALL, seed=4)
     assert no_blur.sidecar["camera"]["blur_oversample"] == 0 and "blur_description" not in no_blur.sidecar["camera"]
 
 
@@ -128,7 +128,7 @@ def test_simulated_pair_uses_the_continuous_blur_and_records_it():
 ])
 def test_bad_blur_options_raise_parameter_error(options, match):
     with pytest.raises(ParameterError, match=match):
-        simulate_pair(**SMALL, **options)
+        simulate_from_options(**SMALL, **options)
 
 
 def test_row_interval_classification_gives_the_stencils_coverage():

@@ -131,9 +131,9 @@ def test_table_without_a_file_name_is_an_error():
 
 def test_sidecar_truth_is_the_simulators_field_at_exact_points(tmp_path):
     from dicpipe.io.sidecar import write_simulation
-    from dicpipe.simulate import simulate_pair
+    from dicpipe.simulate import simulate_from_options
 
-    pair = simulate_pair(width=64, field="cantilever", speckle_size=0.08, speckle_spacing=0.08, noise_sigma=3.0,
+    pair = simulate_from_options(width=64, field="cantilever", speckle_size=0.08, speckle_spacing=0.08, noise_sigma=3.0,
                          seed=2)
     write_simulation(tmp_path, pair)
     truth = read_truth(str(tmp_path / "truth.json"))
