@@ -375,7 +375,7 @@ INITIAL_GUESSES = ("auto", "search", "seeded", "features")
 DEFAULT_TOLERANCE = 1e-3
 
 TOLERANCE = Setting(
-    "tolerance", float, None, unit="px", minimum=0.0, maximum=1.0, low_open=True, metavar="PX|paper",
+    "tolerance", float, None, unit="px", minimum=0.0, maximum=1.0, low_open=True, metavar="PX",
     parse=_parse_tolerance, validate=_check_tolerance,
     help=f"Convergence tolerance of the Gauss-Newton refinement: a number of pixels, or 'paper' for the "
          f"DISTRESS paper's criteria. Default: {DEFAULT_TOLERANCE:g} px.")
@@ -465,7 +465,7 @@ CORRELATE = Registry("correlate", (
 SIMULATE = Registry("simulate", (
     Setting("preset", str, None, scope=COMMAND, metavar="NAME",
             help="One of the paper's image sets listed below; options given explicitly override it."),
-    Setting("size", tuple, None, scope=COMMAND, metavar="W|WxH", parse=_parse_size,
+    Setting("size", tuple, None, scope=COMMAND, metavar="W[xH]", parse=_parse_size,
             help="Image size W or WxH in px. Default: 500."),
     Setting("field", str, None, scope=COMMAND, metavar="NAME",
             help="Displacement field: " + ", ".join(FIELD_KEYS) + ". Default: translation."),

@@ -32,7 +32,7 @@ ThreadsOption = Annotated[Optional[int], typer.Option(
 ProgressCallback = Callable[[int, int], None]
 
 # Placeholders in --help for options declared without a metavar, by click type name.
-_PLAIN_METAVARS = {"path": "PATH", "integer": "N", "float": "NUMBER", "text": "TEXT"}
+_PLAIN_METAVARS = {"path": "PATH", "int": "N", "integer": "N", "float": "NUMBER", "str": "TEXT", "text": "TEXT"}
 
 
 def plain_metavar(param) -> str:

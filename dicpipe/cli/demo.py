@@ -34,13 +34,13 @@ PAIR_FILES = ("reference.tif", "deformed.tif", "truth.json")
 @with_thread_budget
 def command(
     input_folder: Annotated[Optional[Path], typer.Option(
-        "--input", "-i", help="Folder holding reference.tif, deformed.tif and truth.json "
+        "--input", "-i", metavar="DIR", help="Folder holding reference.tif, deformed.tif and truth.json "
                               "(default: simulate a new pair).")] = None,
     output: Annotated[Optional[Path], typer.Option(
-        "--output", "-o", help="Folder for every file the demo writes (default: a temporary folder, "
+        "--output", "-o", metavar="DIR", help="Folder for every file the demo writes (default: a temporary folder, "
                                "removed at the end).")] = None,
-    subset_size: Annotated[int, typer.Option(help="Subset side, odd, px.")] = 31,
-    step: Annotated[int, typer.Option(help="Distance between points of interest, px.")] = 4,
+    subset_size: Annotated[int, typer.Option(metavar="PX", help="Subset side, odd, px.")] = 31,
+    step: Annotated[int, typer.Option(metavar="PX", help="Distance between points of interest, px.")] = 4,
     threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,

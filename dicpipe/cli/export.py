@@ -17,11 +17,13 @@ from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, std
 
 @handle_errors
 def command(
-    result: Annotated[Path, typer.Argument(help="Result file (.npz) written by dicpipe correlate.")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="File to write (.csv, .mat or .vtk).")],
-    fmt: Annotated[Optional[str], typer.Option("--format", "-f", help="csv, mat or vtk (default: from the suffix).")
+    result: Annotated[Path, typer.Argument(metavar="RESULT", help="Result file (.npz) written by dicpipe correlate.")],
+    output: Annotated[Path, typer.Option("--output", "-o", metavar="PATH", help="File to write (.csv, .mat or .vtk).")],
+    fmt: Annotated[Optional[str], typer.Option("--format", "-f", metavar="NAME",
+                                               help="csv, mat or vtk (default: from the suffix).")
                    ] = None,
-    strain: Annotated[Optional[Path], typer.Option("--strain", "-s", help="Strain file (.npz) to include.")] = None,
+    strain: Annotated[Optional[Path], typer.Option("--strain", "-s", metavar="STRAIN",
+                                                   help="Strain file (.npz) to include.")] = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:

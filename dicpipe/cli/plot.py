@@ -17,15 +17,17 @@ from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, std
 
 @handle_errors
 def command(
-    table: Annotated[Path, typer.Argument(help="CSV table written by dicpipe score --append.")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Figure to write (.png, .pdf, .svg).")],
-    x: Annotated[str, typer.Option("--x", help="Column along the horizontal axis.")] = "subset_size",
-    y: Annotated[str, typer.Option("--y", help="Column along the vertical axis.")] = "e2e_mean",
-    yerr: Annotated[Optional[str], typer.Option("--yerr", help="Column of error bars (e.g. e2e_std).")] = None,
+    table: Annotated[Path, typer.Argument(metavar="TABLE", help="CSV table written by dicpipe score --append.")],
+    output: Annotated[Path, typer.Option("--output", "-o", metavar="PATH", help="Figure to write (.png, .pdf, .svg).")],
+    x: Annotated[str, typer.Option("--x", metavar="COLUMN", help="Column along the horizontal axis.")] = "subset_size",
+    y: Annotated[str, typer.Option("--y", metavar="COLUMN", help="Column along the vertical axis.")] = "e2e_mean",
+    yerr: Annotated[Optional[str], typer.Option("--yerr", metavar="COLUMN",
+                                                help="Column of error bars (e.g. e2e_std).")] = None,
     by: Annotated[Optional[str], typer.Option(
-        "--by", help="One line per value of this column, or per combination of several: --by image_width,label.")] = None,
+        "--by", metavar="COLUMN[,COLUMN...]",
+        help="One line per value of this column, or per combination of several: --by image_width,label.")] = None,
     logy: Annotated[bool, typer.Option("--logy", help="Logarithmic vertical axis.")] = False,
-    title: Annotated[Optional[str], typer.Option("--title", help="Figure title.")] = None,
+    title: Annotated[Optional[str], typer.Option("--title", metavar="TEXT", help="Figure title.")] = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:

@@ -173,9 +173,10 @@ def _without_truth(result_path, field, strains, reference, image_source, image_n
 @with_thread_budget
 def command(
     result: Annotated[Path, typer.Argument(help="Result file (.npz) written by dicpipe correlate.")],
-    truth: Annotated[str, typer.Option("--truth", "-t", help="Sidecar (truth.json), NAME:key=value,..., "
-                                                              "table:FILE.csv[,u=COLUMN][,v=COLUMN], or none "
-                                                              "(no scoring: statistics and maps of the fields).")],
+    truth: Annotated[str, typer.Option("--truth", "-t", metavar="TRUTH",
+                                       help="Sidecar (truth.json), NAME:key=value,..., "
+                                            "table:FILE.csv[,u=COLUMN][,v=COLUMN], or none "
+                                            "(no scoring: statistics and maps of the fields).")],
     output: Annotated[Optional[Path], typer.Option("--output", "-o", help="Report to write (JSON).")] = None,
     strain: Annotated[Optional[list[Path]], typer.Option("--strain", "-s",
                                                          help="Strain file(s) to score (repeatable).")] = None,
@@ -185,12 +186,14 @@ def command(
         "--label", help="Free text for the row's label column with --append (e.g. a study's variant).")] = None,
     maps: Annotated[Optional[Path], typer.Option("--maps", help="Folder for PNG maps of fields and errors.")] = None,
     images: Annotated[Optional[tuple[Path, Path]], typer.Option(
-        "--images", help="Reference and deformed images (default: the paths in the result's meta).")] = None,
+        "--images", metavar="REF DEF",
+        help="Reference and deformed images (default: the paths in the result's meta).")] = None,
     noise_sigma: Annotated[Optional[float], typer.Option(
         "--noise-sigma", help="Image noise std in grey levels (default: sidecar, else estimated).")] = None,
     challenge: Annotated[Optional[str], typer.Option(
-        "--challenge", help="DIC Challenge metrics: star-displacement, star-strain (optional ,p0=,slope=,"
-                            "amplitude=,y0=,band=,threshold=,smooth=) or noise-floor.")] = None,
+        "--challenge", metavar="NAME",
+        help="DIC Challenge metrics: star-displacement, star-strain (optional ,p0=,slope=,"
+             "amplitude=,y0=,band=,threshold=,smooth=) or noise-floor.")] = None,
     noise_floor: Annotated[Optional[Path], typer.Option(
         "--noise-floor", help="With --challenge star-*: result (.npz) of a noise-floor pair (no motion).")] = None,
     json_output: JsonOption = False,

@@ -20,12 +20,12 @@ from dicpipe.choices import STRAIN_METHODS
 @handle_errors
 @with_thread_budget
 def command(
-    result: Annotated[Path, typer.Argument(help="Result file (.npz) written by dicpipe correlate.")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Strain file to write (.npz).")],
-    method: Annotated[str, typer.Option("--method", "-m",
+    result: Annotated[Path, typer.Argument(metavar="RESULT", help="Result file (.npz) written by dicpipe correlate.")],
+    output: Annotated[Path, typer.Option("--output", "-o", metavar="PATH", help="Strain file to write (.npz).")],
+    method: Annotated[str, typer.Option("--method", "-m", metavar="NAME",
                                         help=f"One of: {', '.join(STRAIN_METHODS)}.")] = "smooth-differentiate",
     window: Annotated[Optional[int], typer.Option(
-        "--window", "-w",
+        "--window", "-w", metavar="N",
         help="Filter / plane window 2n+1 in grid points (odd, >= 3). Default: the odd number nearest "
              "to subset_size / (2 step), at least 3 (the paper's half-subset filter).")] = None,
     threads: ThreadsOption = None,

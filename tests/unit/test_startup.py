@@ -20,6 +20,8 @@ from dicpipe.cli.main import COMMANDS
 HEAVY = ("cv2", "scipy", "numba", "tifffile", "matplotlib")
 # pydantic: typer 0.29 coerces options through it (pyproject.toml pins typer below 0.29)
 BEFORE_ANY_COMMAND = (*HEAVY, "numpy", "pydantic")
+PYTHON_MARKS = ("``", "<list[", "<tuple[", "<Path", "<path", "<int>", "<float>", "<str>", "<text>", "<integer>",
+                "{", "}")
 
 _PROBE = """
 import json, sys
@@ -57,7 +59,11 @@ def test_importing_the_cli_loads_no_numerical_library(tmp_path):
 def test_help_loads_no_numerical_library(tmp_path, command):
     code, modules, completed = _run(tmp_path, ["--help"] if command is None else [command, "--help"])
     assert code in (0, None), completed.stderr
-    assert "Usage" in completed.stdout and "``" not in completed.stdout  # plain words, no reST marks
+    assert "Usage" in completed.stdout
+    # plain words: no reST marks, no Python types as placeholders (<list[Path]>, <Path,Path>, <int>),
+    # no typer braces around the arguments ({reference})
+    for mark in PYTHON_MARKS:
+        assert mark not in completed.stdout, (mark, completed.stdout)
     assert not modules & set(BEFORE_ANY_COMMAND), sorted(modules & set(BEFORE_ANY_COMMAND))
 
 
