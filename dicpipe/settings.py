@@ -10,7 +10,8 @@ come:
 - the fields, defaults and checks of :class:`dicpipe.correlate.options.CorrelateOptions`
   (:func:`options_dataclass`) and the defaults and checks of
   :class:`dicpipe.correlate.icgn.IcgnOptions`;
-- the defaults of :class:`dicpipe.simulate.camera.Camera`;
+- the defaults and checks of :class:`dicpipe.simulate.camera.Camera` and
+  :class:`dicpipe.simulate.pair.SpeckleOptions` (the settings' ``into``);
 - the option tables of ``docs/commands/correlate.md`` and ``docs/commands/simulate.md``
   (``python -m dicpipe.settings --write-docs``; ``tests/unit/test_settings.py`` fails
   when the committed pages differ from what this module writes).
@@ -25,6 +26,15 @@ Adding a setting is one entry: append a ``Setting(...)`` to :data:`CORRELATE` (o
 (a ``CorrelateOptions`` field only) or ``"command"`` (a command-line option only, for
 the command itself, such as ``--jobs``). The command receives it by name in its
 ``settings`` dict; ``python -m dicpipe.settings --write-docs`` rewrites the docs table.
+For example, a pixel scale for ``correlate``::
+
+    Setting("scale", float, None, unit="mm/px", minimum=0.0, low_open=True, metavar="MM_PER_PX",
+            help="Size of a pixel on the specimen, mm; the result's meta records it. Default: none."),
+
+gives ``--scale MM_PER_PX`` with that help, ``CorrelateOptions.scale`` (default None) and
+the sentence ``--scale must be a number > 0.0, not -1.0.``. Text that is not a plain
+number (``--roi X0,Y0,X1,Y1``) takes a ``parse``; a check of its own a ``validate``; a
+rule that joins several settings goes into the registry's ``rules``.
 
 This module imports nothing heavy (no NumPy), so that ``--help`` and a usage error stay
 fast (``tests/unit/test_startup.py``).
@@ -381,6 +391,12 @@ TOLERANCE = Setting(
          f"DISTRESS paper's criteria. Default: {DEFAULT_TOLERANCE:g} px.")
 
 _MIN_MASK_FRACTION = 0.9
+_FALLBACK_FRACTION = 0.1
+_MAX_ITERATIONS = 10_000  # iterations are stored as int16
+# The ZNCC a seed must reach after solving when --seed-zncc-threshold is not given: unrelated
+# speckle images reach 0.87 (integer) and 0.98 (IC-GN, subset 21) at single points
+# (benchmarks/bench_correlate.py --section threshold); dicpipe.correlate.pipeline.SEED_MIN_ZNCC.
+DEFAULT_SEED_ZNCC = 0.9
 
 CORRELATE = Registry("correlate", (
     Setting("method", str, "extended", choices=("basic", "extended"), metavar="NAME",
@@ -393,7 +409,7 @@ CORRELATE = Registry("correlate", (
                  "subsets lie inside. Default: the whole image."),
     Setting("mask", Path, None, scope=COMMAND, metavar="IMAGE",
             help=f"Mask image, same size: non-zero = measure. A point is measured if its centre and at least "
-                 f"{_MIN_MASK_FRACTION:.0%} of its subset are in the mask."),
+                 f"{_MIN_MASK_FRACTION * 100:g} % of its subset are in the mask."),
     Setting("search_radius", int, 6, unit="px", minimum=1, metavar="PX",
             help="Integer search window -R..R px around zero; larger displacements switch to a seeded search "
                  "automatically."),
@@ -401,9 +417,9 @@ CORRELATE = Registry("correlate", (
             help="Interpolation of the deformed image (Extended DIC): " + ", ".join(INTERPOLATIONS) + "."),
     Setting("prefilter_sigma", float, 0.0, unit="px", minimum=0.0, maximum=100.0, metavar="PX",
             help="Gaussian prefilter of both images, px; 0 = off."),
-    Setting("max_iterations", int, 40, minimum=1, maximum=10_000, metavar="N",
-            help="Gauss-Newton iteration limit per point (at most 10000: iterations are stored as 16-bit "
-                 "integers)."),
+    Setting("max_iterations", int, 40, minimum=1, maximum=_MAX_ITERATIONS, metavar="N",
+            help=f"Gauss-Newton iteration limit per point (at most {_MAX_ITERATIONS}: iterations are stored as "
+                 f"16-bit integers)."),
     TOLERANCE,
     Setting("shape_function", str, "affine", choices=("affine", "quadratic"), metavar="NAME",
             help="affine or quadratic subset shape function (Extended DIC)."),
@@ -414,10 +430,10 @@ CORRELATE = Registry("correlate", (
             help="Points with a lower ZNCC are flagged LOW_CORRELATION."),  # bench_correlate.py --section threshold
     Setting("seed_zncc_threshold", float, None, minimum=-1.0, maximum=1.0, metavar="ZNCC",
             help="ZNCC a seed of the seeded path must reach after solving (at least --zncc-threshold). "
-                 "Default: 0.9. Particle (PIV) images correlate less: see the README."),
+                 f"Default: {DEFAULT_SEED_ZNCC:g}. Particle (PIV) images correlate less: see the README."),
     Setting("initial_guess", str, "auto", choices=INITIAL_GUESSES, metavar="NAME",
-            help="auto: search around zero, falling back to seeded when the search fails at more than 10 % of "
-                 "the points, and to features when the seeded path leaves more than half of the points "
+            help=f"auto: search around zero, falling back to seeded when the search fails at more than "
+                 f"{_FALLBACK_FRACTION * 100:g} % of the points, and to features when the seeded path leaves more than half of the points "
                  "unsolved; search: only the search; seeded: a global seed search and reliability-guided "
                  "propagation; features: one affine map from matched ORB keypoints (large rotations)."),
     Setting("search_method", str, "auto", choices=("auto", "box", "template"), scope=LIBRARY,
@@ -427,7 +443,7 @@ CORRELATE = Registry("correlate", (
                  "fraction of the image's dynamic range."),
     Setting("min_mask_fraction", float, _MIN_MASK_FRACTION, minimum=0.0, maximum=1.0, low_open=True,
             scope=LIBRARY, help="With a mask: the fraction of a subset's pixels that must be in the mask."),
-    Setting("fallback_fraction", float, 0.1, minimum=0.0, maximum=1.0, scope=LIBRARY,
+    Setting("fallback_fraction", float, _FALLBACK_FRACTION, minimum=0.0, maximum=1.0, scope=LIBRARY,
             help="auto: the fraction of the points at which the search may fail before the seeded path runs."),
     Setting("local_search_radius", int, 3, unit="px", minimum=1, scope=LIBRARY,
             help="Search radius around a neighbour's displacement during propagation (Basic DIC), px."),

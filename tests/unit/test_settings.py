@@ -67,6 +67,11 @@ def test_icgn_camera_and_speckle_defaults_come_from_the_registry():
     assert (icgn.shape_function, icgn.max_iterations, icgn.tolerance) == (
         CORRELATE.default("shape_function"), CORRELATE.default("max_iterations"), DEFAULT_TOLERANCE)
     assert SHAPE_FUNCTIONS == CORRELATE["shape_function"].choices
+    # pipeline.py keeps its constant while another change splits it (the lead moves it to the registry)
+    from dicpipe.correlate.pipeline import SEED_MIN_ZNCC
+    from dicpipe.settings import DEFAULT_SEED_ZNCC
+
+    assert SEED_MIN_ZNCC == DEFAULT_SEED_ZNCC
     # zncc.py keeps its own tuple (another module's file); it must stay the registry's
     assert tuple(SEARCH_METHODS) == CORRELATE["search_method"].choices
     assert dataclasses.asdict(Camera()) == SIMULATE.group_defaults("camera")
