@@ -26,6 +26,7 @@ from dicpipe.cli import strain as strain_cli
 from dicpipe.cli._common import (OverwriteOption, QuietOption, ThreadsOption, handle_errors, stderr_console,
                                  with_thread_budget)
 from dicpipe.errors import InputFileError
+from dicpipe.settings import CORRELATE
 
 PAIR_FILES = ("reference.tif", "deformed.tif", "truth.json")
 
@@ -39,7 +40,8 @@ def command(
     output: Annotated[Optional[Path], typer.Option(
         "--output", "-o", metavar="DIR", help="Folder for every file the demo writes (default: a temporary folder, "
                                "removed at the end).")] = None,
-    subset_size: Annotated[int, typer.Option(metavar="PX", help="Subset side, odd, px.")] = 31,
+    subset_size: Annotated[int, typer.Option(metavar="PX", help=CORRELATE["subset_size"].help)
+                           ] = CORRELATE.default("subset_size"),
     step: Annotated[int, typer.Option(metavar="PX", help="Distance between points of interest, px.")] = 4,
     threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
