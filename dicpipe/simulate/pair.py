@@ -234,6 +234,20 @@ def simulate_pair(*, preset: str | None = None, width: int | None = None, height
         model, width=width, height=height, speckle_size=speckle_size, speckle_spacing=speckle_spacing,
         size_jitter=speckle_size_jitter, seed=int(seed), motion=speckle_motion, render_margin=margin)
 
+    reference, deformed = _render_pair(reference_speckles, moved_speckles, camera, width=width, height=height,
+                                       seed=int(seed), progress=progress)
+    sidecar = _sidecar(model, camera, width=width, height=height, preset=preset, speckle_size=speckle_size,
+                       speckle_spacing=speckle_spacing, size_jitter=speckle_size_jitter, motion=speckle_motion,
+                       seed=int(seed), count=len(reference_speckles), margin=placed_margin)
+    truth = dense_truth(model, width=width, height=height) if with_dense_truth else None
+    return SimulatedPair(reference=reference, deformed=deformed, sidecar=sidecar, field=model,
+                         reference_speckles=reference_speckles, deformed_speckles=moved_speckles, truth=truth)
+
+
+def _render_pair(reference_speckles: Speckles, moved_speckles: Speckles, camera: Camera, *, width: int,
+                 height: int, seed: int, progress: Optional[ProgressCallback]) -> tuple[np.ndarray, np.ndarray]:
+    """Both images: the speckles' coverage (blurred on the continuous pattern, or not), then the camera."""
+    margin = camera.blur_margin()
     total = len(reference_speckles) + len(moved_speckles)
 
     def stage(offset):
@@ -258,18 +272,12 @@ def simulate_pair(*, preset: str | None = None, width: int | None = None, height
                   "y_start": -margin}
         coverage_reference = render_coverage(reference_speckles, progress=stage(0), **region)
         coverage_deformed = render_coverage(moved_speckles, progress=stage(len(reference_speckles)), **region)
-    noise = np.random.SeedSequence([int(seed), 2]).spawn(2)
+    noise = np.random.SeedSequence([seed, 2]).spawn(2)
     reference = expose(coverage_reference, camera, rng=np.random.default_rng(noise[0]), deformed=False)
     deformed = expose(coverage_deformed, camera, rng=np.random.default_rng(noise[1]), deformed=True)
     if progress is not None:
         progress(total, total)
-
-    sidecar = _sidecar(model, camera, width=width, height=height, preset=preset, speckle_size=speckle_size,
-                       speckle_spacing=speckle_spacing, size_jitter=speckle_size_jitter, motion=speckle_motion,
-                       seed=int(seed), count=len(reference_speckles), margin=placed_margin)
-    truth = dense_truth(model, width=width, height=height) if with_dense_truth else None
-    return SimulatedPair(reference=reference, deformed=deformed, sidecar=sidecar, field=model,
-                         reference_speckles=reference_speckles, deformed_speckles=moved_speckles, truth=truth)
+    return reference, deformed
 
 
 def simulate_from_options(**options) -> SimulatedPair:
