@@ -33,7 +33,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from dicpipe.choices import DEFAULT_ZNCC_THRESHOLD
+from dicpipe.settings import CORRELATE
 from dicpipe.correlate.pipeline import NOISE_TEXTURE_RATIO  # the ceiling the background detection uses
 from dicpipe.errors import ParameterError
 
@@ -116,7 +116,7 @@ def find_specimen(reference: np.ndarray, deformed: np.ndarray, options=None, *, 
 
     reference = np.asarray(reference, np.float32)
     deformed = np.asarray(deformed, np.float32)
-    threshold = DEFAULT_ZNCC_THRESHOLD if options is None else options.zncc_threshold
+    threshold = CORRELATE.default("zncc_threshold") if options is None else options.zncc_threshold
     field, core, n_matched = _core(reference, deformed, options, mask)
     textured, noise, bound = _textured(reference, threshold)
     if mask is not None:
