@@ -10,16 +10,24 @@ the dicpipe version. :func:`field_from_sidecar` rebuilds the analytic model.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from dicpipe.errors import DicpipeError, SidecarError
-from dicpipe.io.atomic import atomic_outputs
+from dicpipe.io.atomic import atomic_outputs, check_outputs
+from dicpipe.io.images import sha256_file, write_tiff
+from dicpipe.simulate.fields import make_field
 
 SIDECAR_SCHEMA = "dicpipe.truth/1"
+#: File names of the sidecar and of the optional dense truth in a simulated pair's folder.
+SIDECAR_NAME = "truth.json"
+DENSE_TRUTH_NAME = "truth.npz"
 
 # Keys every sidecar must have (nested keys as "a.b").
 _REQUIRED = ("schema", "image.width", "image.height", "image.bit_depth", "field.name", "field.params",
@@ -29,8 +37,6 @@ _REQUIRED = ("schema", "image.width", "image.height", "image.bit_depth", "field.
 
 def _clean(value: Any) -> Any:
     """Make NumPy scalars and tuples plain JSON values; reject NaN and infinity."""
-    import numpy as np
-
     if isinstance(value, dict):
         return {str(k): _clean(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -142,8 +148,6 @@ def field_from_sidecar(sidecar: dict):
     SidecarError
         If the sidecar's field cannot be rebuilt (unknown name, bad parameters).
     """
-    from dicpipe.simulate.fields import make_field
-
     _validate(sidecar, "(in memory)")
     field = sidecar["field"]
     try:
@@ -176,14 +180,6 @@ def write_simulation(directory: str | os.PathLike, pair, *, overwrite: bool = Fa
     OutputError
         If a file exists and ``overwrite`` is false, or the folder is not writable.
     """
-    import copy
-
-    import numpy as np
-
-    from dicpipe.io.atomic import check_outputs
-    from dicpipe.io.images import sha256_file, write_tiff
-    from dicpipe.simulate.pair import DENSE_TRUTH_NAME, SIDECAR_NAME
-
     folder = Path(directory)
     files = pair.sidecar["files"]
     targets = [folder / files["reference"]["name"], folder / files["deformed"]["name"], folder / SIDECAR_NAME]

@@ -22,6 +22,7 @@ from typing import Any, Callable, Mapping, Optional
 import numpy as np
 
 from dicpipe.errors import ParameterError
+from dicpipe.io.sidecar import DENSE_TRUTH_NAME, SIDECAR_NAME  # the sidecar's file names, declared with its format
 from dicpipe.simulate.camera import Camera, expose
 from dicpipe.simulate.fields import make_field
 from dicpipe.simulate.optics import render_blurred
@@ -33,8 +34,6 @@ ProgressCallback = Callable[[int, int], None]
 
 REFERENCE_NAME = "reference.tif"
 DEFORMED_NAME = "deformed.tif"
-SIDECAR_NAME = "truth.json"
-DENSE_TRUTH_NAME = "truth.npz"
 MOTIONS = ("rigid", "deform")
 MAX_PIXELS = 100_000_000
 
