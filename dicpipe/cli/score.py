@@ -205,7 +205,8 @@ def command(
     from dicpipe.io.atomic import atomic_outputs, check_outputs
     from dicpipe.io.fieldfiles import load_result, load_strain
     from dicpipe.io.images import sha256_file
-    from dicpipe.score.report import append_row, check_table, flatten_report, report_to_json, score_field
+    from dicpipe.score.report import report_to_json, score_field
+    from dicpipe.score.table import append_row, check_table, flatten_report
     from dicpipe.score.truth import read_truth
 
     from dicpipe.io.atomic import check_output_folder, refuse_inputs_as_outputs

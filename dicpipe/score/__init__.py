@@ -4,16 +4,17 @@
   named fields, DIC Challenge tables);
 - :mod:`dicpipe.score.metrics`: error statistics (bias, MAE, std, RMS, max, p95,
   the end-to-end point error);
-- :mod:`dicpipe.score.report`: :func:`score_field`, the report and CSV rows (fixed
-  columns :data:`TABLE_COLUMNS` for any method);
+- :mod:`dicpipe.score.report`: :func:`score_field`, the report;
+- :mod:`dicpipe.score.table`: the CSV table of reports (fixed columns
+  :data:`TABLE_COLUMNS` for any method);
 - :mod:`dicpipe.score.noise`: the noise-limited displacement std;
 - :mod:`dicpipe.score.maps`: colour maps of fields and errors over the image.
 """
 
 from __future__ import annotations
 
-from dicpipe.score.report import (SCORE_SCHEMA, TABLE_COLUMNS, TABLE_SCHEMA, append_row, check_table, flatten_report,
-                                  score_field)
+from dicpipe.score.report import SCORE_SCHEMA, score_field
+from dicpipe.score.table import TABLE_COLUMNS, TABLE_SCHEMA, append_row, check_table, flatten_report
 from dicpipe.score.truth import Truth, TruthValues, affine_truth, read_truth
 
 __all__ = ["SCORE_SCHEMA", "TABLE_COLUMNS", "TABLE_SCHEMA", "Truth", "TruthValues", "affine_truth", "append_row",

@@ -5,32 +5,26 @@ result, computes the error statistics of :mod:`dicpipe.score.metrics` for u, v,
 the end-to-end error and each strain field, reads the cost from the result's meta
 and, given the reference image, the noise-limited displacement std
 (:mod:`dicpipe.score.noise`). The report is a JSON-ready dict, schema
-``dicpipe.score/1``; :func:`flatten_report` and :func:`append_row` turn it into one
-row of a CSV table for parameter sweeps, with fixed columns (:data:`TABLE_COLUMNS`,
-schema ``dicpipe.table/2``) whatever the method and strain files, so one table holds
-every run of a batch.
+``dicpipe.score/1``; :mod:`dicpipe.score.table` turns it into one row of a CSV table
+for parameter sweeps. :func:`summarise_field` gives the statistics of a result
+without a truth.
 """
 
 from __future__ import annotations
 
-import contextlib
-import csv
-import io
 import json
 import math
-import os
-from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
 
 from dicpipe import __version__
-from dicpipe.errors import OutputError, ParameterError, SidecarError
+from dicpipe.errors import SidecarError
 from dicpipe.fields import DisplacementField, StrainField
-from dicpipe.score.metrics import (E2E_STATS, ERROR_STATS, end_to_end_statistics, error_statistics,
-                                   status_counts, status_legend)
+from dicpipe.score.metrics import ERROR_STATS, end_to_end_statistics, error_statistics, status_counts, status_legend
 from dicpipe.score.noise import estimate_noise_from_pair, estimate_noise_sigma, predicted_displacement_std
 from dicpipe.score.truth import Truth, _meta_size, truth_summary
+from dicpipe.strain import compute_strain
 
 SCORE_SCHEMA = "dicpipe.score/1"
 STRAIN_COMPONENTS = ("exx", "eyy", "gxy")
@@ -181,30 +175,12 @@ def score_field(result: DisplacementField, truth: Truth, *, strains: Iterable[St
     end-to-end point error. Reu et al., Exp. Mech. 58 (2018) 1067,
     doi:10.1007/s11340-017-0349-0.
     """
-    result_size = _meta_size(result.meta)
-    if result_size is None and reference_image is not None:
-        result_size = (int(reference_image.shape[1]), int(reference_image.shape[0]))
-    if truth.image_size and result_size and tuple(truth.image_size) != tuple(result_size):
-        msg = (f"The result was measured on {result_size[0]} x {result_size[1]} px images but the truth "
-               f"({truth.description}) is for {truth.image_size[0]} x {truth.image_size[1]} px images; "
-               f"give the sidecar of the images that were correlated.")
-        raise SidecarError(msg)
+    _check_image_size(result, truth, reference_image)
     notes: list[str] = list(truth.notes)
     errors = displacement_errors(result, truth)
     valid = np.asarray(result.valid, bool)
     scored = errors["scored"]
-    excluded_mask = valid & ~scored
-    excluded: dict[str, int] = {}
-    if excluded_mask.any():
-        nan_measure = valid & ~(np.isfinite(result.u) & np.isfinite(result.v))
-        nan_truth = valid & ~nan_measure & ~scored
-        if nan_measure.any():
-            excluded["valid_but_nan_displacement"] = int(nan_measure.sum())
-        if nan_truth.any():
-            excluded["truth_not_finite"] = int(nan_truth.sum())
-    invalid_by_status = status_counts(result.status, ~valid)
-    if "OK" in invalid_by_status:  # invalid but flagged OK: a file from another tool
-        invalid_by_status["unflagged"] = invalid_by_status.pop("OK")
+    invalid_by_status = _invalid_by_status(result)
     report: dict[str, Any] = {
         "schema": SCORE_SCHEMA,
         "dicpipe_version": __version__,
@@ -214,38 +190,19 @@ def score_field(result: DisplacementField, truth: Truth, *, strains: Iterable[St
         "n_valid": int(valid.sum()),
         "n_scored": int(scored.sum()),
         "n_invalid": int((~valid).sum()),
-        "n_excluded": int(excluded_mask.sum()),
+        "n_excluded": int((valid & ~scored).sum()),
         "invalid_by_status": invalid_by_status,
-        "excluded": excluded,
+        "excluded": _excluded_counts(result, scored),
         "status_legend": status_legend(list(invalid_by_status)),
         "displacement": {
             "u": error_statistics(errors["eu"][scored]),
             "v": error_statistics(errors["ev"][scored]),
             "e2e": end_to_end_statistics(errors["eu"][scored], errors["ev"][scored]),
         },
-        "strain": {},
     }
     if not scored.any():
         notes.append("no point could be scored: every statistic is null")
-    strain_list = list(strains)
-    if not truth.has_gradients:
-        if strain_list or result.gradients is not None:
-            notes.append("strain not scored: the truth gives no gradients")
-    else:
-        taken: set[str] = set()
-        if result.gradients is not None and not any(s.meta.get("method") == "gradients" for s in strain_list):
-            from dicpipe.strain import compute_strain
-
-            strain_list.insert(0, compute_strain(result, method="gradients"))
-            notes.append("strain.gradients: the result's own Extended DIC gradients, raw")
-        for strain in strain_list:
-            key = strain_key(strain, taken)
-            taken.add(key)
-            strain_err = strain_errors(strain, truth)
-            entry: dict[str, Any] = {name: _strain_stats(strain_err[name]) for name in STRAIN_COMPONENTS}
-            entry["n_scored"] = int(np.isfinite(strain_err["exx"]).sum())
-            entry["window"] = strain.meta.get("window")
-            report["strain"][key] = entry
+    report["strain"] = _score_strains(result, truth, list(strains), notes)
     report["cost"] = _cost(result)
     report["noise"] = _noise_report(result, truth, scored, report, reference_image, deformed_image,
                                     noise_sigma, notes)
@@ -253,6 +210,65 @@ def score_field(result: DisplacementField, truth: Truth, *, strains: Iterable[St
         report["run"]["noise_sigma"] = report["noise"]["sigma"]
     report["notes"] = notes
     return report
+
+
+def _check_image_size(result: DisplacementField, truth: Truth, reference_image: np.ndarray | None) -> None:
+    """Refuse a truth made for images of another size than the result's (SidecarError)."""
+    result_size = _meta_size(result.meta)
+    if result_size is None and reference_image is not None:
+        result_size = (int(reference_image.shape[1]), int(reference_image.shape[0]))
+    if truth.image_size and result_size and tuple(truth.image_size) != tuple(result_size):
+        msg = (f"The result was measured on {result_size[0]} x {result_size[1]} px images but the truth "
+               f"({truth.description}) is for {truth.image_size[0]} x {truth.image_size[1]} px images; "
+               f"give the sidecar of the images that were correlated.")
+        raise SidecarError(msg)
+
+
+def _invalid_by_status(result: DisplacementField) -> dict[str, int]:
+    """Counts of the invalid points by status; invalid but flagged OK (a file from another tool): unflagged."""
+    invalid_by_status = status_counts(result.status, ~np.asarray(result.valid, bool))
+    if "OK" in invalid_by_status:
+        invalid_by_status["unflagged"] = invalid_by_status.pop("OK")
+    return invalid_by_status
+
+
+def _excluded_counts(result: DisplacementField, scored: np.ndarray) -> dict[str, int]:
+    """Why valid points were not scored: a NaN displacement, or a truth that is not finite there."""
+    valid = np.asarray(result.valid, bool)
+    excluded: dict[str, int] = {}
+    if (valid & ~scored).any():
+        nan_measure = valid & ~(np.isfinite(result.u) & np.isfinite(result.v))
+        nan_truth = valid & ~nan_measure & ~scored
+        if nan_measure.any():
+            excluded["valid_but_nan_displacement"] = int(nan_measure.sum())
+        if nan_truth.any():
+            excluded["truth_not_finite"] = int(nan_truth.sum())
+    return excluded
+
+
+def _score_strains(result: DisplacementField, truth: Truth, strain_list: list[StrainField],
+                   notes: list[str]) -> dict[str, Any]:
+    """The report's ``strain`` block: the statistics of each strain field, keyed by :func:`strain_key`.
+
+    The result's own Extended DIC gradients are scored too (``gradients``) when no strain
+    field of that method is given; notes say so, or why nothing was scored.
+    """
+    if not truth.has_gradients:
+        if strain_list or result.gradients is not None:
+            notes.append("strain not scored: the truth gives no gradients")
+        return {}
+    if result.gradients is not None and not any(s.meta.get("method") == "gradients" for s in strain_list):
+        strain_list.insert(0, compute_strain(result, method="gradients"))
+        notes.append("strain.gradients: the result's own Extended DIC gradients, raw")
+    block: dict[str, Any] = {}
+    for strain in strain_list:
+        key = strain_key(strain, set(block))
+        strain_err = strain_errors(strain, truth)
+        entry: dict[str, Any] = {name: _strain_stats(strain_err[name]) for name in STRAIN_COMPONENTS}
+        entry["n_scored"] = int(np.isfinite(strain_err["exx"]).sum())
+        entry["window"] = strain.meta.get("window")
+        block[key] = entry
+    return block
 
 
 def _run_parameters(result: DisplacementField, truth: Truth, noise_sigma: float | None) -> dict[str, Any]:
@@ -334,222 +350,6 @@ def report_to_json(report: dict[str, Any]) -> str:
     return json.dumps(_finite_or_none(report), indent=2, allow_nan=False, default=str) + "\n"
 
 
-# --------------------------------------------------------------------------- tables
-
-
-#: Schema name of the table that :func:`append_row` writes (the columns of :data:`TABLE_COLUMNS`).
-TABLE_SCHEMA = "dicpipe.table/2"
-#: Statistics of each strain component in the table (error, strain units).
-TABLE_STRAIN_STATS = ("bias", "mae", "std", "rms", "max")
-COST_KEYS = ("seconds_per_point", "seconds_per_subset", "total_seconds", "mean_iterations")
-NOISE_KEYS = ("sigma", "predicted_std_u", "predicted_std_v", "ratio_u", "ratio_v")
-
-
-def _table_columns() -> tuple[str, ...]:
-    from dicpipe.strain import STRAIN_METHODS
-
-    columns = ["label", *RUN_PARAMETERS, "n_points", "n_valid", "n_scored", "n_invalid", "n_excluded"]
-    for comp in ("u", "v"):
-        columns += [f"displacement.{comp}.{stat}" for stat in ERROR_STATS]
-    columns += [f"displacement.e2e.{stat}" for stat in E2E_STATS]
-    columns += ["e2e_mean", "e2e_std"]
-    for method in STRAIN_METHODS:
-        columns.append(f"strain.{method}.window")
-        for comp in STRAIN_COMPONENTS:
-            columns += [f"strain.{method}.{comp}.{stat}" for stat in TABLE_STRAIN_STATS]
-    columns += [f"cost.{key}" for key in COST_KEYS]
-    columns += [f"noise.{key}" for key in NOISE_KEYS]
-    columns.append("truth")
-    return tuple(columns)
-
-
-#: The fixed columns of a score table, whatever the method and the strain files: ``label``
-#: (free text, ``score --label``), the run parameters, the point counts, every displacement
-#: statistic, ``e2e_mean``/``e2e_std`` (aliases for plots), for EVERY strain method of
-#: :data:`dicpipe.strain.STRAIN_METHODS` its window and the statistics of exx, eyy, gxy (empty
-#: cells where that method was not scored), the cost, the noise bound and the truth's description.
-TABLE_COLUMNS = _table_columns()
-
-
-def flatten_report(report: dict[str, Any], *, label: str | None = None) -> dict[str, Any]:
-    """One row of the table: a value (or None) for each of :data:`TABLE_COLUMNS`, in that order.
-
-    Parameters
-    ----------
-    report : dict
-        A report of :func:`score_field`.
-    label : str, optional
-        Free text for the ``label`` column (e.g. the variant of a study); one line.
-
-    Raises
-    ------
-    ParameterError
-        If the label holds a line break, or the report has two strain fields of one method
-        (the table has one set of columns per strain method).
-    """
-    if label is not None and ("\n" in label or "\r" in label):
-        msg = "The label must be one line of text (it holds a line break)."
-        raise ParameterError(msg)
-    row: dict[str, Any] = dict.fromkeys(TABLE_COLUMNS)
-    row["label"] = label if label else None
-    for key in RUN_PARAMETERS:
-        row[key] = report.get("run", {}).get(key)
-    for key in ("n_points", "n_valid", "n_scored", "n_invalid", "n_excluded"):
-        row[key] = report.get(key)
-    for comp in ("u", "v"):
-        for stat in ERROR_STATS:
-            row[f"displacement.{comp}.{stat}"] = report["displacement"][comp][stat]
-    for stat in E2E_STATS:
-        row[f"displacement.e2e.{stat}"] = report["displacement"]["e2e"][stat]
-    # short aliases used by plots, like the paper's figure axes
-    row["e2e_mean"] = report["displacement"]["e2e"]["mean"]
-    row["e2e_std"] = report["displacement"]["e2e"]["std"]
-    for key, entry in report.get("strain", {}).items():
-        if f"strain.{key}.window" not in row:
-            methods = ", ".join(sorted({name.split(".")[1] for name in TABLE_COLUMNS if name.startswith("strain.")}))
-            msg = (f"A table row has one set of strain columns per method ({methods}), so the strain field "
-                   f"'{key}' has no column; score at most one strain file per method in a run that appends "
-                   f"to a table (use --label to tell the runs apart).")
-            raise ParameterError(msg)
-        row[f"strain.{key}.window"] = entry.get("window")
-        for comp in STRAIN_COMPONENTS:
-            for stat in TABLE_STRAIN_STATS:
-                row[f"strain.{key}.{comp}.{stat}"] = entry[comp][stat]
-    cost = report.get("cost") or {}
-    for key in COST_KEYS:
-        row[f"cost.{key}"] = cost.get(key)
-    noise = report.get("noise") or {}
-    for key in NOISE_KEYS:
-        row[f"noise.{key}"] = noise.get(key)
-    row["truth"] = (report.get("truth") or {}).get("description")
-    return row
-
-
-def _format_cell(value: Any) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else ""
-    return str(value)
-
-
-def _csv_line(cells: Iterable[Any]) -> str:
-    buffer = io.StringIO()
-    csv.writer(buffer, lineterminator="\n").writerow(list(cells))
-    return buffer.getvalue()
-
-
-def _header_problem(path: Path, first_line: str) -> str | None:
-    """None if ``first_line`` is the header of :data:`TABLE_COLUMNS`, else the error sentence."""
-    existing = next(csv.reader([first_line])) if first_line.strip() else []
-    if existing == list(TABLE_COLUMNS):
-        return None
-    missing = [c for c in TABLE_COLUMNS if c not in existing]
-    extra = [c for c in existing if c not in TABLE_COLUMNS]
-    if missing:
-        detail = f"it lacks {', '.join(missing[:3])}{', ...' if len(missing) > 3 else ''}"
-    elif extra:
-        detail = f"it has other columns ({', '.join(extra[:3])})"
-    else:
-        detail = "its columns are in another order"
-    return (f"Table {path} does not have the columns of a dicpipe score table ({TABLE_SCHEMA}: {detail}, "
-            f"e.g. it was written by an older dicpipe); append to a new table.")
-
-
-def check_table(path: str | os.PathLike) -> None:
-    """Check, before any work, that rows can be appended to ``path`` (new, empty or a score table).
-
-    Raises
-    ------
-    OutputError
-        If the file exists with another header, or is not a readable file.
-    """
-    path = Path(path)
-    if not path.exists():
-        return
-    try:
-        with open(path, newline="", encoding="utf-8") as handle:
-            first = handle.readline()
-    except (OSError, UnicodeDecodeError) as exc:
-        msg = f"Cannot append to table {path}: {getattr(exc, 'strerror', None) or exc}."
-        raise OutputError(msg) from None
-    if first:
-        problem = _header_problem(path, first)
-        if problem:
-            raise OutputError(problem)
-
-
-def append_row(path: str | os.PathLike, row: dict[str, Any]) -> None:
-    """Append one row (of :func:`flatten_report`) to a CSV table; a new or empty file gets the header.
-
-    Every table has the same columns, :data:`TABLE_COLUMNS`, so rows of any method, strain
-    files and label go into one table. The file is locked (``fcntl.flock``, POSIX) while it
-    is checked and written, so that runs in a shell loop or in parallel do not interleave
-    or duplicate the header.
-
-    Raises
-    ------
-    OutputError
-        If the file's header is not :data:`TABLE_COLUMNS` (e.g. a table of an older dicpipe),
-        the row has a column that the table lacks, or the file cannot be written.
-    """
-    path = Path(path)
-    unknown = [c for c in row if c not in TABLE_COLUMNS]
-    if unknown:
-        msg = (f"Cannot append to table {path}: the row has columns that a score table does not have "
-               f"({', '.join(unknown[:3])}); make rows with flatten_report.")
-        raise OutputError(msg)
-    line = _csv_line(_format_cell(row.get(c)) for c in TABLE_COLUMNS)
-    header = _csv_line(TABLE_COLUMNS)
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX: no lock
-        fcntl = None
-    from dicpipe.io.atomic import make_folder
-
-    try:
-        make_folder(path.parent)
-        existed = path.exists()
-        with open(path, "a+b", buffering=0) as handle:
-            if fcntl is not None:
-                fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
-            try:
-                _append_locked(handle, path, header, line, new_file=not existed)
-            finally:
-                if fcntl is not None:
-                    fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
-    except OSError as exc:
-        msg = f"Cannot append to table {path}: {exc.strerror or exc}; the table is as it was."
-        raise OutputError(msg) from None
-
-
-def _append_locked(handle, path: Path, header: str, line: str, *, new_file: bool) -> None:
-    """Write the header if the (locked, unbuffered) table is empty, then the row; all or nothing.
-
-    If a write fails (a full disk) or is interrupted, the file is cut back to its length
-    before, so that no half row (or half header) stays; a file this call created is removed.
-    """
-    from dicpipe.io.atomic import signals_deferred
-
-    handle.seek(0)
-    first = handle.readline().decode("utf-8", errors="replace")
-    if first and (problem := _header_problem(path, first)):
-        raise OutputError(problem)
-    before = handle.seek(0, os.SEEK_END)
-    data = ((header if before == 0 else "") + line).encode("utf-8")
-    with signals_deferred():
-        try:
-            written = 0
-            while written < len(data):
-                written += handle.write(data[written:])
-        except BaseException:
-            os.ftruncate(handle.fileno(), before)
-            if new_file and before == 0:
-                with contextlib.suppress(OSError):
-                    path.unlink()
-            raise
-
-
 def report_rows(report: dict[str, Any]) -> list[tuple[str, ...]]:
     """Rows ``(quantity, bias, mae, std, rms, max, p95)`` of formatted numbers, for a table on stderr.
 
@@ -607,9 +407,7 @@ def summarise_field(result: DisplacementField, *, strains: Iterable[StrainField]
     """
     valid = np.asarray(result.valid, bool)
     ok = valid & np.isfinite(result.u) & np.isfinite(result.v)
-    invalid_by_status = status_counts(result.status, ~valid)
-    if "OK" in invalid_by_status:
-        invalid_by_status["unflagged"] = invalid_by_status.pop("OK")
+    invalid_by_status = _invalid_by_status(result)
     fields: dict[str, Any] = {"u": _value_statistics(result.u[ok]), "v": _value_statistics(result.v[ok]),
                               "strain": {}}
     taken: set[str] = set()
@@ -632,7 +430,5 @@ def summarise_field(result: DisplacementField, *, strains: Iterable[StrainField]
     }
 
 
-__all__ = ["SCORE_SCHEMA", "TABLE_COLUMNS", "TABLE_SCHEMA", "score_field", "flatten_report", "append_row",
-           "check_table", "report_rows", "report_to_json",
-           "displacement_errors",
-           "strain_errors", "summarise_field", "truth_strain"]
+__all__ = ["RUN_PARAMETERS", "SCORE_SCHEMA", "STRAIN_COMPONENTS", "displacement_errors", "report_rows",
+           "report_to_json", "score_field", "strain_errors", "strain_key", "summarise_field", "truth_strain"]

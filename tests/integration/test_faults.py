@@ -406,7 +406,7 @@ def test_a_signal_while_a_file_is_being_written_keeps_the_old_file(tmp_path):
 
 
 def test_concurrent_appends_give_one_header_and_whole_rows(tmp_path):
-    from dicpipe.score.report import TABLE_COLUMNS
+    from dicpipe.score.table import TABLE_COLUMNS
 
     result = make_result(tmp_path / "r.npz")
     table = tmp_path / "runs.csv"

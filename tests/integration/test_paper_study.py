@@ -59,7 +59,7 @@ def test_quick_run_scores_every_case_into_one_table(quick_run):
     assert outcome.stdout.strip() == str(work / "study.csv")
     rows = _rows(work / "study.csv")
     # one header for every method (dicpipe.table/2), the variant in the label column
-    from dicpipe.score.report import TABLE_COLUMNS
+    from dicpipe.score.table import TABLE_COLUMNS
 
     assert list(rows[0]) == list(TABLE_COLUMNS)
     cases = {(row["label"], row["image_width"], row["subset_size"], row["step"]) for row in rows}

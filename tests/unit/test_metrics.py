@@ -11,7 +11,8 @@ import pytest
 from dicpipe.errors import OutputError, ParameterError, SidecarError
 from dicpipe.fields import DisplacementField, Status, StrainField
 from dicpipe.score.metrics import end_to_end_statistics, error_statistics, status_counts
-from dicpipe.score.report import TABLE_COLUMNS, append_row, check_table, flatten_report, score_field
+from dicpipe.score.report import score_field
+from dicpipe.score.table import TABLE_COLUMNS, append_row, check_table, flatten_report
 from dicpipe.score.truth import affine_truth
 from dicpipe.strain import compute_strain
 
