@@ -30,7 +30,7 @@ def command(
     quiet: QuietOption = False,
 ) -> None:
     from dicpipe.io.atomic import atomic_outputs, check_outputs
-    from dicpipe.plot import axis_label, figure_format, group_series, plot_series, read_table
+    from dicpipe.drawing.plots import axis_label, figure_format, group_series, plot_series, read_table
 
     kind = figure_format(output.suffix)
     check_outputs([output], overwrite=overwrite, inputs=[table])

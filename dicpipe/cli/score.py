@@ -115,7 +115,7 @@ def _print_challenge(block: dict, console) -> None:
 def _write_maps(pictures: dict, folder: Path, *, overwrite: bool) -> str:
     """Write each picture as ``folder/<name>.png`` atomically; return what was written."""
     from dicpipe.io.atomic import atomic_outputs, check_outputs
-    from dicpipe.score.maps import write_png
+    from dicpipe.drawing.maps import write_png
 
     targets = [folder / f"{name}.png" for name in pictures]
     check_outputs(targets, overwrite=overwrite)
@@ -273,7 +273,7 @@ def command(
         pictures = render_score_maps(field, truth_model, strains=strains,
                                      reference_image=reference.data if reference is not None else None)
         if "curve" in report.get("challenge", {}):
-            from dicpipe.score.challenge import render_star_curve
+            from dicpipe.drawing.star_curve import render_star_curve
 
             pictures["challenge_star"] = render_star_curve(report["challenge"])
         written.append(_write_maps(pictures, maps, overwrite=overwrite))

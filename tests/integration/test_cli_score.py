@@ -146,7 +146,7 @@ def test_one_table_mixes_methods_strain_files_and_labels(tmp_path):
 
 
 def test_plot_by_two_columns_draws_one_line_per_combination(tmp_path):
-    from dicpipe.plot import group_series, read_table
+    from dicpipe.drawing.plots import group_series, read_table
 
     table = tmp_path / "runs.csv"
     k = 0

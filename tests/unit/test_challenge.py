@@ -13,8 +13,9 @@ from dicpipe.cli.main import app
 from dicpipe.errors import ParameterError
 from dicpipe.fields import DisplacementField, StrainField
 from dicpipe.io.fieldfiles import save_result
-from dicpipe.score.challenge import (StarSpec, noise_floor_block, parse_challenge, render_star_curve,
-                                     score_challenge, spatial_resolution, star_amplitude_curve, star_challenge)
+from dicpipe.drawing.star_curve import render_star_curve
+from dicpipe.score.challenge import (StarSpec, noise_floor_block, parse_challenge, score_challenge,
+                                     spatial_resolution, star_amplitude_curve, star_challenge)
 
 runner = CliRunner()
 STAR = StarSpec(kind="displacement", amplitude=0.5, period_offset=10.0, period_slope=0.07)

@@ -8,7 +8,8 @@ import pytest
 
 from dicpipe.errors import OutputError
 from dicpipe.fields import DisplacementField
-from dicpipe.score.maps import _ALPHA, _UNDER_CONTRAST, _diverging_lut, render_map, render_score_maps, write_png
+from dicpipe.drawing.maps import _ALPHA, _UNDER_CONTRAST, _diverging_lut, render_map, write_png
+from dicpipe.score.maps import render_score_maps
 from dicpipe.score.truth import affine_truth
 from dicpipe.strain import compute_strain
 

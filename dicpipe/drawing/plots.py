@@ -188,7 +188,7 @@ def plain_text(text: str) -> str:
 def plot_series(series: list[Series], *, x_label: str, y_label: str, title: str | None = None,
                 log_y: bool = False):
     """Draw the lines with matplotlib (Agg) and return the figure."""
-    try:
+    try:  # deferred: matplotlib is optional, and the other commands' start stays fast (tests/unit/test_startup.py)
         import matplotlib
 
         matplotlib.use("Agg")
