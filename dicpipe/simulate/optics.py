@@ -178,9 +178,10 @@ def _render_blurred_fine_grid(speckles: Speckles, *, width: int, height: int, bl
     row_matrices: dict = {}
     for number, first in enumerate(strips):
         count = min(rows_per_strip, height - first)
+        ext_height = count + 2 * halo
         y_origin = y_start + first - halo
         index = np.flatnonzero(across & (speckles.y + extent_y > y_origin - 0.5)
-                               & (speckles.y - extent_y < y_origin + count + 2 * halo - 0.5))
+                               & (speckles.y - extent_y < y_origin + ext_height - 0.5))
         fine = render_coverage(_scaled(speckles, index, f, x_origin, y_origin), width=fine_width,
                                height=(count + 2 * halo) * f, row_intervals=True)
         if count not in row_matrices:
@@ -431,18 +432,11 @@ def render_blurred(speckles: Speckles, *, width: int, height: int, blur_sigma: f
     >>> round(float(image.sum()), 6) == round(math.pi * 16, 6)
     True
     """
-    f = choose_oversample(blur_sigma) if oversample is None else int(oversample)
-    if not 1 <= f <= MAX_CELLS_PER_SIDE:
-        msg = (f"The blur's oversampling must be a whole number of cells per pixel from 1 to {MAX_CELLS_PER_SIDE}, "
-               f"not {oversample!r}.")
-        raise ParameterError(msg)
+    f = _cells_per_side(blur_sigma, oversample)
     halo = blur_halo(blur_sigma)
-    taps = 2 * halo + 1
-    cell_block = cell_weights(blur_sigma, f).reshape(taps, f)  # [j, a]: cell a of the pixel j - H away
-    pixel_weights = cell_block.sum(axis=1)
+    cell_block = cell_weights(blur_sigma, f).reshape(2 * halo + 1, f)  # [j, a]: cell a of the pixel j - H away
     ext_width = width + 2 * halo
     rows_per_strip = max(1, _PIXELS_PER_STRIP // ext_width - 2 * halo)
-    pixels_per_chunk = max(1, _CELLS_PER_CHUNK // (f * f + taps * taps))
     x_origin = x_start - halo  # centre of the extended grid's left pixel
     keep = speckles.radius > 0 if speckles.shape is None else np.abs(np.linalg.det(speckles.shape)) > 0
     if speckles.shape is None:
@@ -451,9 +445,8 @@ def render_blurred(speckles: Speckles, *, width: int, height: int, blur_sigma: f
         extent_x = np.hypot(speckles.shape[:, 0, 0], speckles.shape[:, 0, 1])
         extent_y = np.hypot(speckles.shape[:, 1, 0], speckles.shape[:, 1, 1])
     across = keep & (speckles.x + extent_x > x_origin - 0.5) & (speckles.x - extent_x < x_origin + ext_width - 0.5)
-    strips = list(range(0, height, rows_per_strip))
     image = np.empty((height, width))
-    for first in strips:
+    for first in range(0, height, rows_per_strip):
         count = min(rows_per_strip, height - first)
         ext_height = count + 2 * halo
         y_origin = y_start + first - halo
@@ -461,49 +454,97 @@ def render_blurred(speckles: Speckles, *, width: int, height: int, blur_sigma: f
                                & (speckles.y - extent_y < y_origin + ext_height - 0.5))
         subset = Speckles(x=speckles.x[index], y=speckles.y[index], radius=speckles.radius[index],
                           shape=None if speckles.shape is None else speckles.shape[index])
-        # Pixel coverage P: 1 where a speckle covers the pixel, the mean of the cells where boundaries cut it.
-        geometry = _speckle_geometry(subset)
-        x, y = subset.x - x_origin, subset.y - y_origin
-        covered, pair_pixels, pair_speckles = _classify_pixels(geometry, x, y, ext_height, ext_width)
-        coverage = covered.astype(np.float64)
-        cut_ids, pair_first, _ = _groups(pair_pixels)
-        # The residual r of the cut pixels, summed per pixel with the cell weights, lands on a grid padded by
-        # 2 H on the top and left (no bounds checks).
-        padded_width = ext_width + 2 * halo
-        residual = np.zeros((ext_height + 2 * halo) * padded_width)
-        landing = (np.arange(taps) * padded_width)[:, None, None] + np.arange(taps)[None, None, :]
-        scaled = Speckles(x=x, y=y, radius=subset.radius * f, shape=None if subset.shape is None else subset.shape * f)
-        pair_index = np.repeat(np.arange(cut_ids.size), np.diff(np.append(pair_first, pair_pixels.size)))
-        chunk_starts = range(0, cut_ids.size, pixels_per_chunk)
-        for number_in_strip, begin in enumerate(chunk_starts):
-            if progress is not None and number_in_strip:
-                progress(first + (count * number_in_strip) // len(chunk_starts), height)
-            ids = cut_ids[begin:begin + pixels_per_chunk]
-            lo, hi = np.searchsorted(pair_index, [begin, begin + ids.size])
-            pixel_x = (ids % ext_width).astype(np.float64)
-            pixel_y = (ids // ext_width).astype(np.float64)
-            cells = _cells_of_pixels(geometry, scaled, pixel_x, pixel_y, pair_index[lo:hi] - begin,
-                                     pair_speckles[lo:hi], x, y, f)
-            mean = cells.sum(axis=(1, 2)) / (f * f)
-            coverage.ravel()[ids] = mean
-            cells -= mean[:, None, None]
-            block = _pixel_sums(cells, cell_block)  # [j, m, i]: what pixel m adds at (row - j, column - i)
-            base = (pixel_y.astype(np.int64) + 2 * halo) * padded_width + pixel_x.astype(np.int64) + 2 * halo
-            lowest = int(base[0]) - int(landing[-1, 0, -1])
-            targets = (base - lowest)[None, :, None] - landing
-            span = int(base[-1]) - lowest + 1
-            residual[lowest:lowest + span] += np.bincount(targets.ravel(), weights=block.ravel(), minlength=span)
-        # The sum over U(P): the pixel-level kernel on P.
-        rows = pixel_weights[0] * coverage[0:count]
-        for j in range(1, taps):
-            rows += pixel_weights[j] * coverage[j:j + count]
-        strip = pixel_weights[0] * rows[:, 0:width]
-        for i in range(1, taps):
-            strip += pixel_weights[i] * rows[:, i:i + width]
-        strip += residual.reshape(ext_height + 2 * halo, padded_width)[2 * halo:2 * halo + count,
-                                                                       2 * halo:2 * halo + width]
-        image[first:first + count] = strip
+        within = None if progress is None else _strip_progress(progress, first, count, height)
+        image[first:first + count] = _blurred_strip(subset, cell_block, x_origin=x_origin, y_origin=y_origin,
+                                                    count=count, width=width, progress=within)
         if progress is not None:
             progress(first + count, height)
     np.clip(image, 0.0, 1.0, out=image)
     return image
+
+
+def _cells_per_side(blur_sigma: float, oversample: int | None) -> int:
+    """The cells per pixel side ``f``: given, or :func:`choose_oversample`; ParameterError out of 1..64."""
+    f = choose_oversample(blur_sigma) if oversample is None else int(oversample)
+    if not 1 <= f <= MAX_CELLS_PER_SIDE:
+        msg = (f"The blur's oversampling must be a whole number of cells per pixel from 1 to {MAX_CELLS_PER_SIDE}, "
+               f"not {oversample!r}.")
+        raise ParameterError(msg)
+    return f
+
+
+def _strip_progress(progress: ProgressCallback, first: int, count: int, height: int) -> Callable[[int, int], None]:
+    """Progress within a strip of ``count`` rows from row ``first``: ``done`` of ``total`` chunks as rows."""
+    return lambda done, total: progress(first + (count * done) // total, height)
+
+
+def _blurred_strip(subset: Speckles, cell_block: np.ndarray, *, x_origin: float, y_origin: float, count: int,
+                   width: int, progress: Optional[Callable[[int, int], None]]) -> np.ndarray:
+    """``count`` rows of the blurred image, from the speckles near them (``subset``).
+
+    The extended grid has a halo of ``H`` px on every side; its top-left pixel centre is
+    ``(x_origin, y_origin)``. Returns the sum over ``U(P)`` (the pixel-level kernel on the
+    pixel coverage ``P``) plus the residual of the cut pixels.
+    """
+    taps, f = cell_block.shape
+    halo = (taps - 1) // 2
+    ext_width, ext_height = width + 2 * halo, count + 2 * halo
+    # Pixel coverage P: 1 where a speckle covers the pixel, the mean of the cells where boundaries cut it.
+    geometry = _speckle_geometry(subset)
+    x, y = subset.x - x_origin, subset.y - y_origin
+    covered, pair_pixels, pair_speckles = _classify_pixels(geometry, x, y, ext_height, ext_width)
+    coverage = covered.astype(np.float64)
+    scaled = Speckles(x=x, y=y, radius=subset.radius * f, shape=None if subset.shape is None else subset.shape * f)
+    residual = _cut_pixel_residual(coverage, geometry, scaled, x, y, pair_pixels, pair_speckles, cell_block,
+                                   ext_width=ext_width, ext_height=ext_height, progress=progress)
+    # The sum over U(P): the pixel-level kernel on P.
+    pixel_weights = cell_block.sum(axis=1)
+    rows = pixel_weights[0] * coverage[0:count]
+    for j in range(1, taps):
+        rows += pixel_weights[j] * coverage[j:j + count]
+    strip = pixel_weights[0] * rows[:, 0:width]
+    for i in range(1, taps):
+        strip += pixel_weights[i] * rows[:, i:i + width]
+    strip += residual.reshape(ext_height + 2 * halo, ext_width + 2 * halo)[2 * halo:2 * halo + count,
+                                                                           2 * halo:2 * halo + width]
+    return strip
+
+
+def _cut_pixel_residual(coverage: np.ndarray, geometry: dict, scaled: Speckles, x: np.ndarray, y: np.ndarray,
+                        pair_pixels: np.ndarray, pair_speckles: np.ndarray, cell_block: np.ndarray, *,
+                        ext_width: int, ext_height: int, progress) -> np.ndarray:
+    """Render the cells of the cut pixels: set their coverage ``P`` (the cells' mean) in ``coverage``, and
+    return the residual ``r`` summed per pixel with the cell weights (``W r W^T``), added where it falls.
+
+    The residual lands on a flat grid padded by ``2 H`` on the top and left (no bounds checks).
+    The cut pixels go in chunks, so that memory is bounded.
+    """
+    taps, f = cell_block.shape
+    halo = (taps - 1) // 2
+    pixels_per_chunk = max(1, _CELLS_PER_CHUNK // (f * f + taps * taps))
+    cut_ids, pair_first, _ = _groups(pair_pixels)
+    padded_width = ext_width + 2 * halo
+    residual = np.zeros((ext_height + 2 * halo) * padded_width)
+    landing = (np.arange(taps) * padded_width)[:, None, None] + np.arange(taps)[None, None, :]
+    pair_index = np.repeat(np.arange(cut_ids.size), np.diff(np.append(pair_first, pair_pixels.size)))
+    chunk_starts = range(0, cut_ids.size, pixels_per_chunk)
+    for number_in_strip, begin in enumerate(chunk_starts):
+        if progress is not None and number_in_strip:
+            progress(number_in_strip, len(chunk_starts))
+        ids = cut_ids[begin:begin + pixels_per_chunk]
+        lo, hi = np.searchsorted(pair_index, [begin, begin + ids.size])
+        pixel_x = (ids % ext_width).astype(np.float64)
+        pixel_y = (ids // ext_width).astype(np.float64)
+        cells = _cells_of_pixels(geometry, scaled, pixel_x, pixel_y, pair_index[lo:hi] - begin,
+                                 pair_speckles[lo:hi], x, y, f)
+        mean = cells.sum(axis=(1, 2)) / (f * f)
+        coverage.ravel()[ids] = mean
+        cells -= mean[:, None, None]
+        block = _pixel_sums(cells, cell_block)  # [j, m, i]: what pixel m adds at (row - j, column - i)
+        base = (pixel_y.astype(np.int64) + 2 * halo) * padded_width + pixel_x.astype(np.int64) + 2 * halo
+        lowest = int(base[0]) - int(landing[-1, 0, -1])
+        targets = (base - lowest)[None, :, None] - landing
+        span = int(base[-1]) - lowest + 1
+        residual[lowest:lowest + span] += np.bincount(targets.ravel(), weights=block.ravel(), minlength=span)
+    return residual
+

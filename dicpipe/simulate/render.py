@@ -379,62 +379,56 @@ def render_coverage(speckles: Speckles, *, width: int, height: int, x_start: int
     is_ellipse = speckles.shape is not None
     px = speckles.x - x_start
     py = speckles.y - y_start
-    if is_ellipse:
-        shape = speckles.shape
-        extent_x = np.hypot(shape[:, 0, 0], shape[:, 0, 1])
-        extent_y = np.hypot(shape[:, 1, 0], shape[:, 1, 1])
-        singular = np.linalg.svd(shape, compute_uv=False)
-        outer = singular[:, 0]
-        slope_all, kappa_all, rho_all, quad_all = _chord_parameters(shape)
-    else:
-        extent_x = extent_y = outer = speckles.radius
+    extent_x, extent_y, outer, chords = _extents(speckles)
     keep = ((px + extent_x > -0.5) & (px - extent_x < width - 0.5) & (py + extent_y > -0.5)
             & (py - extent_y < height - 0.5) & (outer > 0))
     index = np.flatnonzero(keep)
     index = index[np.argsort(np.maximum(extent_x[index], extent_y[index]), kind="stable")]
+    if row_intervals and not is_ellipse:
+        full, edge_pixels, edge_speckles = _classify_discs_by_rows(px, py, speckles.radius, index, width=width,
+                                                                    height=height, progress=progress)
+    else:
+        full, edge_pixels, edge_speckles = _classify_by_stencil(px, py, extent_x, extent_y, outer, chords, index,
+                                                                width=width, height=height, progress=progress)
+    coverage = full.astype(np.float64)
+    if not edge_pixels:
+        return coverage.reshape(height, width)
+    _cover_edge_pixels(coverage, full, np.concatenate(edge_pixels), np.concatenate(edge_speckles), speckles, px, py,
+                       chords, width=width)
+    np.clip(coverage, 0.0, 1.0, out=coverage)
+    return coverage.reshape(height, width)
+
+
+def _extents(speckles: Speckles):
+    """Half extents along x and y, outer radius and (ellipses) chord parameters of each speckle."""
+    if speckles.shape is None:
+        return speckles.radius, speckles.radius, speckles.radius, None
+    shape = speckles.shape
+    extent_x = np.hypot(shape[:, 0, 0], shape[:, 0, 1])
+    extent_y = np.hypot(shape[:, 1, 0], shape[:, 1, 1])
+    singular = np.linalg.svd(shape, compute_uv=False)
+    return extent_x, extent_y, singular[:, 0], _chord_parameters(shape)
+
+
+def _classify_by_stencil(px, py, extent_x, extent_y, outer, chords, index, *, width, height, progress):
+    """Pixels fully covered, and (pixel, speckle) pairs of the pixels a boundary may cut, by stencils.
+
+    The speckles ``index`` (sorted by size) go in chunks of similar size, so that one
+    stencil over each bounding box fits them all.
+    """
     full = np.zeros(width * height, dtype=bool)
     edge_pixels: list[np.ndarray] = []
     edge_speckles: list[np.ndarray] = []
     done = 0
     start = 0
-    by_rows = row_intervals and not is_ellipse
-    if by_rows:
-        full, edge_pixels, edge_speckles = _classify_discs_by_rows(px, py, speckles.radius, index, width=width,
-                                                                    height=height, progress=progress)
-    while start < index.size and not by_rows:
-        # A chunk of speckles of similar size, so that the stencil fits them all.
+    while start < index.size:
         biggest = max(extent_x[index[start]], extent_y[index[start]])
         per = int(np.floor(2 * biggest)) + 2
         count = max(1, _PAIRS_PER_CHUNK // (per * per))
         chunk = index[start:start + count]
         start += count
-        ex, ey = extent_x[chunk], extent_y[chunk]
-        size_x = int(np.floor(2 * ex.max())) + 2
-        size_y = int(np.floor(2 * ey.max())) + 2
-        cxs, cys = px[chunk], py[chunk]
-        col0 = np.floor(cxs - ex + 0.5).astype(np.int64)
-        row0 = np.floor(cys - ey + 0.5).astype(np.int64)
-        cols = col0[:, None] + np.arange(size_x)  # (n, kx)
-        rows = row0[:, None] + np.arange(size_y)  # (n, ky)
-        col_ok = (cols >= 0) & (cols < width) & (cols <= np.floor(cxs + ex + 0.5)[:, None])
-        row_ok = (rows >= 0) & (rows < height) & (rows <= np.floor(cys + ey + 0.5)[:, None])
-        dx0 = (cols - 0.5 - cxs[:, None])[:, None, :]
-        dx1 = dx0 + 1.0
-        dy0 = (rows - 0.5 - cys[:, None])[:, :, None]
-        dy1 = dy0 + 1.0
-        near2 = np.maximum(np.maximum(dx0, -dx1), 0.0) ** 2 + np.maximum(np.maximum(dy0, -dy1), 0.0) ** 2
-        outer_c = outer[chunk][:, None, None]
-        valid = row_ok[:, :, None] & col_ok[:, None, :] & (near2 < outer_c * outer_c)
-        if is_ellipse:
-            qa, qb, qd = (quad_all[chunk, i][:, None, None] for i in range(3))
-            inside = np.ones(valid.shape, dtype=bool)
-            for cdx in (dx0, dx1):
-                for cdy in (dy0, dy1):
-                    inside &= qa * cdx * cdx + 2 * qb * cdx * cdy + qd * cdy * cdy <= 1.0
-        else:
-            far2 = np.maximum(dx0 * dx0, dx1 * dx1) + np.maximum(dy0 * dy0, dy1 * dy1)
-            inside = far2 <= outer_c * outer_c
-        flat = rows[:, :, None] * width + cols[:, None, :]
+        flat, valid, inside = _stencil(px[chunk], py[chunk], extent_x[chunk], extent_y[chunk], outer[chunk],
+                                       None if chords is None else chords[3][chunk], width=width, height=height)
         full[flat[valid & inside]] = True
         edge = valid & ~inside
         edge_pixels.append(flat[edge])
@@ -442,11 +436,46 @@ def render_coverage(speckles: Speckles, *, width: int, height: int, x_start: int
         done += chunk.size
         if progress is not None:
             progress(done, index.size)
-    coverage = full.astype(np.float64)
-    if not edge_pixels:
-        return coverage.reshape(height, width)
-    pixels = np.concatenate(edge_pixels)
-    owners = np.concatenate(edge_speckles)
+    return full, edge_pixels, edge_speckles
+
+
+def _stencil(cxs, cys, ex, ey, outer, quad, *, width, height):
+    """For a chunk of speckles, the flat pixel index of each bounding-box cell, whether it may be
+    touched (in the image, nearest point within the outer radius) and whether it is fully inside."""
+    size_x = int(np.floor(2 * ex.max())) + 2
+    size_y = int(np.floor(2 * ey.max())) + 2
+    col0 = np.floor(cxs - ex + 0.5).astype(np.int64)
+    row0 = np.floor(cys - ey + 0.5).astype(np.int64)
+    cols = col0[:, None] + np.arange(size_x)  # (n, kx)
+    rows = row0[:, None] + np.arange(size_y)  # (n, ky)
+    col_ok = (cols >= 0) & (cols < width) & (cols <= np.floor(cxs + ex + 0.5)[:, None])
+    row_ok = (rows >= 0) & (rows < height) & (rows <= np.floor(cys + ey + 0.5)[:, None])
+    dx0 = (cols - 0.5 - cxs[:, None])[:, None, :]
+    dx1 = dx0 + 1.0
+    dy0 = (rows - 0.5 - cys[:, None])[:, :, None]
+    dy1 = dy0 + 1.0
+    near2 = np.maximum(np.maximum(dx0, -dx1), 0.0) ** 2 + np.maximum(np.maximum(dy0, -dy1), 0.0) ** 2
+    outer_c = outer[:, None, None]
+    valid = row_ok[:, :, None] & col_ok[:, None, :] & (near2 < outer_c * outer_c)
+    if quad is not None:
+        qa, qb, qd = (quad[:, i][:, None, None] for i in range(3))
+        inside = np.ones(valid.shape, dtype=bool)
+        for cdx in (dx0, dx1):
+            for cdy in (dy0, dy1):
+                inside &= qa * cdx * cdx + 2 * qb * cdx * cdy + qd * cdy * cdy <= 1.0
+    else:
+        far2 = np.maximum(dx0 * dx0, dx1 * dx1) + np.maximum(dy0 * dy0, dy1 * dy1)
+        inside = far2 <= outer_c * outer_c
+    flat = rows[:, :, None] * width + cols[:, None, :]
+    return flat, valid, inside
+
+
+def _cover_edge_pixels(coverage, full, pixels, owners, speckles: Speckles, px, py, chords, *, width) -> None:
+    """Fill ``coverage`` at the pixels a boundary cuts (not fully covered) with their exact covered area.
+
+    A pixel cut by one disc gets the closed form :func:`disc_square_area`; pixels cut by
+    ``k`` speckles (or by ellipses) go by groups of equal ``k`` to :func:`_union_in_unit_squares`.
+    """
     cut = ~full[pixels]
     pixels, owners = pixels[cut], owners[cut]
     order = np.lexsort((owners, pixels))
@@ -454,6 +483,7 @@ def render_coverage(speckles: Speckles, *, width: int, height: int, x_start: int
     unique, first, counts = np.unique(pixels, return_index=True, return_counts=True)
     pixel_x = (unique % width).astype(np.float64)
     pixel_y = (unique // width).astype(np.float64)
+    is_ellipse = chords is not None
     if not is_ellipse:
         single = counts == 1
         s = owners[first[single]]
@@ -463,7 +493,6 @@ def render_coverage(speckles: Speckles, *, width: int, height: int, x_start: int
         groups = np.unique(counts[~single])
     else:
         groups = np.unique(counts)
-    chords = (slope_all, kappa_all, rho_all, quad_all) if is_ellipse else None
     for k in groups:
         chosen = np.flatnonzero(counts == k)
         slots = first[chosen][:, None] + np.arange(k)  # (m, k) rows of the pair list
@@ -474,8 +503,6 @@ def render_coverage(speckles: Speckles, *, width: int, height: int, x_start: int
             mem = members[sel]
             ox, oy = pixel_x[chosen[sel]][:, None], pixel_y[chosen[sel]][:, None]
             coverage[unique[chosen[sel]]] = _union_in_unit_squares(speckles, mem, px[mem] - ox, py[mem] - oy, chords)
-    np.clip(coverage, 0.0, 1.0, out=coverage)
-    return coverage.reshape(height, width)
 
 
 # --------------------------------------------------------------------------------------
