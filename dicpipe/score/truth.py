@@ -53,6 +53,10 @@ import numpy as np
 
 from dicpipe.errors import DicpipeError, InputFileError, ParameterError, SidecarError
 from dicpipe.fields import GRADIENT_NAMES
+from dicpipe.io.filekinds import describe_file
+from dicpipe.io.images import sha256_file
+from dicpipe.io.sidecar import field_from_sidecar, read_sidecar
+from dicpipe.simulate.fields import make_field
 
 
 @dataclass
@@ -255,17 +259,10 @@ def _read_sidecar_truth(path: Path) -> Truth:
         msg = (f"Truth {shown} is neither an existing sidecar file nor a description such as "
                f"translation:u=0.5,v=0.5 or table:truth.csv.")
         raise SidecarError(msg)
-    try:
-        from dicpipe.io.sidecar import field_from_sidecar, read_sidecar
-    except ImportError:  # pragma: no cover - the simulator is part of the package
-        msg = "This dicpipe has no simulator (dicpipe.io.sidecar), so sidecar truths cannot be read."
-        raise SidecarError(msg) from None
     _check_sidecar_kind(path)
     sidecar = read_sidecar(path)
     model = field_from_sidecar(sidecar)
     width, height = _sidecar_size(sidecar)
-    from dicpipe.io.images import sha256_file
-
     field_info = sidecar.get("field", {}) if isinstance(sidecar.get("field"), dict) else {}
     name = field_info.get("name", "field")
     params = field_info.get("params", {})
@@ -287,8 +284,6 @@ TRUTH_FORMS = ("a sidecar of dicpipe simulate (truth.json), a field such as tran
 
 def _check_sidecar_kind(path: Path) -> None:
     """Refuse, naming the truth forms, a file given as a sidecar that is not JSON (a table, image, result)."""
-    from dicpipe.io.filekinds import describe_file
-
     kind = describe_file(path)
     if "JSON" in kind:  # read_sidecar says what is wrong inside
         return
@@ -328,13 +323,6 @@ def _named_field(name: str, text: str, *, image_size, result_meta) -> Truth:
         except ValueError:
             params[key] = value
     width, height = image_size or _meta_size(result_meta) or (None, None)
-    try:
-        from dicpipe.simulate.fields import make_field
-    except ImportError:  # pragma: no cover - the simulator is part of the package
-        make_field = None
-    if make_field is None:
-        msg = "This dicpipe has no simulator fields (dicpipe.simulate.fields); use a table truth."
-        raise SidecarError(msg)
     size_note = None
     size_keys = {"affine": ("x0", "y0"), "rotation": ("x0", "y0"), "sinusoid": ("period",),
                  "cantilever": ("px_per_mm", "axis_row", "max_displacement")}
@@ -446,8 +434,6 @@ def _read_table(text: str, result_meta: dict) -> Truth:
     options = split_params(options_text) if options_text else {}
     header, rows = _read_csv(path)
     lower = [name.lower() for name in header]
-    from dicpipe.io.images import sha256_file
-
     info = {"file": str(path), "sha256": sha256_file(path)}
     if "file" in lower:
         return _file_table(path, header, rows, result_meta, info)
@@ -504,24 +490,9 @@ _Y_NAMES = ("y", "y_px", "y_reference_px", "y_ref_px")
 
 
 def _profile_table(path: Path, header, rows, options, result_meta, info) -> Truth:
+    """A one-dimensional table: u and/or v (and a gradient) against x or y, interpolated linearly."""
     lower = [name.lower() for name in header]
-    axis = None
-    for candidate, names in (("x", _X_NAMES), ("y", _Y_NAMES)):
-        for name in names:
-            if name in lower:
-                axis, axis_col = candidate, lower.index(name)
-                break
-        if axis:
-            break
-    if axis is None:
-        eulerian = [h for h in header if "deformed" in h.lower() or "eulerian" in h.lower()]
-        if eulerian:
-            msg = (f"Truth table {path} is indexed by the deformed position ({eulerian[0]}: Eulerian); dicpipe "
-                   f"scores at reference positions, so give a Lagrangian table (indexed by x_px or y_px).")
-        else:
-            msg = (f"Truth table {path} has the columns {', '.join(header)}; it needs a header with x_px (or y_px) "
-                   f"and u and/or v columns, or a file column with u_px, v_px.")
-        raise SidecarError(msg)
+    axis, axis_col = _profile_axis(path, header, lower)
     data = _numeric_rows(path, header, rows)
     position = data[:, axis_col]
     order = np.argsort(position, kind="stable")
@@ -530,30 +501,8 @@ def _profile_table(path: Path, header, rows, options, result_meta, info) -> Trut
         msg = f"Truth table {path}: column {header[axis_col]} repeats a value; one row per position is needed."
         raise SidecarError(msg)
     tag_tokens = _tokens(deformed_name(result_meta) or "")
-
-    def pick(component: str, prefixes: tuple[str, ...], required: bool) -> int | None:
-        if component in options:
-            wanted = options[component]
-            if wanted not in header:
-                msg = f"Truth table {path} has no column {wanted!r} (it has {', '.join(header)})."
-                raise SidecarError(msg)
-            return header.index(wanted)
-        candidates = [i for i, name in enumerate(lower) if i != axis_col and
-                      any(name == p or name.startswith(p + "_") for p in prefixes)]
-        if not candidates:
-            return None
-        if len(candidates) == 1:
-            return candidates[0]
-        tagged = [i for i in candidates if _column_tags(lower[i]) & tag_tokens]
-        if len(tagged) == 1:
-            return tagged[0]
-        msg = (f"Truth table {path} has several {component} columns ({', '.join(header[i] for i in candidates)}) "
-               f"and the deformed image's name does not pick one; name it, e.g. "
-               f"--truth table:{path},{component}={header[candidates[0]]}.")
-        raise SidecarError(msg)
-
-    u_col = pick("u", ("u",), False)
-    v_col = pick("v", ("v",), False)
+    u_col = _pick_column(path, header, options, "u", axis_col, tag_tokens)
+    v_col = _pick_column(path, header, options, "v", axis_col, tag_tokens)
     if u_col is None and v_col is None:
         msg = (f"Truth table {path} has the columns {', '.join(header)}; it needs a u or v column "
                f"(named u, u_px, u_<tag>_px, ...).")
@@ -562,30 +511,7 @@ def _profile_table(path: Path, header, rows, options, result_meta, info) -> Trut
     if unknown:
         msg = f"Unknown table option {unknown[0]!r}; use u=, v=, exx= or eyy= with a column name."
         raise ParameterError(msg)
-    grad_name = "dudx" if axis == "x" else "dvdy"
-    strain_alias = "exx" if axis == "x" else "eyy"
-    # a u(x) table knows du/dx; a v(y) table knows dv/dy; the cross terms are zero
-    if (axis == "x" and v_col is not None) or (axis == "y" and u_col is not None):
-        grad_col = None  # the cross derivative (dv/dx or du/dy) would be needed too
-    else:
-        grad_col = None
-        opt = options.get(strain_alias, options.get(grad_name))
-        if opt is not None:
-            if opt not in header:
-                msg = f"Truth table {path} has no column {opt!r} (it has {', '.join(header)})."
-                raise SidecarError(msg)
-            grad_col = header.index(opt)
-        else:
-            cands = [i for i, name in enumerate(lower)
-                     if name == grad_name or name == strain_alias or name.startswith(strain_alias + "_")
-                     or name.startswith(grad_name + "_")]
-            main_col = u_col if u_col is not None else v_col
-            main_tags = _column_tags(lower[main_col])
-            if len(cands) == 1:
-                grad_col = cands[0]
-            else:
-                same = [i for i in cands if _column_tags(lower[i]) & main_tags]
-                grad_col = same[0] if len(same) == 1 else None
+    grad_col = _gradient_column(path, header, options, axis, u_col, v_col)
     scale = 1e-6 if grad_col is not None and "microstrain" in lower[grad_col] else 1.0
     u_values = data[:, u_col] if u_col is not None else None
     v_values = data[:, v_col] if v_col is not None else None
@@ -598,6 +524,89 @@ def _profile_table(path: Path, header, rows, options, result_meta, info) -> Trut
     if g_values is None:
         notes.append("the table gives no gradients: strain is not scored")
     lo, hi = float(position[0]), float(position[-1])
+    function = _profile_function(axis, position, u_values, v_values, g_values)
+    used = [header[i] for i in (u_col, v_col, grad_col) if i is not None]
+    description = f"table {path.name}: {', '.join(used)} against {header[axis_col]}"
+    coverage = (lo, hi, -np.inf, np.inf) if axis == "x" else (-np.inf, np.inf, lo, hi)
+    info.update(columns=used, axis=header[axis_col])
+    return Truth(kind="table", description=description, function=function, has_gradients=g_values is not None,
+                 coverage=coverage, notes=notes, info=info)
+
+
+def _profile_axis(path: Path, header: list[str], lower: list[str]) -> tuple[str, int]:
+    """``("x" or "y", column)`` of the position column; SidecarError without one (or for an Eulerian table)."""
+    for candidate, names in (("x", _X_NAMES), ("y", _Y_NAMES)):
+        for name in names:
+            if name in lower:
+                return candidate, lower.index(name)
+    eulerian = [h for h in header if "deformed" in h.lower() or "eulerian" in h.lower()]
+    if eulerian:
+        msg = (f"Truth table {path} is indexed by the deformed position ({eulerian[0]}: Eulerian); dicpipe "
+               f"scores at reference positions, so give a Lagrangian table (indexed by x_px or y_px).")
+    else:
+        msg = (f"Truth table {path} has the columns {', '.join(header)}; it needs a header with x_px (or y_px) "
+               f"and u and/or v columns, or a file column with u_px, v_px.")
+    raise SidecarError(msg)
+
+
+def _pick_column(path: Path, header: list[str], options: dict, component: str, axis_col: int,
+                 tag_tokens: set[str]) -> int | None:
+    """The column of ``component`` (u or v): named by the option, the only one, or the one whose tag
+    occurs in the deformed image's name; None if the table has none."""
+    if component in options:
+        wanted = options[component]
+        if wanted not in header:
+            msg = f"Truth table {path} has no column {wanted!r} (it has {', '.join(header)})."
+            raise SidecarError(msg)
+        return header.index(wanted)
+    lower = [name.lower() for name in header]
+    candidates = [i for i, name in enumerate(lower) if i != axis_col and
+                  (name == component or name.startswith(component + "_"))]
+    if not candidates:
+        return None
+    if len(candidates) == 1:
+        return candidates[0]
+    tagged = [i for i in candidates if _column_tags(lower[i]) & tag_tokens]
+    if len(tagged) == 1:
+        return tagged[0]
+    msg = (f"Truth table {path} has several {component} columns ({', '.join(header[i] for i in candidates)}) "
+           f"and the deformed image's name does not pick one; name it, e.g. "
+           f"--truth table:{path},{component}={header[candidates[0]]}.")
+    raise SidecarError(msg)
+
+
+def _gradient_column(path: Path, header: list[str], options: dict, axis: str, u_col: int | None,
+                     v_col: int | None) -> int | None:
+    """The gradient column (du/dx of a u(x) table, dv/dy of a v(y) table), or None.
+
+    A table with the other component too would need the cross derivative, so it gives none.
+    """
+    # a u(x) table knows du/dx; a v(y) table knows dv/dy; the cross terms are zero
+    if (axis == "x" and v_col is not None) or (axis == "y" and u_col is not None):
+        return None  # the cross derivative (dv/dx or du/dy) would be needed too
+    grad_name = "dudx" if axis == "x" else "dvdy"
+    strain_alias = "exx" if axis == "x" else "eyy"
+    opt = options.get(strain_alias, options.get(grad_name))
+    if opt is not None:
+        if opt not in header:
+            msg = f"Truth table {path} has no column {opt!r} (it has {', '.join(header)})."
+            raise SidecarError(msg)
+        return header.index(opt)
+    lower = [name.lower() for name in header]
+    cands = [i for i, name in enumerate(lower)
+             if name == grad_name or name == strain_alias or name.startswith(strain_alias + "_")
+             or name.startswith(grad_name + "_")]
+    main_col = u_col if u_col is not None else v_col
+    main_tags = _column_tags(lower[main_col])
+    if len(cands) == 1:
+        return cands[0]
+    same = [i for i in cands if _column_tags(lower[i]) & main_tags]
+    return same[0] if len(same) == 1 else None
+
+
+def _profile_function(axis: str, position: np.ndarray, u_values, v_values, g_values) -> Callable:
+    """The truth of a profile table at points: linear interpolation along ``axis`` (zero where a column is absent)."""
+    grad_name = "dudx" if axis == "x" else "dvdy"
 
     def function(x: np.ndarray, y: np.ndarray) -> TruthValues:
         at = x if axis == "x" else y
@@ -612,12 +621,7 @@ def _profile_table(path: Path, header, rows, options, result_meta, info) -> Trut
             grads[grad_name] = np.where(np.isfinite(at), np.interp(at, position, g_values), np.nan)
         return TruthValues(u=u, v=v, gradients=grads)
 
-    used = [header[i] for i in (u_col, v_col, grad_col) if i is not None]
-    description = f"table {path.name}: {', '.join(used)} against {header[axis_col]}"
-    coverage = (lo, hi, -np.inf, np.inf) if axis == "x" else (-np.inf, np.inf, lo, hi)
-    info.update(columns=used, axis=header[axis_col])
-    return Truth(kind="table", description=description, function=function, has_gradients=g_values is not None,
-                 coverage=coverage, notes=notes, info=info)
+    return function
 
 
 def _check_row_lengths(path: Path, header: list[str], rows: list[list[str]]) -> None:
