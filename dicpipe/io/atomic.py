@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import tempfile
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -205,8 +206,6 @@ def signals_deferred() -> Iterator[None]:
     (a ``KeyboardInterrupt``) never falls between creating a temporary file and
     recording it, or between two renames. Without POSIX signal masks it does nothing.
     """
-    import signal
-
     numbers = {getattr(signal, name) for name in _DEFERRED_SIGNALS if hasattr(signal, name)}
     if not hasattr(signal, "pthread_sigmask") or not numbers:
         yield

@@ -20,6 +20,7 @@ import numpy as np
 from dicpipe.errors import InputFileError
 from dicpipe.fields import EXTRA_NAMES, GRADIENT_NAMES, DisplacementField, StrainField
 from dicpipe.io.atomic import atomic_outputs
+from dicpipe.io.filekinds import describe_file, npz_kind
 
 RESULT_SCHEMA = "dicpipe.result/1"
 STRAIN_SCHEMA = "dicpipe.strain/1"
@@ -68,8 +69,6 @@ def _expected(kind: str) -> str:
 
 def _read_npz(path: str | os.PathLike, kind: str) -> dict[str, np.ndarray]:
     """All arrays of an .npz archive (no pickles), or one sentence saying what the file is instead."""
-    from dicpipe.io.filekinds import describe_file
-
     path = Path(path)
     if not path.exists():
         raise _refuse(path, kind, "does not exist")
@@ -90,8 +89,6 @@ def _read_npz(path: str | os.PathLike, kind: str) -> dict[str, np.ndarray]:
 
 
 def _check_names(arrays: dict, path, kind: str, required: tuple[str, ...], optional: tuple[str, ...]) -> None:
-    from dicpipe.io.filekinds import npz_kind
-
     names = set(arrays)
     missing = [name for name in required if name not in names]
     if missing:

@@ -17,8 +17,9 @@ import os
 from pathlib import Path
 from typing import Any, Sequence
 
-from dicpipe.errors import OutputError
+from dicpipe.errors import InputFileError, OutputError
 from dicpipe.fields import DisplacementField
+from dicpipe.io.fieldfiles import load_result
 
 RESUME_KEY = "resume_key"
 
@@ -53,9 +54,6 @@ def completed_frames(outputs: Sequence[str | os.PathLike], keys: Sequence[str], 
         If a result exists but is unreadable or was made from other inputs or options, and
         ``overwrite`` is false (with ``overwrite`` it is measured again).
     """
-    from dicpipe.errors import InputFileError
-    from dicpipe.io.fieldfiles import load_result
-
     done: dict[int, DisplacementField] = {}
     for index, (output, key) in enumerate(zip(outputs, keys)):
         output = Path(output)

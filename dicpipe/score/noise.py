@@ -56,7 +56,7 @@ def estimate_noise_sigma(image: np.ndarray) -> float:
         ``1.4826 * median(|N * image|) / 6`` with Immerkaer's 3x3 operator ``N``.
         Speckle edges raise it somewhat: treat it as an upper estimate.
     """
-    import cv2
+    import cv2  # deferred: a usage error of dicpipe score loads no OpenCV (tests/unit/test_startup.py)
 
     data = np.asarray(image, dtype=np.float64)
     response = cv2.filter2D(data, cv2.CV_64F, _IMMERKAER, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
@@ -94,7 +94,7 @@ def estimate_noise_from_pair(reference: np.ndarray, deformed: np.ndarray, x: np.
     is an upper estimate where the correlation is poor; the median over subsets
     keeps a few bad subsets out.
     """
-    from scipy import ndimage
+    from scipy import ndimage  # deferred: a usage error of dicpipe score loads no SciPy (test_startup.py)
 
     x = np.asarray(x, np.float64).ravel()
     y = np.asarray(y, np.float64).ravel()

@@ -40,6 +40,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from dicpipe.errors import ParameterError
+from dicpipe.simulate.optics import choose_oversample
 
 BLUR_TRUNCATE = 4.0
 BLUR_METHODS = ("continuous", "discrete")
@@ -133,8 +134,6 @@ class Camera:
         """Cells per pixel side of the continuous blur (0 when there is none)."""
         if not self.continuous_blur:
             return 0
-        from dicpipe.simulate.optics import choose_oversample
-
         return int(self.blur_oversample) or choose_oversample(self.blur_sigma)
 
     def to_dict(self) -> dict:
@@ -178,7 +177,7 @@ def expose(coverage: np.ndarray, camera: Camera, *, rng: np.random.Generator, de
     """
     if camera.blur_sigma > 0 and not camera.continuous_blur:
         margin = camera.blur_margin()
-        from scipy.ndimage import gaussian_filter
+        from scipy.ndimage import gaussian_filter  # deferred: simulate's usage errors load no SciPy
 
         coverage = gaussian_filter(coverage, camera.blur_sigma, mode="nearest", truncate=BLUR_TRUNCATE)
         coverage = coverage[margin:coverage.shape[0] - margin, margin:coverage.shape[1] - margin]

@@ -129,7 +129,7 @@ def cell_weights(blur_sigma: float, oversample: int) -> np.ndarray:
 
 def _decimation_matrix(weights: np.ndarray, oversample: int, count: int):
     """Sparse ``(count, f (count - 1) + len(weights))`` matrix: row ``j`` holds ``weights`` from column ``f j``."""
-    from scipy.sparse import csr_matrix
+    from scipy.sparse import csr_matrix  # deferred, as ndtr above: simulate's usage errors load no SciPy
 
     taps = weights.size
     columns = oversample * np.arange(count)[:, None] + np.arange(taps)
