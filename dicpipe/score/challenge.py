@@ -72,7 +72,8 @@ from dicpipe.score.truth import _meta_size
 from dicpipe.strain import compute_strain
 
 CHALLENGE_NAMES = ("star-displacement", "star-strain", "noise-floor")
-# period laws of the Star images by image width (SOURCE.md of the realdata Star sets)
+# period laws of the Star images by image width, as published with the DIC Challenge 2.0 Star images
+# (Reu et al. 2022, the module references)
 STAR_PERIOD_LAWS = {2000: (10.0, 0.07), 4000: (10.0, 0.0725)}
 STAR_AMPLITUDES = {"displacement": 0.5, "strain": 0.05}
 LARGE_PERIOD_FRACTION = 0.8

@@ -15,11 +15,11 @@ When the camera noise is not known (images from elsewhere), ``sigma`` is estimat
 from the two images after registration (:func:`estimate_noise_from_pair`): the
 deformed image is sampled (cubic B-spline) at the measured positions of the
 reference subsets' pixels, and what a grey-level fit ``g = a f + b`` of the two
-leaves over is noise of both images. Measured on DIC Challenge Sample 3 (whose
-zero-shift frame gives the noise directly, 1.08 grey levels): 1.06 at zero shift,
-1.13-1.18 at 0.3-0.5 px (interpolation adds a little). With one image only,
-Immerkaer's Laplacian-difference operator is used (:func:`estimate_noise_sigma`);
-on fine speckle it mistakes texture for noise (2.5 for the same images).
+leaves over is noise of both images (interpolation adds a little). With one image
+only, Immerkaer's Laplacian-difference operator is used (:func:`estimate_noise_sigma`);
+on fine speckle it mistakes texture for noise and overestimates it. Both are
+compared with the noise of DIC Challenge Sample 3, whose zero-shift frame gives it
+directly, by ``benchmarks/bench_strain_score.py --section noise``.
 
 References
 ----------

@@ -37,14 +37,15 @@ How it is computed here:
    areas of :func:`dicpipe.simulate.render.render_coverage`'s closed forms, ``P`` as their mean;
    each such pixel then adds ``W r W^T`` (``W`` the ``(2 H + 1) x f`` weights of its cells) to
    the ``(2 H + 1)^2`` pixels around it. This is the same sum as over the whole fine grid, up
-   to rounding (``_render_blurred_fine_grid``, the direct form, agrees within 4e-14 in the
-   tests), and it renders the cells of only the pixels that boundaries cut (11 % of the
-   ``paper-2000`` pattern's pixels, ``benchmarks/bench_simulate.py``). The image is done in
+   to rounding (``_render_blurred_fine_grid``, the direct form, agrees in
+   tests/unit/test_simulate_optics.py), and it renders the cells of only the pixels that
+   boundaries cut (their share of a paper pattern's pixels: the ``# paper-SIZE pattern``
+   lines of ``benchmarks/bench_simulate.py``). The image is done in
    strips of rows with a halo of ``H`` px, and the cut pixels in chunks, so memory is bounded
    whatever the image size.
 
 The remaining error against ``f = 32`` is measured by
-``benchmarks/bench_simulate.py --blur-accuracy`` (figures in the README simulate section).
+``benchmarks/bench_simulate.py --blur-accuracy``.
 
 References
 ----------
@@ -93,7 +94,8 @@ def choose_oversample(blur_sigma: float) -> int:
 
     The error of the cell quadrature grows with the kernel's slope across a cell, which
     scales as ``1 / (s f)``; ``f = 4 / s`` keeps ``s f >= 4`` down to ``s = 0.125`` px
-    (``f = 8`` for ``s >= 0.5``). Measured errors: README simulate section.
+    (``f = 8`` for ``s >= 0.5``). The errors are measured by
+    ``benchmarks/bench_simulate.py --blur-accuracy``.
     """
     if not (math.isfinite(blur_sigma) and blur_sigma > 0):
         msg = f"--blur-sigma must be positive for the continuous blur, not {blur_sigma:g}."
@@ -423,7 +425,7 @@ def render_blurred(speckles: Speckles, *, width: int, height: int, blur_sigma: f
     -------
     ndarray of float64, shape (height, width)
         ``I(n) = integral pattern(p) K(p - n) dp`` in [0, 1] (module notes; the error against
-        a much finer quadrature is in the README simulate section).
+        a much finer quadrature: ``benchmarks/bench_simulate.py --blur-accuracy``).
 
     Examples
     --------

@@ -5,8 +5,8 @@ A pixel with centre ``(x, y)`` is the square ``[x - 0.5, x + 0.5] x [y - 0.5, y 
 the speckles (overlaps counted once). No image is interpolated: both images of a
 pair are rendered from the speckle geometry.
 
-How the coverage is computed, exactly up to floating-point rounding (measured within 1e-10 of a
-pixel area; ``benchmarks/bench_simulate.py --accuracy``):
+How the coverage is computed, exactly up to floating-point rounding (the error is measured by
+``benchmarks/bench_simulate.py --accuracy``):
 
 1. Each speckle's pixel bounding box is classified analytically. A pixel whose four
    corners are inside a speckle is *full* (coverage 1). A pixel whose nearest point is

@@ -23,8 +23,9 @@ import numpy as np
 from dicpipe.errors import ParameterError
 
 # Largest diameter/spacing ratio accepted. With one disc per cell, a diameter of 2 spacings
-# already covers 99.95 % of the surface (benchmarks/bench_simulate.py --accuracy), and from
-# 2 sqrt(2) on every cell is covered by its own disc wherever it falls: no pattern is left.
+# already leaves almost no background (the covered share: benchmarks/bench_simulate.py
+# --accuracy, line "diameter / spacing 2.0"), and from 2 sqrt(2) on every cell is covered by
+# its own disc wherever it falls: no pattern is left.
 MAX_SIZE_TO_SPACING = 2.0
 # Smallest spacing in pixels (bounds the number of speckles, and so memory and time).
 MIN_SPACING_PX = 1.0
@@ -62,8 +63,8 @@ def check_pattern(*, width: int, speckle_size: float, speckle_spacing: float, si
     """Reject a speckle pattern that cannot be drawn; one sentence naming the option.
 
     Rules: size and spacing positive; spacing at least 1 px; diameter at most 2
-    spacings (at 2 the discs cover 99.95 % of the surface, and from ``2 sqrt(2)`` on all
-    of it); jitter in [0, 1).
+    spacings (at 2 the discs leave almost no background, and from ``2 sqrt(2)`` none);
+    jitter in [0, 1).
     """
     if not (math.isfinite(speckle_size) and speckle_size > 0):
         msg = f"--speckle-size must be a positive fraction of the specimen length, not {speckle_size:g}."
