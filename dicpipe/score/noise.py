@@ -15,11 +15,11 @@ When the camera noise is not known (images from elsewhere), ``sigma`` is estimat
 from the two images after registration (:func:`estimate_noise_from_pair`): the
 deformed image is sampled (cubic B-spline) at the measured positions of the
 reference subsets' pixels, and what a grey-level fit ``g = a f + b`` of the two
-leaves over is noise of both images. Measured on DIC Challenge Sample 3 (whose
-zero-shift frame gives the noise directly, 1.08 grey levels): 1.06 at zero shift,
-1.13-1.18 at 0.3-0.5 px (interpolation adds a little). With one image only,
-Immerkaer's Laplacian-difference operator is used (:func:`estimate_noise_sigma`);
-on fine speckle it mistakes texture for noise (2.5 for the same images).
+leaves over is noise of both images (interpolation adds a little). With one image
+only, Immerkaer's Laplacian-difference operator is used (:func:`estimate_noise_sigma`);
+on fine speckle it mistakes texture for noise and overestimates it. Both are
+compared with the noise of DIC Challenge Sample 3, whose zero-shift frame gives it
+directly, by ``benchmarks/bench_strain_score.py --section noise``.
 
 References
 ----------
@@ -56,7 +56,7 @@ def estimate_noise_sigma(image: np.ndarray) -> float:
         ``1.4826 * median(|N * image|) / 6`` with Immerkaer's 3x3 operator ``N``.
         Speckle edges raise it somewhat: treat it as an upper estimate.
     """
-    import cv2
+    import cv2  # deferred: a usage error of dicpipe score loads no OpenCV (tests/unit/test_startup.py)
 
     data = np.asarray(image, dtype=np.float64)
     response = cv2.filter2D(data, cv2.CV_64F, _IMMERKAER, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
@@ -94,7 +94,7 @@ def estimate_noise_from_pair(reference: np.ndarray, deformed: np.ndarray, x: np.
     is an upper estimate where the correlation is poor; the median over subsets
     keeps a few bad subsets out.
     """
-    from scipy import ndimage
+    from scipy import ndimage  # deferred: a usage error of dicpipe score loads no SciPy (test_startup.py)
 
     x = np.asarray(x, np.float64).ravel()
     y = np.asarray(y, np.float64).ravel()

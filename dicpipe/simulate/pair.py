@@ -22,6 +22,7 @@ from typing import Any, Callable, Mapping, Optional
 import numpy as np
 
 from dicpipe.errors import ParameterError
+from dicpipe.io.sidecar import DENSE_TRUTH_NAME, SIDECAR_NAME  # the sidecar's file names, declared with its format
 from dicpipe.settings import SIMULATE, options_dataclass
 from dicpipe.simulate.camera import Camera, expose
 from dicpipe.simulate.fields import make_field
@@ -34,8 +35,6 @@ ProgressCallback = Callable[[int, int], None]
 
 REFERENCE_NAME = "reference.tif"
 DEFORMED_NAME = "deformed.tif"
-SIDECAR_NAME = "truth.json"
-DENSE_TRUTH_NAME = "truth.npz"
 MOTIONS = SIMULATE["speckle_motion"].choices
 MAX_PIXELS = 100_000_000
 
