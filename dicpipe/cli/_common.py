@@ -156,6 +156,24 @@ def _raise_interrupted(signum, frame):
     raise Interrupted()
 
 
+def _quiet_lost_interrupts(default_hook):
+    """A ``sys.unraisablehook`` that drops the command's own interrupts, recorded already.
+
+    A signal whose handler raises while Python runs code that cannot propagate an
+    exception (a weakref callback of the import system, a ``__del__``) has its exception
+    printed as "Exception ignored in ..." with a traceback; the interrupt was recorded by the
+    handler and is raised again at the command's next checkpoint, so only other exceptions
+    reach the default hook.
+    """
+
+    def hook(unraisable):
+        if isinstance(unraisable.exc_value, (Interrupted, Terminated)):
+            return
+        default_hook(unraisable)
+
+    return hook
+
+
 def _interrupt_message(exc: KeyboardInterrupt) -> str:
     from dicpipe.io.atomic import written_outputs
 
@@ -191,6 +209,8 @@ class _CommandScope:
         if self.outermost:
             begin_command()
             warnings.showwarning = _show_warning
+            self.previous_unraisablehook = sys.unraisablehook
+            sys.unraisablehook = _quiet_lost_interrupts(sys.unraisablehook)
             if threading.current_thread() is threading.main_thread():
                 if hasattr(signal, "SIGTERM"):
                     self.previous_handlers[signal.SIGTERM] = signal.signal(signal.SIGTERM, _raise_terminated)
@@ -210,6 +230,7 @@ class _CommandScope:
             remove_created_folders()
         if self.outermost:
             end_command()
+            sys.unraisablehook = self.previous_unraisablehook
         for signum, handler in self.previous_handlers.items():
             signal.signal(signum, handler)
         return False

@@ -368,6 +368,28 @@ def test_an_interrupt_raised_through_exec_ends_with_status_130(tmp_path):
     assert done.returncode == 130 and done.stderr == "Error: Interrupted; no output was written.\n", done
 
 
+def test_a_signal_whose_exception_python_cannot_raise_prints_no_traceback(tmp_path):
+    """SIGTERM handled inside a ``__del__`` (or an import-lock weakref callback): exit 143, one sentence."""
+    (tmp_path / "lost_signal_command.py").write_text(
+        "import os, signal\n"
+        "import typer\n"
+        "from dicpipe.cli._common import handle_errors\n"
+        "from dicpipe.io.atomic import atomic_outputs\n"
+        "class Dropped:\n"
+        "    def __del__(self):\n"
+        "        os.kill(os.getpid(), signal.SIGTERM)  # its handler raises here, where Python cannot\n"
+        "def body():\n"
+        "    Dropped()\n"
+        "    with atomic_outputs(['out.txt']) as (tmp,):\n"
+        "        tmp.write_text('written after the signal')\n"
+        "app = typer.Typer()\n"
+        "app.command()(handle_errors(body))\n"
+        "app()\n")
+    done = subprocess.run([sys.executable, "-m", "lost_signal_command"], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 143 and done.stderr == "Error: Terminated (SIGTERM); no output was written.\n", done
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lost_signal_command.py"]
+
+
 def test_an_interrupted_sequence_says_what_it_wrote(tmp_path):
     frames = tmp_path / "frames"
     frames.mkdir()
