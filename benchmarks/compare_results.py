@@ -1,0 +1,205 @@
+"""Byte comparison of correlate results between two checkouts of dicpipe.
+
+Run it once with each checkout on ``PYTHONPATH`` (``--save DIR``), then compare the two
+folders (``--compare OLD NEW``)::
+
+    PYTHONPATH=/tmp/old python benchmarks/compare_results.py --save /tmp/cmp/old
+    PYTHONPATH=.        python benchmarks/compare_results.py --save /tmp/cmp/new
+    python benchmarks/compare_results.py --compare /tmp/cmp/old /tmp/cmp/new
+
+Each case (pairs on a simulated pair, ``sample_data/`` and the real sets of
+``DICPIPE_REALDATA``, sequences in each reference mode) writes its arrays to ``CASE.npz``
+and its meta, without timings and versions, to ``CASE.json``. The comparison says, per
+case, whether every array is bit-identical (``np.array_equal`` with NaN equal to NaN, same
+dtype) and lists the meta keys that differ.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+REALDATA = Path(os.environ.get("DICPIPE_REALDATA", REPO.parent / "shared" / "realdata"))
+# meta entries that depend on the clock or the installed packages
+VOLATILE = {"timings", "versions", "seconds"}
+
+
+def _image(path: Path) -> np.ndarray:
+    from dicpipe.io.images import read_image
+
+    return read_image(path).data
+
+
+def _simulated() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    from dicpipe.simulate.pair import simulate_pair
+
+    demo = simulate_pair(width=256, field="cantilever", speckle_size=0.02, speckle_spacing=0.02, blur_sigma=0.8,
+                         seed=1)
+    moved = simulate_pair(width=240, field="translation", field_params={"u": 13.4, "v": -9.7}, speckle_size=0.02,
+                          speckle_spacing=0.02, blur_sigma=0.8, seed=2)
+    return demo.reference, demo.deformed, moved.reference, moved.deformed
+
+
+def _pair_cases():
+    from dicpipe.correlate.pipeline import CorrelateOptions as O
+
+    sim_ref, sim_def, big_ref, big_def = _simulated()
+    sample_ref, sample_def = _image(REPO / "sample_data" / "reference.tif"), _image(REPO / "sample_data" / "deformed.tif")
+    yield "sim_extended", sim_ref, sim_def, O(step=8), None
+    yield "sim_basic", sim_ref, sim_def, O(method="basic", step=8), None
+    yield "sim_quadratic", sim_ref, sim_def, O(step=8, shape_function="quadratic"), None
+    yield "sim_curvature_prefilter", sim_ref, sim_def, O(step=6, curvature_correction=True, prefilter_sigma=1.0), None
+    yield "sim_large_auto", big_ref, big_def, O(step=8), None
+    yield "sim_large_basic", big_ref, big_def, O(method="basic", step=8), None
+    yield "sim_large_features", big_ref, big_def, O(step=8, initial_guess="features"), None
+    yield "sim_large_seeded_stride1", big_ref, big_def, O(step=8, initial_guess="seeded", search_stride=1), None
+    yield "sample_extended", sample_ref, sample_def, O(), None
+    yield "sample_basic", sample_ref, sample_def, O(method="basic"), None
+    yield "sample_search_forced", sample_ref, sample_def, O(initial_guess="search", step=7), None
+    mask = np.zeros(sample_ref.shape, np.uint8)
+    mask[30:220, 40:200] = 1
+    yield "sample_mask", sample_ref, sample_def, O(step=6), mask
+    if not REALDATA.is_dir():
+        return
+    speckle = REALDATA / "opencorr_speckle_affine"
+    pattern = _image(speckle / "Pattern_1.bmp")
+    for kind in ("Translation", "Tension", "Shear"):
+        yield f"opencorr_{kind.lower()}", pattern, _image(speckle / f"Pattern_1_{kind}.bmp"), O(step=10), None
+    yield "opencorr_translation_basic", pattern, _image(speckle / "Pattern_1_Translation.bmp"), O(method="basic", step=10), None
+    yield "opencorr_shear_seeded", pattern, _image(speckle / "Pattern_1_Shear.bmp"), O(step=10, initial_guess="seeded"), None
+    rotation = REALDATA / "opencorr_rotation_170deg"
+    yield ("opencorr_rotation_auto", _image(rotation / "rotation_000.tif"), _image(rotation / "rotation_170.tif"),
+           O(step=12), None)
+    dog = REALDATA / "mudic_tensile_dogbone"
+    dog_ref, dog_170 = _image(dog / "ut_151.tif"), _image(dog / "ut_170.tif")
+    yield "dogbone_roi", dog_ref, dog_170, O(step=8, roi=(316, 209, 523, 1055)), None
+    yield "dogbone_whole", dog_ref, dog_170, O(step=16), None
+    yield "dogbone_roi_basic", dog_ref, dog_170, O(method="basic", step=10, roi=(316, 209, 523, 1055)), None
+
+
+def _sequence_cases():
+    from dicpipe.correlate.pipeline import CorrelateOptions as O
+    from dicpipe.simulate.pair import simulate_pair
+
+    # a large motion that grows a little per image: the previous solution seeds the next
+    moves = [simulate_pair(width=240, field="translation", field_params={"u": u, "v": v}, speckle_size=0.02,
+                           speckle_spacing=0.02, blur_sigma=0.8, seed=2) for u, v in ((13.4, -9.7), (13.6, -9.8))]
+    for mode in ("fixed", "incremental"):
+        yield (f"sim_sequence_{mode}", moves[0].reference, [move.deformed for move in moves], O(step=8), mode)
+    if not REALDATA.is_dir():
+        return
+    dog = REALDATA / "mudic_tensile_dogbone"
+    frames = [dog / "ut_170.tif", dog / "ut_190.tif"]
+    for mode in ("fixed", "incremental", "every:1"):
+        yield (f"dogbone_sequence_{mode.replace(':', '')}", _image(dog / "ut_151.tif"), frames,
+               O(step=10, roi=(316, 209, 523, 1055)), mode)
+    speckle = REALDATA / "opencorr_speckle_affine"
+    frames = [speckle / "Pattern_1_Translation.bmp", speckle / "Pattern_1_Tension.bmp", speckle / "Pattern_1_Shear.bmp"]
+    for mode in ("fixed", "incremental", "every:2"):
+        yield f"opencorr_sequence_{mode.replace(':', '')}", _image(speckle / "Pattern_1.bmp"), frames, O(step=12), mode
+
+
+def _strip(meta):
+    if isinstance(meta, dict):
+        return {k: _strip(v) for k, v in meta.items() if k not in VOLATILE}
+    if isinstance(meta, list):
+        return [_strip(v) for v in meta]
+    return meta
+
+
+def _save_field(field, path: Path) -> None:
+    arrays = {"x": field.x, "y": field.y, "u": field.u, "v": field.v, "valid": field.valid, "status": field.status,
+              "zncc": field.zncc, "iterations": field.iterations}
+    arrays.update({f"gradient_{k}": v for k, v in (field.gradients or {}).items()})
+    arrays.update({f"extra_{k}": v for k, v in (field.extras or {}).items()})
+    np.savez(path.with_suffix(".npz"), **arrays)
+    path.with_suffix(".json").write_text(json.dumps(_strip(field.meta), indent=1, sort_keys=True, default=str))
+
+
+def save(folder: Path, only: list[str] | None) -> None:
+    from dicpipe.correlate.pipeline import correlate_pair
+    from dicpipe.correlate.sequence import correlate_sequence
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, reference, deformed, options, mask in _pair_cases():
+        if only and name not in only:
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            field = correlate_pair(reference, deformed, options, mask=mask)
+        _save_field(field, folder / name)
+        print(name, field.meta["initial_guess_strategy"], field.meta["n_valid"], flush=True)
+    for name, reference, paths, options, mode in _sequence_cases():
+        if only and name not in only:
+            continue
+        loaders = [lambda p=p: p if isinstance(p, np.ndarray) else _image(p) for p in paths]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            results = correlate_sequence(reference, loaders, options, reference_mode=mode)
+        for result in results:
+            if result.field is None:
+                (folder / f"{name}_{result.index}.json").write_text(json.dumps({"error": result.error}))
+            else:
+                _save_field(result.field, folder / f"{name}_{result.index}")
+        print(name, [r.field.meta["initial_guess_strategy"] if r.field else r.error for r in results], flush=True)
+
+
+def _meta_differences(old, new, prefix: str = "") -> list[str]:
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for key in sorted(set(old) | set(new)):
+            if key not in old or key not in new:
+                out.append(f"{prefix}{key} ({'added' if key in new else 'removed'})")
+            else:
+                out += _meta_differences(old[key], new[key], f"{prefix}{key}.")
+        return out
+    return [] if old == new else [prefix.rstrip(".")]
+
+
+def compare(old: Path, new: Path) -> int:
+    bad = 0
+    names = sorted({p.stem for p in old.glob("*.json")} | {p.stem for p in new.glob("*.json")})
+    for name in names:
+        problems = []
+        old_npz, new_npz = old / f"{name}.npz", new / f"{name}.npz"
+        if old_npz.exists() != new_npz.exists():
+            problems.append("result missing on one side")
+        elif old_npz.exists():
+            with np.load(old_npz) as a, np.load(new_npz) as b:
+                if set(a.files) != set(b.files):
+                    problems.append(f"arrays differ: {sorted(set(a.files) ^ set(b.files))}")
+                for key in sorted(set(a.files) & set(b.files)):
+                    if a[key].dtype != b[key].dtype or not np.array_equal(a[key], b[key], equal_nan=a[key].dtype.kind == "f"):
+                        problems.append(f"array {key} differs")
+        meta_old = json.loads((old / f"{name}.json").read_text()) if (old / f"{name}.json").exists() else None
+        meta_new = json.loads((new / f"{name}.json").read_text()) if (new / f"{name}.json").exists() else None
+        differing = _meta_differences(meta_old, meta_new)
+        if differing:
+            problems.append("meta differs: " + ", ".join(differing))
+        bad += bool(problems)
+        print(f"{name}: {'identical' if not problems else '; '.join(problems)}")
+    print(f"{len(names) - bad} of {len(names)} results identical (arrays bit for bit, meta without {sorted(VOLATILE)})")
+    return 1 if bad else 0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--save", type=Path, help="folder to write this checkout's results to")
+    parser.add_argument("--only", action="append", help="run only this case (repeatable)")
+    parser.add_argument("--compare", type=Path, nargs=2, metavar=("OLD", "NEW"))
+    args = parser.parse_args()
+    if args.save:
+        save(args.save, args.only)
+    if args.compare:
+        sys.exit(compare(*args.compare))
+
+
+if __name__ == "__main__":
+    main()
