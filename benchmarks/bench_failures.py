@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-import dicpipe.correlate.pipeline as pipeline
+import dicpipe.correlate.grid as grid_checks
 from dicpipe.correlate import CorrelateOptions, correlate_pair
 from dicpipe.correlate.sequence import correlate_sequence
 from dicpipe.io.images import read_image
@@ -182,12 +182,12 @@ def section_flags(realdata: Path, step: int = 10) -> None:
         deformed = read_image(folder / deformed_name).data
         options = CorrelateOptions(step=step)
         flagged = _quiet(correlate_pair, reference, deformed, options)
-        saved = pipeline.BACKGROUND_MIN_FRACTION
-        pipeline.BACKGROUND_MIN_FRACTION = 2.0  # the rule disabled: never enough weak points
+        saved = grid_checks.BACKGROUND_MIN_FRACTION
+        grid_checks.BACKGROUND_MIN_FRACTION = 2.0  # the rule disabled: never enough weak points
         try:
             plain = _quiet(correlate_pair, reference, deformed, options)
         finally:
-            pipeline.BACKGROUND_MIN_FRACTION = saved
+            grid_checks.BACKGROUND_MIN_FRACTION = saved
         background = flagged.meta["background"]
         lost = plain.valid & (flagged.status == 3) & (plain.status != 3)
         rows.append([label, background["noise_sigma"], background["n_weak"], background["n_flagged"],

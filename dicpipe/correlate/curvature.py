@@ -447,3 +447,78 @@ def affine_model_error(x: np.ndarray, y: np.ndarray, valid: np.ndarray, gradient
             error[part] = np.einsum("kij,kj->ki", flat_sensitivity[part].astype(np.float64), flat_terms[part])
         error_u, error_v = error[:, 0].reshape(terms.shape[:-1]), error[:, 1].reshape(terms.shape[:-1])
     return CurvatureCorrection(error_u=error_u, error_v=error_v, second_derivatives=second, window_points=half)
+
+
+@dataclass(frozen=True)
+class CorrectedField:
+    """The displacement after :func:`correct_measured_field`.
+
+    Attributes
+    ----------
+    u, v : ndarray
+        Corrected where ``model_error_u``/``model_error_v`` are finite, as measured elsewhere.
+    model_error_u, model_error_v : ndarray
+        The subtracted model error (NaN where none was estimated).
+    info : dict
+        ``meta["curvature_correction"]``: window (px and points), corrected and uncorrected
+        counts, mean and largest correction (px).
+    warning : str or None
+        One sentence when most valid points were left uncorrected.
+    """
+
+    u: np.ndarray
+    v: np.ndarray
+    model_error_u: np.ndarray
+    model_error_v: np.ndarray
+    info: dict
+    warning: str | None
+
+
+def correct_measured_field(x: np.ndarray, y: np.ndarray, valid: np.ndarray, u: np.ndarray, v: np.ndarray,
+                           gradients: dict[str, np.ndarray], reference_gradients, *, subset_size: int,
+                           window: int) -> CorrectedField:
+    """Subtract the affine shape function's model error from a measured Extended DIC field.
+
+    Each valid subset's own sensitivity (:func:`subset_model_sensitivity`, from the
+    reference's gradients) and the second derivatives fitted to the measured gradients
+    (:func:`affine_model_error`) give the error at each valid point.
+
+    Parameters
+    ----------
+    x, y : ndarray of int, grid shape
+        Grid positions.
+    valid : ndarray of bool
+    u, v : ndarray
+        The measured displacement (NaN where not valid).
+    gradients : dict
+        ``dudx, dudy, dvdx, dvdy`` as measured.
+    reference_gradients : PreparedReference
+        ``grad_x, grad_y`` of the whole reference (:func:`dicpipe.correlate.icgn.prepare_reference`).
+    subset_size, window : int
+        Subset side and fit window (px).
+    """
+    sensitivity = np.full(valid.shape + (2, 6), np.nan, dtype=np.float32)  # float32: 192 MB at 4e6 points
+    sensitivity[valid] = subset_model_sensitivity(reference_gradients.grad_x, reference_gradients.grad_y,
+                                                  x[valid], y[valid], subset_size=subset_size)
+    correction = affine_model_error(x.astype(np.float64), y.astype(np.float64), valid, gradients,
+                                    subset_size=subset_size, window=window, sensitivity=sensitivity)
+    corrected = valid & np.isfinite(correction.error_u) & np.isfinite(correction.error_v)
+    u = np.where(corrected, u - np.nan_to_num(correction.error_u), u)
+    v = np.where(corrected, v - np.nan_to_num(correction.error_v), v)
+    magnitude = np.hypot(correction.error_u, correction.error_v)[corrected]
+    info = {
+        "window_px": int(window),
+        "window_points": int(correction.window_points),
+        "n_corrected": int(np.count_nonzero(corrected)),
+        # valid points whose window held too few valid neighbours keep the affine value
+        "n_uncorrected": int(np.count_nonzero(valid & ~corrected)),
+        "mean_correction_px": float(magnitude.mean()) if magnitude.size else 0.0,
+        "max_correction_px": float(magnitude.max()) if magnitude.size else 0.0,
+    }
+    warning = None
+    if info["n_uncorrected"] > info["n_corrected"]:
+        warning = (f"--curvature-correction left {info['n_uncorrected']} of {int(np.count_nonzero(valid))} valid "
+                   f"points uncorrected: their {window} px windows hold too few valid neighbours to fit the second "
+                   f"derivatives (a grid one or two points wide, or isolated points).")
+    return CorrectedField(u=u, v=v, model_error_u=np.where(corrected, correction.error_u, np.nan),
+                          model_error_v=np.where(corrected, correction.error_v, np.nan), info=info, warning=warning)

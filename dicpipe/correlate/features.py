@@ -114,7 +114,7 @@ def feature_affine(reference: np.ndarray, deformed: np.ndarray, *, reference_mas
     AffineGuess
         ``ok`` is False (and the map NaN) with fewer than 12 inliers.
     """
-    import cv2
+    import cv2  # OpenCV deferred: the CLI's --help and usage errors load no numerical library
 
     cv2.setRNGSeed(int(seed))
     reference = np.asarray(reference, dtype=np.float32)

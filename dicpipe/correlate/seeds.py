@@ -34,6 +34,11 @@ from dicpipe.fields import Status
 # solve(flat_indices, initial (K, P)) -> (params (K, P), zncc (K,), status (K,), iterations (K,))
 Solver = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
 
+# A whole-image peak counts as a match only when it exceeds every other place of the deformed
+# image by this much (the seeds of dicpipe.correlate.guesses.seeded, the background probes of
+# dicpipe.correlate.grid.find_background).
+SEED_MIN_PEAK_GAP = 0.1
+
 # 4-neighbours on the grid: (row offset, column offset).
 _NEIGHBOURS = ((-1, 0), (1, 0), (0, -1), (0, 1))
 
@@ -131,7 +136,7 @@ def global_seed(reference: np.ndarray, deformed: np.ndarray, x: int, y: int, *, 
         ``u, v`` (px), the peak ZNCC, the second peak's ZNCC, the window side used, and
         ``ok`` (False if nothing could be evaluated).
     """
-    import cv2
+    import cv2  # OpenCV deferred: the CLI's --help and usage errors load no numerical library
 
     height, width = reference.shape
     wanted = max(int(subset_size), int(window_size or subset_size))

@@ -50,6 +50,7 @@ doi:10.1016/j.optlaseng.2013.10.014.
 from __future__ import annotations
 
 import math
+import multiprocessing
 import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor
@@ -60,6 +61,9 @@ import numpy as np
 
 from dicpipe import threads
 from dicpipe.errors import DicpipeError, ParameterError
+from dicpipe.correlate.grid import background_warning
+from dicpipe.correlate.pipeline import CorrelateOptions, check_image, correlate_pair
+from dicpipe.correlate.sampling import field_params, grid_axes, sample_field
 from dicpipe.fields import GRADIENT_NAMES, DisplacementField, Status
 
 REFERENCE_MODES_HELP = "fixed, incremental or every:N"
@@ -87,120 +91,6 @@ def parse_reference_mode(text: str) -> int | None:
             return int(number)
     msg = f"--reference-mode must be {REFERENCE_MODES_HELP} (N a whole number >= 1), not {text!r}."
     raise ParameterError(msg)
-
-
-def _grid_axes(field: DisplacementField) -> tuple[float, float, float, float]:
-    """Origin and spacing ``(x0, dx, y0, dy)`` of a field's regular grid."""
-    x, y = np.asarray(field.x, float), np.asarray(field.y, float)
-    dx = float(x[0, 1] - x[0, 0]) if x.shape[1] > 1 else 1.0
-    dy = float(y[1, 0] - y[0, 0]) if y.shape[0] > 1 else 1.0
-    return float(x[0, 0]), dx, float(y[0, 0]), dy
-
-
-def field_params(field: DisplacementField) -> np.ndarray:
-    """``[u, v, dudx, dudy, dvdx, dvdy]`` per grid point, shape (n_rows, n_cols, 6).
-
-    Gradients are 0 when the field has none (Basic DIC); NaN wherever ``valid`` is False.
-    """
-    params = np.zeros(field.u.shape + (6,))
-    params[..., 0] = field.u
-    params[..., 1] = field.v
-    if field.gradients is not None:
-        for k, name in enumerate(GRADIENT_NAMES):
-            params[..., 2 + k] = field.gradients[name]
-    params[~np.asarray(field.valid, bool)] = np.nan
-    return params
-
-
-def sample_field(field: DisplacementField, x: np.ndarray, y: np.ndarray, *, reach: float = 0.0
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Interpolate a field bilinearly on its regular grid at positions ``(x, y)``.
-
-    A position that coincides with a grid line uses only the nodes on that line, so a
-    node's own value is returned exactly at the node. Where a corner of the position's
-    grid cell is invalid, the nearest valid corner within ``reach`` px (in x and in y)
-    gives the value by its own first-order shape function,
-    ``u = u_node + dudx (x - x_node) + dudy (y - y_node)`` (likewise ``v``): with ``reach``
-    = half the subset this stays inside the area that the node's subset measured.
-
-    Parameters
-    ----------
-    field : DisplacementField
-        On a regular grid (as :func:`~dicpipe.correlate.pipeline.correlate_pair` makes).
-    x, y : ndarray
-        Positions (px), any shape.
-    reach : float
-        See above; 0 (default) uses only complete cells.
-
-    Returns
-    -------
-    params : ndarray, shape (K, 6)
-        ``[u, v, dudx, dudy, dvdx, dvdy]`` (gradients 0 for a field without them); NaN
-        where ``ok`` is False.
-    ok : ndarray of bool, shape (K,)
-        The position lies inside the grid and every node it needs is valid.
-    status : ndarray of int8, shape (K,)
-        OK; LEFT_IMAGE outside the grid; else the status of an invalid node it needs.
-    """
-    x = np.asarray(x, float).ravel()
-    y = np.asarray(y, float).ravel()
-    n_rows, n_cols = field.shape
-    x0, dx, y0, dy = _grid_axes(field)
-    params = field_params(field).reshape(-1, 6)
-    field_status = np.asarray(field.status, np.int8).ravel()
-    fx = (x - x0) / dx
-    fy = (y - y0) / dy
-    finite = np.isfinite(fx) & np.isfinite(fy)
-    inside = finite & (fx >= 0) & (fx <= n_cols - 1) & (fy >= 0) & (fy <= n_rows - 1)
-    fx = np.where(inside, fx, 0.0)
-    fy = np.where(inside, fy, 0.0)
-    col0 = np.minimum(np.floor(fx).astype(np.int64), n_cols - 1)
-    row0 = np.minimum(np.floor(fy).astype(np.int64), n_rows - 1)
-    tx = fx - col0
-    ty = fy - row0
-    col1 = np.where(tx > 0, np.minimum(col0 + 1, n_cols - 1), col0)
-    row1 = np.where(ty > 0, np.minimum(row0 + 1, n_rows - 1), row0)
-    corners = [(row0, col0, (1 - tx) * (1 - ty)), (row0, col1, tx * (1 - ty)),
-               (row1, col0, (1 - tx) * ty), (row1, col1, tx * ty)]
-    result = np.zeros((x.size, 6))
-    ok = inside.copy()
-    status = np.where(inside, int(Status.OK), int(Status.LEFT_IMAGE)).astype(np.int8)
-    for row, col, weight in corners:
-        index = row * n_cols + col
-        node = params[index]
-        node_ok = np.isfinite(node[:, 0])
-        bad = ok & ~node_ok
-        status[bad] = field_status[index[bad]]
-        ok &= node_ok
-        result += weight[:, None] * np.where(node_ok[:, None], node, 0.0)
-    if reach > 0 and not ok.all():
-        # first-order extrapolation from the nearest valid corner whose subset holds the position
-        best = np.full(x.size, np.inf)
-        best_index = np.full(x.size, -1, np.int64)
-        for row, col, _ in corners:
-            index = row * n_cols + col
-            node_ok = np.isfinite(params[index, 0])
-            distance_x = np.abs(x - (x0 + col * dx))
-            distance_y = np.abs(y - (y0 + row * dy))
-            near = inside & ~ok & node_ok & (distance_x <= reach) & (distance_y <= reach)
-            distance = np.hypot(distance_x, distance_y)
-            better = near & (distance < best)
-            best[better] = distance[better]
-            best_index[better] = index[better]
-        use = best_index >= 0
-        if use.any():
-            node = params[best_index[use]]
-            offset_x = x[use] - (x0 + (best_index[use] % n_cols) * dx)
-            offset_y = y[use] - (y0 + (best_index[use] // n_cols) * dy)
-            extrapolated = node.copy()
-            extrapolated[:, 0] += node[:, 2] * offset_x + node[:, 3] * offset_y
-            extrapolated[:, 1] += node[:, 4] * offset_x + node[:, 5] * offset_y
-            result[use] = extrapolated
-            ok[use] = True
-    status[ok] = Status.OK
-    status[~ok & (status == Status.OK)] = Status.NO_INITIAL_GUESS
-    result[~ok] = np.nan
-    return result, ok, status
 
 
 def accumulate(previous: DisplacementField, increment: DisplacementField, *, reach: float | None = None
@@ -276,7 +166,7 @@ def accumulate(previous: DisplacementField, increment: DisplacementField, *, rea
         gradients = {name: np.where(ok, g_total[:, k], np.nan).reshape(shape)
                      for k, name in enumerate(GRADIENT_NAMES)}
     # nearest node of the increment for the diagnostics
-    x0, dx, y0, dy = _grid_axes(increment)
+    x0, dx, y0, dy = grid_axes(increment)
     n_rows, n_cols = increment.shape
     col = np.clip(np.rint((np.nan_to_num(sx) - x0) / dx), 0, n_cols - 1).astype(np.int64)
     row = np.clip(np.rint((np.nan_to_num(sy) - y0) / dy), 0, n_rows - 1).astype(np.int64)
@@ -338,7 +228,7 @@ def _material_mask(total: DisplacementField, image_shape: tuple[int, int], *, su
     one step around isolated valid points), widened by half a subset: the first reference's
     subsets reach that far beyond its outermost points.
     """
-    import cv2
+    import cv2  # OpenCV deferred: the CLI's --help and usage errors load no numerical library
 
     height, width = image_shape
     mask = np.zeros((height, width), np.uint8)
@@ -396,8 +286,6 @@ def _load(loader: FrameLoader, shape: tuple[int, int]) -> np.ndarray:
 
 
 def _fixed_worker(reference: np.ndarray, loader: FrameLoader, options, mask) -> tuple:
-    from dicpipe.correlate.pipeline import correlate_pair
-
     started = time.perf_counter()
     try:
         image = _load(loader, reference.shape)
@@ -414,8 +302,6 @@ def _report_background(field: DisplacementField, index: int, reported: bool) -> 
     info = field.meta.get("background") or {}
     if reported or not info.get("n_flagged"):
         return reported
-    from dicpipe.correlate.pipeline import background_warning
-
     warnings.warn(f"Image {index}: {background_warning(info)}", stacklevel=3)
     return True
 
@@ -464,8 +350,6 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
     list of FrameResult
         In the order of ``frames``.
     """
-    from dicpipe.correlate.pipeline import CorrelateOptions, _check_image, correlate_pair
-
     options = CorrelateOptions() if options is None else options
     refresh = parse_reference_mode(reference_mode)
     if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
@@ -474,7 +358,7 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
     if len(frames) == 0:
         msg = "The sequence has no deformed image."
         raise ParameterError(msg)
-    reference = _check_image("reference", reference)
+    reference = check_image("reference", reference)
     completed = dict(completed or {})
     if completed and refresh is not None:
         msg = (f"Completed images can be kept only in fixed mode; in {reference_mode} mode each image depends "
@@ -502,8 +386,6 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
 
     background_reported = False
     if refresh is None and jobs > 1 and n_frames > 1:
-        import multiprocessing
-
         # spawn, not fork: a forked child of a process whose OpenCV / BLAS threads hold locks
         # can deadlock (seen here with the fork start method)
         context = multiprocessing.get_context("spawn")
@@ -611,7 +493,7 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
         last_relative = relative
         since_refresh += 1
         if refresh is not None and since_refresh >= refresh:
-            current_image = _check_image("deformed", image)
+            current_image = check_image("deformed", image)
             current_index = index
             current_total = field
             current_mask = _material_mask(field, reference.shape, subset_size=options.subset_size)

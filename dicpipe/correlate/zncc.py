@@ -39,13 +39,14 @@ Reconstruction of Displacement Fields by using DISTRESS Simulator".
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable, Literal
 
 import numpy as np
 
 from dicpipe import threads
-from dicpipe.correlate.grid import box_sums, integral_image
+from dicpipe.correlate.boxsum import box_sums, integral_image
 from dicpipe.errors import ParameterError
 from dicpipe.fields import Status
 
@@ -134,7 +135,7 @@ def estimate_search_cost(*, n_points: int, crop_area: int, subset_size: int,
 def _scores_template(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: np.ndarray,
                      guess_x: np.ndarray, guess_y: np.ndarray, half: int, radius: int) -> np.ndarray:
     """ZNCC volume (N, 2R+1, 2R+1) by one cv2.matchTemplate call per point."""
-    import cv2
+    import cv2  # OpenCV deferred: the CLI's --help and usage errors load no numerical library
 
     height, width = deformed.shape
     side = 2 * radius + 1
@@ -246,8 +247,6 @@ def _scores_box(ref_norm: np.ndarray, def_norm: np.ndarray, sum_g_image: np.ndar
     if workers == 1:
         score_offsets(offsets)
     else:
-        from concurrent.futures import ThreadPoolExecutor
-
         with ThreadPoolExecutor(max_workers=workers) as pool:
             for job in [pool.submit(score_offsets, offsets[w::workers]) for w in range(workers)]:
                 job.result()
@@ -548,7 +547,7 @@ def image_noise_sigma(image: np.ndarray) -> float:
     >>> abs(image_noise_sigma(image) - 3.0) < 0.2
     True
     """
-    import cv2
+    import cv2  # OpenCV deferred: the CLI's --help and usage errors load no numerical library
 
     values = np.asarray(image, dtype=np.float32)  # exact for 8- and 16-bit grey levels and their responses
     if values.ndim != 2 or min(values.shape) < 3:
@@ -621,7 +620,7 @@ def warp_zncc(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: np.
     >>> round(float(scores[0]), 6), bool(scores[1] < 0.5)
     (1.0, True)
     """
-    import cv2
+    import cv2  # OpenCV deferred: the CLI's --help and usage errors load no numerical library
 
     reference = np.ascontiguousarray(reference, dtype=np.float32)
     deformed = np.ascontiguousarray(deformed, dtype=np.float32)

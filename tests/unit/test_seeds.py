@@ -209,10 +209,11 @@ def test_a_larger_seed_window_makes_an_ambiguous_peak_unique():
 
 
 def test_a_wrong_seed_that_stalls_propagation_is_followed_by_another_round(monkeypatch):
+    import dicpipe.correlate.guesses.seeded as seeded
     import dicpipe.correlate.pipeline as pipeline
 
     reference, deformed = _planted_copy_pair()
-    monkeypatch.setattr(pipeline, "SEED_WINDOW_FACTOR", 1)  # subset-size seeds: the first is fooled
+    monkeypatch.setattr(seeded, "SEED_WINDOW_FACTOR", 1)  # subset-size seeds: the first is fooled
     options = pipeline.CorrelateOptions(method="basic", subset_size=21, step=20, initial_guess="seeded",
                                         seed_point=(120, 120))
     field = pipeline.correlate_pair(reference, deformed, options)
@@ -221,7 +222,7 @@ def test_a_wrong_seed_that_stalls_propagation_is_followed_by_another_round(monke
     assert field.meta["seed"]["rounds"] >= 2 and field.meta["seed"]["rejected"] == 1
     # the same points as from a unique seed (measured 97 of 121 both ways: the top row and the
     # right column leave the image, the planted copy spoils 3 points)
-    monkeypatch.setattr(pipeline, "SEED_WINDOW_FACTOR", 3)
+    monkeypatch.setattr(seeded, "SEED_WINDOW_FACTOR", 3)
     unique = pipeline.correlate_pair(reference, deformed, options)
     assert unique.meta["seed"]["rounds"] == 1 and unique.valid.sum() == 97
     assert abs(int(field.valid.sum()) - int(unique.valid.sum())) <= 2

@@ -1,0 +1,129 @@
+"""The result of :func:`dicpipe.correlate.pipeline.correlate_pair`: arrays, meta and warnings.
+
+:func:`assemble_field` turns the solution of a
+:class:`~dicpipe.correlate.guesses.state.GuessState` into a
+:class:`~dicpipe.fields.DisplacementField` (NaN wherever ``status`` is not OK), with the
+optional curvature correction (:func:`dicpipe.correlate.curvature.correct_measured_field`)
+and the run's ``meta``.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+
+from dicpipe import __version__
+from dicpipe.correlate.grid import PointChecks, background_warning
+from dicpipe.correlate.guesses.state import GuessState
+from dicpipe.fields import GRADIENT_NAMES, SECOND_DERIVATIVE_NAMES, DisplacementField, Status
+
+
+def versions() -> dict[str, str]:
+    """The versions of dicpipe and the numerical libraries it ran with."""
+    import cv2  # OpenCV and SciPy deferred: the CLI's --help and usage errors load no numerical library
+    import scipy
+
+    return {"dicpipe": __version__, "numpy": np.__version__, "opencv": cv2.__version__, "scipy": scipy.__version__}
+
+
+def _warn_background(state: GuessState, info: dict, valid: np.ndarray) -> None:
+    """The flagged background's warning, with the box around the measured points."""
+    kept = valid if valid.any() else state.candidates
+    half, x, y = state.grid.half, state.grid.x, state.grid.y
+    info["measured_box"] = [int(x[kept].min() - half), int(y[kept].min() - half),
+                            int(x[kept].max() + half + 1), int(y[kept].max() + half + 1)]
+    warnings.warn(background_warning(info), stacklevel=4)
+
+
+def _warn_nothing_measured(state: GuessState) -> None:
+    status, candidates = state.status, state.candidates
+    worst = max(((int(np.count_nonzero(status[candidates] == code)), Status(code).name)
+                 for code in np.unique(status[candidates])), default=(0, "none"))
+    tries = (state.info["seed"] or {}).get("tries", [])
+    best_seed = max((entry["zncc"] for entry in tries if entry.get("zncc") is not None), default=None)
+    hint = ""
+    if best_seed is not None:
+        hint = (f"; the best seed's whole-image peak reached ZNCC {best_seed:.2f} against "
+                f"--zncc-threshold {state.options.zncc_threshold:g} (images that correlate less, such as "
+                f"particle images, need lower --zncc-threshold and --seed-zncc-threshold)")
+    warnings.warn(f"No point could be measured; most of the {state.n_candidates} measurable points are "
+                  f"{worst[1]} (are the images of the same specimen?){hint}.", stacklevel=4)
+
+
+def _fields(state: GuessState, valid: np.ndarray, curvature_window: int | None):
+    """u, v, the gradients, the extras and ``meta["curvature_correction"]``."""
+    params = state.params
+    u = np.where(valid, params[:, :, 0], np.nan)
+    v = np.where(valid, params[:, :, 1], np.nan)
+    gradients = None
+    extras: dict[str, np.ndarray] = {}
+    if state.extended:
+        gradients = {name: np.where(valid, params[:, :, 2 + k], np.nan) for k, name in enumerate(GRADIENT_NAMES)}
+        if state.options.shape_function == "quadratic":
+            extras = {name: np.where(valid, params[:, :, 6 + k], np.nan)
+                      for k, name in enumerate(SECOND_DERIVATIVE_NAMES)}
+    if not (state.options.curvature_correction and valid.any()):
+        return u, v, gradients, extras, None
+    # SciPy deferred: the CLI's --help and usage errors, which import the pipeline, load no numerical library
+    from dicpipe.correlate.curvature import correct_measured_field
+
+    tick = time.perf_counter()
+    corrected = correct_measured_field(state.grid.x, state.grid.y, valid, u, v, gradients,
+                                       state.solver.reference_gradients(), subset_size=state.options.subset_size,
+                                       window=curvature_window)
+    extras["model_error_u"], extras["model_error_v"] = corrected.model_error_u, corrected.model_error_v
+    state.timings["curvature_correction"] = time.perf_counter() - tick
+    if corrected.warning:
+        warnings.warn(corrected.warning, stacklevel=4)
+    return corrected.u, corrected.v, gradients, extras, corrected.info
+
+
+def assemble_field(state: GuessState, *, strategy: str, checks: PointChecks, background: dict,
+                   started: float) -> DisplacementField:
+    """The :class:`~dicpipe.fields.DisplacementField` of a finished correlation, with its ``meta``.
+
+    Warns (once each) about a flagged background, about no point measured at all and about
+    a curvature correction that left most points uncorrected.
+    """
+    grid, status, iterations, timings, resolved = state.grid, state.status, state.iterations, state.timings, state.resolved
+    valid = status == Status.OK
+    if background["n_flagged"]:
+        _warn_background(state, background, valid)
+    if not valid.any():
+        _warn_nothing_measured(state)
+    u, v, gradients, extras, curvature_info = _fields(state, valid, resolved["curvature_window"])
+    zncc = np.where(np.isfinite(state.zncc), state.zncc, np.nan)
+    total = time.perf_counter() - started
+    timings["total"] = total
+    timings["per_point"] = total / state.n_candidates
+    meta = {
+        "method": state.options.method,
+        "options": resolved,
+        "image_shape": [int(state.reference.shape[0]), int(state.reference.shape[1])],
+        "grid_shape": [int(n) for n in grid.shape],
+        "roi": list(grid.roi),
+        "n_points": int(status.size),
+        "n_measurable": state.n_candidates,
+        "n_valid": int(np.count_nonzero(valid)),
+        "status_counts": {Status(code).name: int(np.count_nonzero(status == code)) for code in Status},
+        "initial_guess_strategy": strategy,
+        "search": state.info["search"],
+        "seed": state.info["seed"],
+        "initial_field": state.info["initial_field"],
+        "features": state.info["features"],
+        "propagation_waves": state.waves,
+        "mean_iterations": float(np.mean(iterations[valid])) if state.extended and valid.any() else 0.0,
+        "work": state.work,
+        "background": background,
+        "texture_floor": checks.texture_floor,
+        "dynamic_range": checks.dynamic_range,
+        "mask": state.mask is not None,
+        "curvature_correction": curvature_info,
+        "versions": versions(),
+        "timings": timings,
+    }
+    return DisplacementField(x=grid.x.astype(np.float64), y=grid.y.astype(np.float64), u=u, v=v, valid=valid,
+                             status=status, zncc=zncc, iterations=iterations, gradients=gradients, meta=meta,
+                             extras=extras)
