@@ -192,6 +192,43 @@ def _has_other_solved_neighbour(solved: np.ndarray, last_source: np.ndarray) -> 
     return found
 
 
+def _frontier_sources(solved: np.ndarray, open_points: np.ndarray, zncc: np.ndarray, *, layers: int,
+                      failed_from: np.ndarray, neighbour_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The next wave: for each open point near the solved ones, its source point and ring.
+
+    Layer 1: unsolved candidates next to a solved point take its parameters (the solved
+    neighbour of highest ZNCC), except from the neighbour ``failed_from`` they already failed
+    from once. Layers 2..``layers``: the next ring takes the source of its best
+    already-assigned neighbour, extrapolated with the source's gradients.
+
+    Returns ``source_of`` (flat index of the source, -1 where none; the point itself where
+    solved) and ``layer_of`` (the ring, 0 outside the wave), grid-shaped.
+    """
+    n_rows, n_cols = solved.shape
+    neighbour_offsets = np.array(_NEIGHBOURS)
+    source_of = np.where(solved, np.arange(solved.size).reshape(solved.shape), -1)
+    source_quality = np.where(solved, np.nan_to_num(zncc, nan=-1.0), -np.inf)
+    layer_of = np.zeros(solved.shape, np.int16)
+    for layer in range(1, layers + 1):
+        padded = np.pad(source_quality, 1, constant_values=-np.inf)
+        neighbour_quality = np.stack([padded[1 + dr:1 + dr + n_rows, 1 + dc:1 + dc + n_cols]
+                                      for dr, dc in _NEIGHBOURS])
+        if layer == 1:
+            # a retried point is not solved again from the neighbour it failed from
+            neighbour_quality[(neighbour_index == failed_from[None]) & (failed_from[None] >= 0)] = -np.inf
+        best = np.argmax(neighbour_quality, axis=0)
+        best_quality = np.take_along_axis(neighbour_quality, best[None], axis=0)[0]
+        new = open_points & (source_of < 0) & (best_quality > -np.inf)
+        if not new.any():
+            break
+        rows, cols = np.nonzero(new)
+        offsets = neighbour_offsets[best[rows, cols]]
+        source_of[rows, cols] = source_of[rows + offsets[:, 0], cols + offsets[:, 1]]
+        source_quality[rows, cols] = best_quality[rows, cols]
+        layer_of[rows, cols] = layer
+    return source_of, layer_of
+
+
 def propagate(x: np.ndarray, y: np.ndarray, *, candidates: np.ndarray, solved: np.ndarray,
               attempted: np.ndarray, params: np.ndarray, zncc: np.ndarray, status: np.ndarray,
               iterations: np.ndarray, solve: Solver, layers: int = 1,
@@ -239,35 +276,13 @@ def propagate(x: np.ndarray, y: np.ndarray, *, candidates: np.ndarray, solved: n
     waves = 0
     tries = np.zeros(x.shape, np.int8)
     last_source = np.full(x.size, -1, np.int64)
-    neighbour_offsets = np.array(_NEIGHBOURS)
     padded_index = np.pad(np.arange(x.size).reshape(x.shape), 1, constant_values=-1)
     neighbour_index = np.stack([padded_index[1 + dr:1 + dr + n_rows, 1 + dc:1 + dc + n_cols]
                                 for dr, dc in _NEIGHBOURS])
     while True:
-        # Layer 1: unsolved candidates next to a solved point take its parameters (the solved
-        # neighbour of highest ZNCC). Layers 2..``layers``: the next ring takes the source of
-        # its best already-assigned neighbour, extrapolated with the source's gradients.
-        source_of = np.where(solved, np.arange(x.size).reshape(x.shape), -1)
-        source_quality = np.where(solved, np.nan_to_num(zncc, nan=-1.0), -np.inf)
-        layer_of = np.zeros(x.shape, np.int16)
-        open_points = candidates & ~attempted
-        for layer in range(1, layers + 1):
-            padded = np.pad(source_quality, 1, constant_values=-np.inf)
-            neighbour_quality = np.stack([padded[1 + dr:1 + dr + n_rows, 1 + dc:1 + dc + n_cols]
-                                          for dr, dc in _NEIGHBOURS])
-            if layer == 1:
-                # a retried point is not solved again from the neighbour it failed from
-                neighbour_quality[(neighbour_index == last_source.reshape(x.shape)[None]) & (tries[None] == 1)] = -np.inf
-            best = np.argmax(neighbour_quality, axis=0)
-            best_quality = np.take_along_axis(neighbour_quality, best[None], axis=0)[0]
-            new = open_points & (source_of < 0) & (best_quality > -np.inf)
-            if not new.any():
-                break
-            rows, cols = np.nonzero(new)
-            offsets = neighbour_offsets[best[rows, cols]]
-            source_of[rows, cols] = source_of[rows + offsets[:, 0], cols + offsets[:, 1]]
-            source_quality[rows, cols] = best_quality[rows, cols]
-            layer_of[rows, cols] = layer
+        source_of, layer_of = _frontier_sources(solved, candidates & ~attempted, zncc, layers=layers,
+                                                failed_from=np.where(tries == 1, last_source.reshape(x.shape), -1),
+                                                neighbour_index=neighbour_index)
         frontier = layer_of > 0
         if not frontier.any():
             # The front has stopped: a point that failed once is retried from a solved

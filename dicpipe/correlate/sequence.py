@@ -285,25 +285,176 @@ def _load(loader: FrameLoader, shape: tuple[int, int]) -> np.ndarray:
     return image
 
 
+def correlate_frame(reference: np.ndarray, image: np.ndarray, options, *, mask: np.ndarray | None = None,
+                    initial_field=None, progress: Callable[[int, int], None] | None = None) -> DisplacementField:
+    """One image of a sequence against its reference: :func:`~dicpipe.correlate.pipeline.correlate_pair`.
+
+    The image's own warnings are silenced (the sequence reports a background once). A plain
+    function of arrays and options, so that a worker process (or a cluster) can run it.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return correlate_pair(reference, image, options, mask=mask, progress=progress, initial_field=initial_field)
+
+
 def _fixed_worker(reference: np.ndarray, loader: FrameLoader, options, mask) -> tuple:
     started = time.perf_counter()
     try:
-        image = _load(loader, reference.shape)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            field = correlate_pair(reference, image, options, mask=mask)
+        field = correlate_frame(reference, _load(loader, reference.shape), options, mask=mask)
         return field, None, time.perf_counter() - started
     except DicpipeError as exc:
         return None, str(exc).rstrip("."), time.perf_counter() - started
 
 
-def _report_background(field: DisplacementField, index: int, reported: bool) -> bool:
+def _report_background(field: DisplacementField, index: int, reported: bool, stacklevel: int = 3) -> bool:
     """Warn about a flagged background once per sequence (the images' own warnings are silenced)."""
     info = field.meta.get("background") or {}
     if reported or not info.get("n_flagged"):
         return reported
-    warnings.warn(f"Image {index}: {background_warning(info)}", stacklevel=3)
+    warnings.warn(f"Image {index}: {background_warning(info)}", stacklevel=stacklevel)
     return True
+
+
+class _Progress:
+    """``progress(done, total)`` over the images, each image's points a share of its step."""
+
+    scale = 1000
+
+    def __init__(self, progress: Callable[[int, int], None] | None, n_frames: int) -> None:
+        self.progress, self.total = progress, n_frames * self.scale
+
+    def frame(self, index: int) -> Callable[[int, int], None] | None:
+        if self.progress is None:
+            return None
+
+        def report(done: int, total: int) -> None:
+            fraction = done / total if total else 1.0
+            self.progress(index * self.scale + int(round(fraction * (self.scale - 1))), self.total)
+
+        return report
+
+    def frame_done(self, index: int) -> None:
+        if self.progress is not None:
+            self.progress((index + 1) * self.scale, self.total)
+
+
+def _check_sequence(frames, jobs) -> None:
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        msg = f"--jobs must be a whole number >= 1, not {jobs!r}."
+        raise ParameterError(msg)
+    if len(frames) == 0:
+        msg = "The sequence has no deformed image."
+        raise ParameterError(msg)
+
+
+def _fixed_in_processes(reference: np.ndarray, frames: Sequence[FrameLoader], options, mask, jobs: int,
+                        completed: dict, emit: Callable[[FrameResult], None], progress: _Progress) -> None:
+    """Fixed mode in ``jobs`` worker processes: the images are independent."""
+    # spawn, not fork: a forked child of a process whose OpenCV / BLAS threads hold locks
+    # can deadlock (seen here with the fork start method)
+    context = multiprocessing.get_context("spawn")
+    background_reported = False
+    # each worker gets its share of the thread budget before it loads NumPy (dicpipe.threads)
+    with ProcessPoolExecutor(max_workers=int(jobs), initializer=threads.set_thread_budget,
+                             initargs=(threads.worker_threads(int(jobs)),), mp_context=context) as pool:
+        futures = {index: pool.submit(_fixed_worker, reference, loader, options, mask)
+                   for index, loader in enumerate(frames) if index not in completed}
+        for index in range(len(frames)):
+            if index in completed:
+                emit(FrameResult(index=index, field=completed[index], error=None, reference=-1, seconds=0.0),
+                     callback=False)
+                continue
+            field, error, seconds = futures[index].result()
+            if field is not None:
+                field.meta["sequence"] = {"index": index, "reference_mode": "fixed", "reference": -1,
+                                          "seeded_from_previous": False, "seed_used": False}
+                background_reported = _report_background(field, index, background_reported, stacklevel=4)
+            emit(FrameResult(index=index, field=field, error=error, reference=-1, seconds=seconds))
+            progress.frame_done(index)
+
+
+class _References:
+    """The current reference of a sequence and the solutions that seed its next image."""
+
+    def __init__(self, reference: np.ndarray, refresh: int | None) -> None:
+        self.image = reference          # the current reference image
+        self.index = -1                 # its index (-1: the first reference)
+        self.total: DisplacementField | None = None   # its total field (None for the first reference)
+        self.mask: np.ndarray | None = None           # where the measured material lies in it
+        self.refresh = refresh
+        self.since_refresh = 0
+        self.last_relative: DisplacementField | None = None   # previous measurement against the current reference
+        self.last_increment: DisplacementField | None = None  # previous measurement, any reference
+        self.last_total: DisplacementField | None = None
+        self.before_last: DisplacementField | None = None     # the one before it, against the same reference
+
+    def keep_completed(self, field: DisplacementField) -> None:
+        """An image measured in an earlier run: it seeds the next image as it did then."""
+        self.before_last = self.last_relative
+        self.last_total = self.last_increment = self.last_relative = field
+
+    def frame_inputs(self, options, mask, shape: tuple[int, int]):
+        """The options, mask and initial guess of the next image against the current reference."""
+        if self.total is None:
+            guess = self.last_total if self.refresh is None else self.last_relative
+            if guess is not None and self.before_last is not None:
+                # the constant-rate guess first, the last solution where it is rejected
+                extrapolated = extrapolate(self.before_last, guess)
+                guess = guess if extrapolated is guess else [extrapolated, guess]
+            return options, mask, guess
+        roi = _displaced_roi(self.total, shape, subset_size=options.subset_size, step=options.step)
+        if roi is None:
+            msg = "no valid point of the reference grid is left to follow"
+            raise ParameterError(msg)
+        guess = self.last_relative if self.last_relative is not None else (
+            self.last_increment if self.refresh == 1 else None)
+        return replace(options, roi=roi, seed_point=None), self.mask, guess
+
+    def advance(self, image: np.ndarray, index: int, field: DisplacementField, relative: DisplacementField,
+                subset_size: int) -> None:
+        """After image ``index``: remember its solution; refresh the reference when due."""
+        self.before_last = self.last_relative if self.total is None and self.last_relative is not None else None
+        self.last_total = field
+        self.last_increment = self.last_relative = relative
+        self.since_refresh += 1
+        if self.refresh is not None and self.since_refresh >= self.refresh:
+            self.image = check_image("deformed", image)
+            self.index = index
+            self.total = field
+            self.mask = _material_mask(field, image.shape, subset_size=subset_size)
+            self.since_refresh = 0
+            self.last_relative = None
+
+
+def _accumulated_meta(field: DisplacementField, relative: DisplacementField, first: DisplacementField) -> None:
+    """The meta of a total field accumulated from an increment: counts and grid of the first reference."""
+    meta = field.meta
+    meta["n_valid"] = int(np.count_nonzero(field.valid))
+    meta["status_counts"] = {Status(code).name: int(np.count_nonzero(field.status == code)) for code in Status}
+    meta["mean_iterations"] = float(np.mean(field.iterations[field.valid])) if field.valid.any() else 0.0
+    meta["accumulation"] = {"method": "bilinear", "increment_roi": list(relative.meta["roi"]),
+                            "increment_grid_shape": relative.meta["grid_shape"],
+                            "increment_n_measurable": relative.meta["n_measurable"],
+                            "increment_n_valid": relative.meta["n_valid"],
+                            "increment_initial_guess_strategy": relative.meta["initial_guess_strategy"]}
+    # the counts and the grid are the first reference's
+    meta["n_points"] = int(field.valid.size)
+    meta["n_measurable"] = int(first.meta["n_measurable"])
+    meta["grid_shape"] = [int(n) for n in field.shape]
+    meta["roi"] = list(first.meta.get("roi", meta["roi"]))
+    # the options as given (each increment's own ROI is under "accumulation")
+    meta["options"] = dict(first.meta.get("options", meta["options"]))
+    meta["mask"] = bool(first.meta.get("mask", False))
+    meta["accumulation"]["increment_material_mask"] = True
+
+
+def _measure(references: _References, image: np.ndarray, index: int, options, mask, progress: _Progress):
+    """Image ``index`` against the current reference: ``(total field, relative field, guess)``."""
+    frame_options, frame_mask, guess = references.frame_inputs(options, mask, image.shape)
+    relative = correlate_frame(references.image, image, frame_options, mask=frame_mask, initial_field=guess,
+                               progress=progress.frame(index))
+    field = relative if references.total is None else accumulate(references.total, relative)
+    return field, relative, guess
 
 
 def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], options=None, *,
@@ -352,151 +503,53 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
     """
     options = CorrelateOptions() if options is None else options
     refresh = parse_reference_mode(reference_mode)
-    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
-        msg = f"--jobs must be a whole number >= 1, not {jobs!r}."
-        raise ParameterError(msg)
-    if len(frames) == 0:
-        msg = "The sequence has no deformed image."
-        raise ParameterError(msg)
+    _check_sequence(frames, jobs)
     reference = check_image("reference", reference)
     completed = dict(completed or {})
     if completed and refresh is not None:
         msg = (f"Completed images can be kept only in fixed mode; in {reference_mode} mode each image depends "
                f"on the one before.")
         raise ParameterError(msg)
-    n_frames = len(frames)
-    scale = 1000
-    total_work = n_frames * scale
     results: list[FrameResult] = []
+    tracker = _Progress(progress, len(frames))
 
-    def emit(result: FrameResult) -> None:
+    def emit(result: FrameResult, callback: bool = True) -> None:
         results.append(result)
-        if on_result is not None:
+        if on_result is not None and callback:
             on_result(result)
 
-    def frame_progress(index: int):
-        if progress is None:
-            return None
-
-        def report(done: int, total: int) -> None:
-            fraction = done / total if total else 1.0
-            progress(index * scale + int(round(fraction * (scale - 1))), total_work)
-
-        return report
-
-    background_reported = False
-    if refresh is None and jobs > 1 and n_frames > 1:
-        # spawn, not fork: a forked child of a process whose OpenCV / BLAS threads hold locks
-        # can deadlock (seen here with the fork start method)
-        context = multiprocessing.get_context("spawn")
-        # each worker gets its share of the thread budget before it loads NumPy (dicpipe.threads)
-        with ProcessPoolExecutor(max_workers=int(jobs), initializer=threads.set_thread_budget,
-                                 initargs=(threads.worker_threads(int(jobs)),), mp_context=context) as pool:
-            futures = {index: pool.submit(_fixed_worker, reference, loader, options, mask)
-                       for index, loader in enumerate(frames) if index not in completed}
-            for index in range(n_frames):
-                if index in completed:
-                    results.append(FrameResult(index=index, field=completed[index], error=None, reference=-1,
-                                               seconds=0.0))
-                    continue
-                field, error, seconds = futures[index].result()
-                if field is not None:
-                    field.meta["sequence"] = {"index": index, "reference_mode": "fixed", "reference": -1,
-                                              "seeded_from_previous": False, "seed_used": False}
-                    background_reported = _report_background(field, index, background_reported)
-                emit(FrameResult(index=index, field=field, error=error, reference=-1, seconds=seconds))
-                if progress is not None:
-                    progress((index + 1) * scale, total_work)
+    if refresh is None and jobs > 1 and len(frames) > 1:
+        _fixed_in_processes(reference, frames, options, mask, jobs, completed, emit, tracker)
         return results
     if jobs > 1 and refresh is not None:
         warnings.warn(f"--jobs {jobs} is ignored in {reference_mode} mode: each image depends on the "
                       f"previous one, so the images are measured one after another.", stacklevel=2)
-
-    current_image = reference          # the current reference image
-    current_index = -1                 # its index (-1: the first reference)
-    current_total: DisplacementField | None = None   # its total field (None for the first reference)
-    current_mask: np.ndarray | None = None           # where the measured material lies in it
-    since_refresh = 0
-    last_relative: DisplacementField | None = None   # previous measurement against the current reference
-    last_increment: DisplacementField | None = None  # previous measurement, any reference
-    last_total: DisplacementField | None = None
-    before_last: DisplacementField | None = None      # the one before it, against the same reference
+    references = _References(reference, refresh)
+    background_reported = False
     for index, loader in enumerate(frames):
         if index in completed:  # kept from an earlier run: it seeds the next image as it did then
-            results.append(FrameResult(index=index, field=completed[index], error=None, reference=-1, seconds=0.0))
-            before_last = last_relative
-            last_total = last_increment = last_relative = completed[index]
-            if progress is not None:
-                progress((index + 1) * scale, total_work)
+            emit(FrameResult(index=index, field=completed[index], error=None, reference=-1, seconds=0.0),
+                 callback=False)
+            references.keep_completed(completed[index])
+            tracker.frame_done(index)
             continue
         started = time.perf_counter()
         try:
             image = _load(loader, reference.shape)
-            if current_total is None:
-                frame_options, frame_mask = options, mask
-                guess = last_total if refresh is None else last_relative
-                if guess is not None and before_last is not None:
-                    # the constant-rate guess first, the last solution where it is rejected
-                    extrapolated = extrapolate(before_last, guess)
-                    guess = guess if extrapolated is guess else [extrapolated, guess]
-            else:
-                roi = _displaced_roi(current_total, reference.shape, subset_size=options.subset_size,
-                                     step=options.step)
-                if roi is None:
-                    msg = "no valid point of the reference grid is left to follow"
-                    raise ParameterError(msg)
-                frame_options = replace(options, roi=roi, seed_point=None)
-                frame_mask = current_mask
-                guess = last_relative if last_relative is not None else (last_increment if refresh == 1 else None)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                relative = correlate_pair(current_image, image, frame_options, mask=frame_mask,
-                                          progress=frame_progress(index), initial_field=guess)
-            field = relative if current_total is None else accumulate(current_total, relative)
+            field, relative, guess = _measure(references, image, index, options, mask, tracker)
         except DicpipeError as exc:
-            emit(FrameResult(index=index, field=None, error=str(exc).rstrip("."), reference=current_index,
+            emit(FrameResult(index=index, field=None, error=str(exc).rstrip("."), reference=references.index,
                              seconds=time.perf_counter() - started))
             continue
         finally:
-            if progress is not None:
-                progress((index + 1) * scale, total_work)
-        if current_total is not None:
-            meta = field.meta
-            meta["n_valid"] = int(np.count_nonzero(field.valid))
-            meta["status_counts"] = {Status(code).name: int(np.count_nonzero(field.status == code))
-                                     for code in Status}
-            meta["mean_iterations"] = (float(np.mean(field.iterations[field.valid]))
-                                       if field.valid.any() else 0.0)
-            meta["accumulation"] = {"method": "bilinear", "increment_roi": list(relative.meta["roi"]),
-                                    "increment_grid_shape": relative.meta["grid_shape"],
-                                    "increment_n_measurable": relative.meta["n_measurable"],
-                                    "increment_n_valid": relative.meta["n_valid"],
-                                    "increment_initial_guess_strategy": relative.meta["initial_guess_strategy"]}
-            # the counts and the grid are the first reference's
-            meta["n_points"] = int(field.valid.size)
-            meta["n_measurable"] = int(current_total.meta["n_measurable"])
-            meta["grid_shape"] = [int(n) for n in field.shape]
-            meta["roi"] = list(current_total.meta.get("roi", meta["roi"]))
-            # the options as given (each increment's own ROI is under "accumulation")
-            meta["options"] = dict(current_total.meta.get("options", meta["options"]))
-            meta["mask"] = bool(current_total.meta.get("mask", False))
-            meta["accumulation"]["increment_material_mask"] = True
+            tracker.frame_done(index)
+        if references.total is not None:
+            _accumulated_meta(field, relative, references.total)
         field.meta["sequence"] = {"index": index, "reference_mode": reference_mode,
-                                  "reference": current_index, "seeded_from_previous": guess is not None,
+                                  "reference": references.index, "seeded_from_previous": guess is not None,
                                   "seed_used": bool((relative.meta.get("initial_field") or {}).get("used"))}
         background_reported = _report_background(relative, index, background_reported)
-        emit(FrameResult(index=index, field=field, error=None, reference=current_index,
+        emit(FrameResult(index=index, field=field, error=None, reference=references.index,
                          seconds=time.perf_counter() - started))
-        before_last = last_relative if current_total is None and last_relative is not None else None
-        last_total = field
-        last_increment = relative
-        last_relative = relative
-        since_refresh += 1
-        if refresh is not None and since_refresh >= refresh:
-            current_image = check_image("deformed", image)
-            current_index = index
-            current_total = field
-            current_mask = _material_mask(field, reference.shape, subset_size=options.subset_size)
-            since_refresh = 0
-            last_relative = None
+        references.advance(image, index, field, relative, options.subset_size)
     return results

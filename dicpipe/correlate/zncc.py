@@ -273,6 +273,57 @@ def _peaks(scores: np.ndarray, guess_x: np.ndarray, guess_y: np.ndarray, radius:
     return (guess_x + jx - radius, guess_y + jy - radius, peak, neighbourhood, on_edge)
 
 
+def _check_search(method: str, search_radius, deformed: np.ndarray) -> int:
+    """The search radius as an int, after checking it and the method (one sentence each)."""
+    if method not in SEARCH_METHODS:
+        msg = f"The search method must be one of {', '.join(SEARCH_METHODS)}, not {method!r}."
+        raise ParameterError(msg)
+    if int(search_radius) != search_radius or search_radius < 1:
+        msg = f"The search radius (--search-radius) must be a whole number of pixels >= 1, not {search_radius!r}."
+        raise ParameterError(msg)
+    radius = int(search_radius)
+    if radius > max(np.shape(deformed)):
+        msg = (f"The search radius (--search-radius) {radius} px is larger than the image "
+               f"({deformed.shape[1]} x {deformed.shape[0]} px); at most {max(deformed.shape)} px can be searched.")
+        raise ParameterError(msg)
+    return radius
+
+
+def _guess_groups(guess_x: np.ndarray, guess_y: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The distinct integer guesses and the points of each (the box path needs a common shift)."""
+    if np.all(guess_x == guess_x[0]) and np.all(guess_y == guess_y[0]):
+        return np.array([[guess_x[0], guess_y[0]]]), [np.arange(guess_x.size)]
+    keys = np.stack([guess_x, guess_y], axis=1)
+    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    return unique, [np.flatnonzero(inverse == k) for k in range(unique.shape[0])]
+
+
+def _cheaper_method(groups: list[np.ndarray], x: np.ndarray, y: np.ndarray, *, subset_size: int, radius: int) -> str:
+    """``box`` or ``template``, whichever :func:`estimate_search_cost` finds cheaper over the groups."""
+    half = subset_size // 2
+    box_cost = template_cost = 0.0
+    for members in groups:
+        area = ((int(np.ptp(x[members])) + 2 * half + 1) * (int(np.ptp(y[members])) + 2 * half + 1))
+        cost = estimate_search_cost(n_points=members.size, crop_area=area, subset_size=subset_size,
+                                    search_radius=radius)
+        box_cost += cost["box"]
+        template_cost += cost["template"]
+    return "box" if box_cost < template_cost else "template"
+
+
+def _box_inputs(reference: np.ndarray, deformed: np.ndarray, half: int):
+    """The box path's normalised images and the deformed image's window sums and variances."""
+    ref_mean, ref_std = float(reference.mean()), float(reference.std()) or 1.0
+    def_mean, def_std = float(deformed.mean()), float(deformed.std()) or 1.0
+    ref_norm = ((reference.astype(np.float64) - ref_mean) / ref_std).astype(np.float32)
+    def_norm64 = (deformed.astype(np.float64) - def_mean) / def_std
+    sum_g_image, var_g_image = _deformed_statistics(def_norm64, half)
+    # Products in float32 (values O(1), summed in float64 by the integral image): faster per
+    # offset than float64, ZNCC unchanged to ~1e-7 (tests/unit/test_zncc.py).
+    return ref_norm, def_norm64.astype(np.float32), sum_g_image, var_g_image
+
+
 def zncc_search(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: np.ndarray, *,
                 subset_size: int, search_radius: int, guess_x: np.ndarray | None = None,
                 guess_y: np.ndarray | None = None, method: SearchMethod = "auto",
@@ -301,17 +352,7 @@ def zncc_search(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: n
     PeakSearch, str
         The peaks and the method that was used (``"box"`` or ``"template"``).
     """
-    if method not in SEARCH_METHODS:
-        msg = f"The search method must be one of {', '.join(SEARCH_METHODS)}, not {method!r}."
-        raise ParameterError(msg)
-    if int(search_radius) != search_radius or search_radius < 1:
-        msg = f"The search radius (--search-radius) must be a whole number of pixels >= 1, not {search_radius!r}."
-        raise ParameterError(msg)
-    radius = int(search_radius)
-    if radius > max(np.shape(deformed)):
-        msg = (f"The search radius (--search-radius) {radius} px is larger than the image "
-               f"({deformed.shape[1]} x {deformed.shape[0]} px); at most {max(deformed.shape)} px can be searched.")
-        raise ParameterError(msg)
+    radius = _check_search(method, search_radius, deformed)
     half = subset_size // 2
     x = np.asarray(x, dtype=np.int64).ravel()
     y = np.asarray(y, dtype=np.int64).ravel()
@@ -329,37 +370,10 @@ def zncc_search(reference: np.ndarray, deformed: np.ndarray, x: np.ndarray, y: n
     reference = np.ascontiguousarray(reference, dtype=np.float32)
     deformed = np.ascontiguousarray(deformed, dtype=np.float32)
 
-    # Groups of points sharing one integer guess (the box path needs a common shift).
-    if np.all(guess_x == guess_x[0]) and np.all(guess_y == guess_y[0]):
-        unique = np.array([[guess_x[0], guess_y[0]]])
-        groups = [np.arange(count)]
-    else:
-        keys = np.stack([guess_x, guess_y], axis=1)
-        unique, inverse = np.unique(keys, axis=0, return_inverse=True)
-        inverse = inverse.ravel()
-        groups = [np.flatnonzero(inverse == k) for k in range(unique.shape[0])]
-    if method == "auto":
-        box_cost = template_cost = 0.0
-        for members in groups:
-            area = ((int(np.ptp(x[members])) + 2 * half + 1) * (int(np.ptp(y[members])) + 2 * half + 1))
-            cost = estimate_search_cost(n_points=members.size, crop_area=area, subset_size=subset_size,
-                                        search_radius=radius)
-            box_cost += cost["box"]
-            template_cost += cost["template"]
-        chosen = "box" if box_cost < template_cost else "template"
-    else:
-        chosen = method
-
+    unique, groups = _guess_groups(guess_x, guess_y)
+    chosen = method if method != "auto" else _cheaper_method(groups, x, y, subset_size=subset_size, radius=radius)
     if chosen == "box":
-        ref_mean, ref_std = float(reference.mean()), float(reference.std()) or 1.0
-        def_mean, def_std = float(deformed.mean()), float(deformed.std()) or 1.0
-        ref_norm = ((reference.astype(np.float64) - ref_mean) / ref_std).astype(np.float32)
-        def_norm64 = (deformed.astype(np.float64) - def_mean) / def_std
-        sum_g_image, var_g_image = _deformed_statistics(def_norm64, half)
-        # Products in float32 (values O(1), summed in float64 by the integral image): 35 %
-        # faster per offset than float64, ZNCC unchanged to ~1e-7 (tests/unit/test_zncc.py).
-        def_norm = def_norm64.astype(np.float32)
-        del def_norm64
+        ref_norm, def_norm, sum_g_image, var_g_image = _box_inputs(reference, deformed, half)
         workers = threads.budget() or threads.available_cores()
     chunk = max(1, _MAX_SCORES_IN_MEMORY // (side * side))
     done = 0
