@@ -6,12 +6,19 @@ folders (``--compare OLD NEW``)::
     PYTHONPATH=/tmp/old python benchmarks/compare_results.py --save /tmp/cmp/old
     PYTHONPATH=.        python benchmarks/compare_results.py --save /tmp/cmp/new
     python benchmarks/compare_results.py --compare /tmp/cmp/old /tmp/cmp/new
+    python benchmarks/compare_results.py --speed /tmp/old . --rounds 3
 
 Each case (pairs on a simulated pair, ``sample_data/`` and the real sets of
 ``DICPIPE_REALDATA``, sequences in each reference mode) writes its arrays to ``CASE.npz``
 and its meta, without timings and versions, to ``CASE.json``. The comparison says, per
 case, whether every array is bit-identical (``np.array_equal`` with NaN equal to NaN, same
 dtype) and lists the meta keys that differ.
+
+``--speed OLD NEW`` times the workload of ``bench_correlate.py --section speed`` (a
+1000 x 1000 px translation, defaults: basic, extended, extended with the curvature
+correction) with each checkout in a fresh interpreter, the two alternating round by round
+(after one warm-up run each, which compiles the kernels), and prints the ratio of the
+median times, NEW / OLD.
 """
 
 from __future__ import annotations
@@ -19,6 +26,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
+import subprocess
 import sys
 import warnings
 from pathlib import Path
@@ -189,12 +198,56 @@ def compare(old: Path, new: Path) -> int:
     return 1 if bad else 0
 
 
+_SPEED_CHILD = """
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+import bench_correlate as bench
+from dicpipe.correlate.pipeline import CorrelateOptions, correlate_pair
+reference, deformed, _ = bench.simulated(1000, "translation", {"u": 0.37, "v": -0.21})
+times = {}
+for label, method, curvature in (("basic", "basic", False), ("extended", "extended", False),
+                                 ("extended --curvature-correction", "extended", True)):
+    started = time.perf_counter()
+    correlate_pair(reference, deformed, CorrelateOptions(method=method, curvature_correction=curvature))
+    times[label] = time.perf_counter() - started
+print(json.dumps(times))
+"""
+
+
+def _time_checkout(checkout: Path) -> dict[str, float]:
+    env = dict(os.environ, PYTHONPATH=str(checkout))
+    completed = subprocess.run([sys.executable, "-c", _SPEED_CHILD, str(REPO / "benchmarks")], env=env,
+                               capture_output=True, text=True, check=True)
+    return json.loads(completed.stdout.strip().splitlines()[-1])
+
+
+def speed(old: Path, new: Path, rounds: int) -> None:
+    old, new = old.resolve(), new.resolve()
+    _time_checkout(old), _time_checkout(new)  # warm-up: numba compiles (or loads) each checkout's kernels
+    runs: dict[str, list[dict[str, float]]] = {"old": [], "new": []}
+    for _ in range(rounds):
+        runs["old"].append(_time_checkout(old))
+        runs["new"].append(_time_checkout(new))
+    print(f"| workload | old median s | new median s | new / old |  ({rounds} rounds, alternating)")
+    print("|---|---|---|---|")
+    totals = {"old": 0.0, "new": 0.0}
+    for label in runs["old"][0]:
+        medians = {side: statistics.median(run[label] for run in runs[side]) for side in runs}
+        totals = {side: totals[side] + medians[side] for side in runs}
+        print(f"| {label} | {medians['old']:.2f} | {medians['new']:.2f} | {medians['new'] / medians['old']:.3f} |")
+    print(f"| all three | {totals['old']:.2f} | {totals['new']:.2f} | {totals['new'] / totals['old']:.3f} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--save", type=Path, help="folder to write this checkout's results to")
     parser.add_argument("--only", action="append", help="run only this case (repeatable)")
     parser.add_argument("--compare", type=Path, nargs=2, metavar=("OLD", "NEW"))
+    parser.add_argument("--speed", type=Path, nargs=2, metavar=("OLD", "NEW"), help="two checkouts to time")
+    parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
+    if args.speed:
+        speed(*args.speed, args.rounds)
     if args.save:
         save(args.save, args.only)
     if args.compare:
