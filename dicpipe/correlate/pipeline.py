@@ -1,14 +1,19 @@
 """The correlate pipeline: grid, checks, initial guesses, Basic or Extended DIC.
 
 :func:`correlate_pair` takes two images as arrays and returns a
-:class:`~dicpipe.fields.DisplacementField`. Stages:
+:class:`~dicpipe.fields.DisplacementField`. It is a short driver: the checks live in
+:mod:`dicpipe.correlate.grid`, the point solvers in :mod:`dicpipe.correlate.solvers`, the
+initial-guess strategies in :mod:`dicpipe.correlate.guesses` (one module each, one
+interface), the curvature correction in :mod:`dicpipe.correlate.curvature` and the result's
+arrays and meta in :mod:`dicpipe.correlate.assemble`. Stages:
 
 1. the grid of points of interest in the ROI (:mod:`dicpipe.correlate.grid`), with the
    points whose subset leaves the ROI, lies outside the mask or has no texture flagged;
 2. an optional Gaussian prefilter of both images (points whose subset reaches the pixels
    it computed from reflected ones, within its radius of the image edge, are flagged);
    then a background, texture at the image's noise level that matches nowhere in the
-   deformed image, is flagged NO_TEXTURE and reported once (:func:`find_background`);
+   deformed image, is flagged NO_TEXTURE and reported once
+   (:func:`~dicpipe.correlate.grid.find_background`);
 3. Basic DIC (:mod:`dicpipe.correlate.zncc`): integer ZNCC search around zero within the
    search radius and a quadratic peak fit;
 4. if that search fails (peak on the window's edge or ZNCC below the threshold) for more
@@ -254,9 +259,6 @@ def check_image(name: str, image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(check_image_array(image, f"{name} image"), dtype=np.float32)
 
 
-_check_image = check_image  # the former private name
-
-
 def _check_inputs(reference, deformed, mask) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """The two images as float32 and the mask as an array; one sentence when they do not fit."""
     reference = check_image("reference", reference)
@@ -369,7 +371,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         Grid-shaped ``x, y, u, v, valid, status, zncc, iterations`` (and the gradients
         for Extended DIC); NaN values where ``status`` is not OK. ``meta`` holds the
         resolved options, versions, timings, counts per status, the guess strategy and
-        its record, ``background`` (:func:`find_background`) and ``work``, the work really
+        its record, ``background`` (:func:`~dicpipe.correlate.grid.find_background`) and ``work``, the work really
         done (:func:`dicpipe.correlate.guesses.state.empty_work`).
 
     Raises

@@ -11,9 +11,9 @@ reliability-guided DIC of Pan (2009), run in *waves*: all points of the current
 frontier (unsolved points next to a solved one, 4-neighbours on the grid) are solved in
 one vectorised call, then the next frontier is formed. Points that are never reached
 keep the status ``NO_INITIAL_GUESS``; a point that failed is retried once, from another
-solved neighbour, when the front has stopped. (The pipeline confirms each seed by the
-points grown from it and seeds again among unreached points:
-:func:`dicpipe.correlate.pipeline.correlate_pair`.)
+solved neighbour, when the front has stopped. (The seeded strategy confirms each seed by
+the points grown from it and seeds again among unreached points:
+:mod:`dicpipe.correlate.guesses.seeded`.)
 
 References
 ----------
