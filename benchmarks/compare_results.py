@@ -60,7 +60,8 @@ def _pair_cases():
     from dicpipe.correlate.pipeline import CorrelateOptions as O
 
     sim_ref, sim_def, big_ref, big_def = _simulated()
-    sample_ref, sample_def = _image(REPO / "sample_data" / "reference.tif"), _image(REPO / "sample_data" / "deformed.tif")
+    sample_ref = _image(REPO / "sample_data" / "reference.tif")
+    sample_def = _image(REPO / "sample_data" / "deformed.tif")
     yield "sim_extended", sim_ref, sim_def, O(step=8), None
     yield "sim_basic", sim_ref, sim_def, O(method="basic", step=8), None
     yield "sim_quadratic", sim_ref, sim_def, O(step=8, shape_function="quadratic"), None
@@ -81,8 +82,9 @@ def _pair_cases():
     pattern = _image(speckle / "Pattern_1.bmp")
     for kind in ("Translation", "Tension", "Shear"):
         yield f"opencorr_{kind.lower()}", pattern, _image(speckle / f"Pattern_1_{kind}.bmp"), O(step=10), None
-    yield "opencorr_translation_basic", pattern, _image(speckle / "Pattern_1_Translation.bmp"), O(method="basic", step=10), None
-    yield "opencorr_shear_seeded", pattern, _image(speckle / "Pattern_1_Shear.bmp"), O(step=10, initial_guess="seeded"), None
+    translation, shear = _image(speckle / "Pattern_1_Translation.bmp"), _image(speckle / "Pattern_1_Shear.bmp")
+    yield "opencorr_translation_basic", pattern, translation, O(method="basic", step=10), None
+    yield "opencorr_shear_seeded", pattern, shear, O(step=10, initial_guess="seeded"), None
     rotation = REALDATA / "opencorr_rotation_170deg"
     yield ("opencorr_rotation_auto", _image(rotation / "rotation_000.tif"), _image(rotation / "rotation_170.tif"),
            O(step=12), None)
@@ -185,7 +187,9 @@ def compare(old: Path, new: Path) -> int:
                 if set(a.files) != set(b.files):
                     problems.append(f"arrays differ: {sorted(set(a.files) ^ set(b.files))}")
                 for key in sorted(set(a.files) & set(b.files)):
-                    if a[key].dtype != b[key].dtype or not np.array_equal(a[key], b[key], equal_nan=a[key].dtype.kind == "f"):
+                    same = a[key].dtype == b[key].dtype and np.array_equal(a[key], b[key],
+                                                                           equal_nan=a[key].dtype.kind == "f")
+                    if not same:
                         problems.append(f"array {key} differs")
         meta_old = json.loads((old / f"{name}.json").read_text()) if (old / f"{name}.json").exists() else None
         meta_new = json.loads((new / f"{name}.json").read_text()) if (new / f"{name}.json").exists() else None

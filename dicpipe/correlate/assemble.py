@@ -87,7 +87,8 @@ def assemble_field(state: GuessState, *, strategy: str, checks: PointChecks, bac
     Warns (once each) about a flagged background, about no point measured at all and about
     a curvature correction that left most points uncorrected.
     """
-    grid, status, iterations, timings, resolved = state.grid, state.status, state.iterations, state.timings, state.resolved
+    grid, status, iterations, timings = state.grid, state.status, state.iterations, state.timings
+    resolved = state.resolved
     valid = status == Status.OK
     if background["n_flagged"]:
         _warn_background(state, background, valid)

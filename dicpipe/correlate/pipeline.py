@@ -285,8 +285,8 @@ def prepare_guess_state(reference: np.ndarray, deformed: np.ndarray, options: Co
     """Everything before the initial guesses: checks, grid, prefilter, point checks, solver.
 
     Returns the :class:`~dicpipe.correlate.guesses.state.GuessState` (the candidates with
-    status OK and no parameters yet, NaN), the point checks and ``meta["background"]``. Arguments as for
-    :func:`correlate_pair`.
+    status OK and no parameters yet, NaN), the point checks and ``meta["background"]``.
+    Arguments as for :func:`correlate_pair`.
     """
     options = CorrelateOptions() if options is None else options
     reference, deformed, mask = _check_inputs(reference, deformed, mask)
