@@ -30,6 +30,7 @@ import statistics
 import subprocess
 import sys
 import warnings
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,10 @@ def _image(path: Path) -> np.ndarray:
     from dicpipe.io.images import read_image
 
     return read_image(path).data
+
+
+def _frame(source) -> np.ndarray:
+    return source if isinstance(source, np.ndarray) else _image(source)
 
 
 def _simulated() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -115,6 +120,8 @@ def _sequence_cases():
     frames = [speckle / "Pattern_1_Translation.bmp", speckle / "Pattern_1_Tension.bmp", speckle / "Pattern_1_Shear.bmp"]
     for mode in ("fixed", "incremental", "every:2"):
         yield f"opencorr_sequence_{mode.replace(':', '')}", _image(speckle / "Pattern_1.bmp"), frames, O(step=12), mode
+    # fixed mode in two worker processes
+    yield "opencorr_sequence_fixed_jobs2", _image(speckle / "Pattern_1.bmp"), frames, O(step=12), ("fixed", 2)
 
 
 def _strip(meta):
@@ -150,10 +157,11 @@ def save(folder: Path, only: list[str] | None) -> None:
     for name, reference, paths, options, mode in _sequence_cases():
         if only and name not in only:
             continue
-        loaders = [lambda p=p: p if isinstance(p, np.ndarray) else _image(p) for p in paths]
+        loaders = [partial(_frame, p) for p in paths]  # picklable, for the worker processes
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            results = correlate_sequence(reference, loaders, options, reference_mode=mode)
+            mode, jobs = mode if isinstance(mode, tuple) else (mode, 1)
+            results = correlate_sequence(reference, loaders, options, reference_mode=mode, jobs=jobs)
         for result in results:
             if result.field is None:
                 (folder / f"{name}_{result.index}.json").write_text(json.dumps({"error": result.error}))
