@@ -395,7 +395,7 @@ _FALLBACK_FRACTION = 0.1
 _MAX_ITERATIONS = 10_000  # iterations are stored as int16
 # The ZNCC a seed must reach after solving when --seed-zncc-threshold is not given: unrelated
 # speckle images reach 0.87 (integer) and 0.98 (IC-GN, subset 21) at single points
-# (benchmarks/bench_correlate.py --section threshold); dicpipe.correlate.pipeline.SEED_MIN_ZNCC.
+# (benchmarks/bench_correlate.py --section threshold); dicpipe.correlate.guesses.seeded.SEED_MIN_ZNCC.
 DEFAULT_SEED_ZNCC = 0.9
 
 CORRELATE = Registry("correlate", (

@@ -34,7 +34,7 @@ from dataclasses import replace
 import numpy as np
 
 from dicpipe.settings import CORRELATE
-from dicpipe.correlate.pipeline import NOISE_TEXTURE_RATIO  # the ceiling the background detection uses
+from dicpipe.correlate.grid import NOISE_TEXTURE_RATIO  # the ceiling the background detection uses
 from dicpipe.errors import ParameterError
 
 TEXTURE_WINDOW = 7

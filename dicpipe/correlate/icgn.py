@@ -57,7 +57,7 @@ from typing import Callable
 import numpy as np
 
 from dicpipe import threads
-from dicpipe.correlate.interp import Interpolant, reference_gradients
+from dicpipe.correlate.interp import Interpolant, build_interpolant, reference_gradients
 from dicpipe.errors import ParameterError
 from dicpipe.fields import Status
 from dicpipe.io.images import check_image_array
@@ -393,6 +393,23 @@ def refine_points(
     ([0.3, -0.2], 0)
     """
     return _refine_points(reference, deformed, x, y, initial, options, progress, _KernelContext)
+
+
+def warm_up_kernels() -> None:
+    """Load the compiled kernels (or compile them) by refining a tiny synthetic problem.
+
+    Enough copies of one point for the kernels' parallel path (``PARALLEL_MIN_POINTS``),
+    then two for their serial path, through :func:`refine_points` itself, so that exactly
+    the signatures of a real refinement are loaded
+    (:mod:`dicpipe.correlate.kernel_loader` runs it in the background).
+    """
+    side, subset = 48, 11
+    yy, xx = np.mgrid[0:side, 0:side].astype(np.float64)
+    reference = (np.sin(xx / 2.1) * np.cos(yy / 1.7) + np.sin((xx + yy) / 3.3)).astype(np.float32)
+    deformed = build_interpolant(np.sin((xx - 0.3) / 2.1) * np.cos((yy + 0.2) / 1.7) + np.sin((xx + yy - 0.1) / 3.3))
+    for count in (PARALLEL_MIN_POINTS, 2):
+        x = np.full(count, side / 2)
+        refine_points(reference, deformed, x, x.copy(), np.zeros((count, 6)), IcgnOptions(subset_size=subset))
 
 
 def _refine_points_numpy(reference, deformed, x, y, initial, options, *, progress=None) -> IcgnResult:

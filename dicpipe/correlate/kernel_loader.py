@@ -10,7 +10,8 @@ search with ``cv2.matchTemplate``) runs mostly in OpenCV and NumPy with the GIL 
 synthetic problem, in a daemon thread; the refinement's own first call then finds them
 loaded (numba's dispatcher lock makes it wait if the thread is not done).
 
-The warm-up goes through :func:`dicpipe.correlate.icgn.refine_points` itself, so it loads
+The warm-up (:func:`dicpipe.correlate.icgn.warm_up_kernels`, passed in, so that this
+module imports nothing of the package) goes through ``refine_points`` itself, so it loads
 exactly the kernel signatures a real refinement uses (``tests/unit/test_kernel_loader.py``
 checks that no second signature appears). It changes no result: kernels are pure
 functions of their arguments. On a machine whose numba cache is empty, the thread
@@ -20,49 +21,27 @@ compiles them (the first run's compile then overlaps the search as well).
 from __future__ import annotations
 
 import threading
+from typing import Callable
 
 _started = threading.Event()
 _thread: threading.Thread | None = None
 _lock = threading.Lock()
 
-# The warm-up problem: enough copies of one point to run the kernels' parallel path
-# (icgn.PARALLEL_MIN_POINTS points) and then a few for their serial path.
-_IMAGE_SIDE = 48
-_SUBSET = 11
-
-
-def _warm_up() -> None:
-    import numpy as np
-
-    from dicpipe.correlate.icgn import PARALLEL_MIN_POINTS, IcgnOptions, refine_points
-    from dicpipe.correlate.interp import build_interpolant
-
-    yy, xx = np.mgrid[0:_IMAGE_SIDE, 0:_IMAGE_SIDE].astype(np.float64)
-    reference = np.sin(xx / 2.1) * np.cos(yy / 1.7) + np.sin((xx + yy) / 3.3)
-    deformed = build_interpolant(np.sin((xx - 0.3) / 2.1) * np.cos((yy + 0.2) / 1.7)
-                                 + np.sin((xx + yy - 0.1) / 3.3))
-    options = IcgnOptions(subset_size=_SUBSET)
-    centre = _IMAGE_SIDE / 2
-    for count in (PARALLEL_MIN_POINTS, 2):
-        x = np.full(count, centre)
-        refine_points(reference.astype(np.float32), deformed, x, x.copy(), np.zeros((count, 6)), options)
-
-
-def _load() -> None:
+def _load(warm_up: Callable[[], None]) -> None:
     try:
-        _warm_up()
+        warm_up()
     except BaseException:  # noqa: BLE001 - a failed warm-up only means the refinement loads them itself
         pass
 
 
-def start_loading_kernels() -> None:
-    """Start loading (or, without a cache, compiling) the IC-GN kernels in a daemon thread, once per process."""
+def start_loading_kernels(warm_up: Callable[[], None]) -> None:
+    """Run ``warm_up`` (:func:`dicpipe.correlate.icgn.warm_up_kernels`) in a daemon thread, once per process."""
     global _thread
     with _lock:
         if _started.is_set():
             return
         _started.set()
-        _thread = threading.Thread(target=_load, name="dicpipe-kernel-loader", daemon=True)
+        _thread = threading.Thread(target=_load, args=(warm_up,), name="dicpipe-kernel-loader", daemon=True)
         _thread.start()
 
 

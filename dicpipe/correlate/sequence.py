@@ -50,6 +50,7 @@ doi:10.1016/j.optlaseng.2013.10.014.
 from __future__ import annotations
 
 import math
+import multiprocessing
 import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor
@@ -60,6 +61,9 @@ import numpy as np
 
 from dicpipe import threads
 from dicpipe.errors import DicpipeError, ParameterError
+from dicpipe.correlate.grid import background_warning
+from dicpipe.correlate.pipeline import CorrelateOptions, check_image, correlate_pair
+from dicpipe.correlate.sampling import field_params, grid_axes, sample_field
 from dicpipe.fields import GRADIENT_NAMES, DisplacementField, Status
 
 REFERENCE_MODES_HELP = "fixed, incremental or every:N"
@@ -87,120 +91,6 @@ def parse_reference_mode(text: str) -> int | None:
             return int(number)
     msg = f"--reference-mode must be {REFERENCE_MODES_HELP} (N a whole number >= 1), not {text!r}."
     raise ParameterError(msg)
-
-
-def _grid_axes(field: DisplacementField) -> tuple[float, float, float, float]:
-    """Origin and spacing ``(x0, dx, y0, dy)`` of a field's regular grid."""
-    x, y = np.asarray(field.x, float), np.asarray(field.y, float)
-    dx = float(x[0, 1] - x[0, 0]) if x.shape[1] > 1 else 1.0
-    dy = float(y[1, 0] - y[0, 0]) if y.shape[0] > 1 else 1.0
-    return float(x[0, 0]), dx, float(y[0, 0]), dy
-
-
-def field_params(field: DisplacementField) -> np.ndarray:
-    """``[u, v, dudx, dudy, dvdx, dvdy]`` per grid point, shape (n_rows, n_cols, 6).
-
-    Gradients are 0 when the field has none (Basic DIC); NaN wherever ``valid`` is False.
-    """
-    params = np.zeros(field.u.shape + (6,))
-    params[..., 0] = field.u
-    params[..., 1] = field.v
-    if field.gradients is not None:
-        for k, name in enumerate(GRADIENT_NAMES):
-            params[..., 2 + k] = field.gradients[name]
-    params[~np.asarray(field.valid, bool)] = np.nan
-    return params
-
-
-def sample_field(field: DisplacementField, x: np.ndarray, y: np.ndarray, *, reach: float = 0.0
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Interpolate a field bilinearly on its regular grid at positions ``(x, y)``.
-
-    A position that coincides with a grid line uses only the nodes on that line, so a
-    node's own value is returned exactly at the node. Where a corner of the position's
-    grid cell is invalid, the nearest valid corner within ``reach`` px (in x and in y)
-    gives the value by its own first-order shape function,
-    ``u = u_node + dudx (x - x_node) + dudy (y - y_node)`` (likewise ``v``): with ``reach``
-    = half the subset this stays inside the area that the node's subset measured.
-
-    Parameters
-    ----------
-    field : DisplacementField
-        On a regular grid (as :func:`~dicpipe.correlate.pipeline.correlate_pair` makes).
-    x, y : ndarray
-        Positions (px), any shape.
-    reach : float
-        See above; 0 (default) uses only complete cells.
-
-    Returns
-    -------
-    params : ndarray, shape (K, 6)
-        ``[u, v, dudx, dudy, dvdx, dvdy]`` (gradients 0 for a field without them); NaN
-        where ``ok`` is False.
-    ok : ndarray of bool, shape (K,)
-        The position lies inside the grid and every node it needs is valid.
-    status : ndarray of int8, shape (K,)
-        OK; LEFT_IMAGE outside the grid; else the status of an invalid node it needs.
-    """
-    x = np.asarray(x, float).ravel()
-    y = np.asarray(y, float).ravel()
-    n_rows, n_cols = field.shape
-    x0, dx, y0, dy = _grid_axes(field)
-    params = field_params(field).reshape(-1, 6)
-    field_status = np.asarray(field.status, np.int8).ravel()
-    fx = (x - x0) / dx
-    fy = (y - y0) / dy
-    finite = np.isfinite(fx) & np.isfinite(fy)
-    inside = finite & (fx >= 0) & (fx <= n_cols - 1) & (fy >= 0) & (fy <= n_rows - 1)
-    fx = np.where(inside, fx, 0.0)
-    fy = np.where(inside, fy, 0.0)
-    col0 = np.minimum(np.floor(fx).astype(np.int64), n_cols - 1)
-    row0 = np.minimum(np.floor(fy).astype(np.int64), n_rows - 1)
-    tx = fx - col0
-    ty = fy - row0
-    col1 = np.where(tx > 0, np.minimum(col0 + 1, n_cols - 1), col0)
-    row1 = np.where(ty > 0, np.minimum(row0 + 1, n_rows - 1), row0)
-    corners = [(row0, col0, (1 - tx) * (1 - ty)), (row0, col1, tx * (1 - ty)),
-               (row1, col0, (1 - tx) * ty), (row1, col1, tx * ty)]
-    result = np.zeros((x.size, 6))
-    ok = inside.copy()
-    status = np.where(inside, int(Status.OK), int(Status.LEFT_IMAGE)).astype(np.int8)
-    for row, col, weight in corners:
-        index = row * n_cols + col
-        node = params[index]
-        node_ok = np.isfinite(node[:, 0])
-        bad = ok & ~node_ok
-        status[bad] = field_status[index[bad]]
-        ok &= node_ok
-        result += weight[:, None] * np.where(node_ok[:, None], node, 0.0)
-    if reach > 0 and not ok.all():
-        # first-order extrapolation from the nearest valid corner whose subset holds the position
-        best = np.full(x.size, np.inf)
-        best_index = np.full(x.size, -1, np.int64)
-        for row, col, _ in corners:
-            index = row * n_cols + col
-            node_ok = np.isfinite(params[index, 0])
-            distance_x = np.abs(x - (x0 + col * dx))
-            distance_y = np.abs(y - (y0 + row * dy))
-            near = inside & ~ok & node_ok & (distance_x <= reach) & (distance_y <= reach)
-            distance = np.hypot(distance_x, distance_y)
-            better = near & (distance < best)
-            best[better] = distance[better]
-            best_index[better] = index[better]
-        use = best_index >= 0
-        if use.any():
-            node = params[best_index[use]]
-            offset_x = x[use] - (x0 + (best_index[use] % n_cols) * dx)
-            offset_y = y[use] - (y0 + (best_index[use] // n_cols) * dy)
-            extrapolated = node.copy()
-            extrapolated[:, 0] += node[:, 2] * offset_x + node[:, 3] * offset_y
-            extrapolated[:, 1] += node[:, 4] * offset_x + node[:, 5] * offset_y
-            result[use] = extrapolated
-            ok[use] = True
-    status[ok] = Status.OK
-    status[~ok & (status == Status.OK)] = Status.NO_INITIAL_GUESS
-    result[~ok] = np.nan
-    return result, ok, status
 
 
 def accumulate(previous: DisplacementField, increment: DisplacementField, *, reach: float | None = None
@@ -276,7 +166,7 @@ def accumulate(previous: DisplacementField, increment: DisplacementField, *, rea
         gradients = {name: np.where(ok, g_total[:, k], np.nan).reshape(shape)
                      for k, name in enumerate(GRADIENT_NAMES)}
     # nearest node of the increment for the diagnostics
-    x0, dx, y0, dy = _grid_axes(increment)
+    x0, dx, y0, dy = grid_axes(increment)
     n_rows, n_cols = increment.shape
     col = np.clip(np.rint((np.nan_to_num(sx) - x0) / dx), 0, n_cols - 1).astype(np.int64)
     row = np.clip(np.rint((np.nan_to_num(sy) - y0) / dy), 0, n_rows - 1).astype(np.int64)
@@ -338,7 +228,7 @@ def _material_mask(total: DisplacementField, image_shape: tuple[int, int], *, su
     one step around isolated valid points), widened by half a subset: the first reference's
     subsets reach that far beyond its outermost points.
     """
-    import cv2
+    import cv2  # OpenCV deferred: the CLI's --help and usage errors load no numerical library
 
     height, width = image_shape
     mask = np.zeros((height, width), np.uint8)
@@ -395,29 +285,176 @@ def _load(loader: FrameLoader, shape: tuple[int, int]) -> np.ndarray:
     return image
 
 
-def _fixed_worker(reference: np.ndarray, loader: FrameLoader, options, mask) -> tuple:
-    from dicpipe.correlate.pipeline import correlate_pair
+def correlate_frame(reference: np.ndarray, image: np.ndarray, options, *, mask: np.ndarray | None = None,
+                    initial_field=None, progress: Callable[[int, int], None] | None = None) -> DisplacementField:
+    """One image of a sequence against its reference: :func:`~dicpipe.correlate.pipeline.correlate_pair`.
 
+    The image's own warnings are silenced (the sequence reports a background once). A plain
+    function of arrays and options, so that a worker process (or a cluster) can run it.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return correlate_pair(reference, image, options, mask=mask, progress=progress, initial_field=initial_field)
+
+
+def _fixed_worker(reference: np.ndarray, loader: FrameLoader, options, mask) -> tuple:
     started = time.perf_counter()
     try:
-        image = _load(loader, reference.shape)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            field = correlate_pair(reference, image, options, mask=mask)
+        field = correlate_frame(reference, _load(loader, reference.shape), options, mask=mask)
         return field, None, time.perf_counter() - started
     except DicpipeError as exc:
         return None, str(exc).rstrip("."), time.perf_counter() - started
 
 
-def _report_background(field: DisplacementField, index: int, reported: bool) -> bool:
+def _report_background(field: DisplacementField, index: int, reported: bool, stacklevel: int = 3) -> bool:
     """Warn about a flagged background once per sequence (the images' own warnings are silenced)."""
     info = field.meta.get("background") or {}
     if reported or not info.get("n_flagged"):
         return reported
-    from dicpipe.correlate.pipeline import background_warning
-
-    warnings.warn(f"Image {index}: {background_warning(info)}", stacklevel=3)
+    warnings.warn(f"Image {index}: {background_warning(info)}", stacklevel=stacklevel)
     return True
+
+
+class _Progress:
+    """``progress(done, total)`` over the images, each image's points a share of its step."""
+
+    scale = 1000
+
+    def __init__(self, progress: Callable[[int, int], None] | None, n_frames: int) -> None:
+        self.progress, self.total = progress, n_frames * self.scale
+
+    def frame(self, index: int) -> Callable[[int, int], None] | None:
+        if self.progress is None:
+            return None
+
+        def report(done: int, total: int) -> None:
+            fraction = done / total if total else 1.0
+            self.progress(index * self.scale + int(round(fraction * (self.scale - 1))), self.total)
+
+        return report
+
+    def frame_done(self, index: int) -> None:
+        if self.progress is not None:
+            self.progress((index + 1) * self.scale, self.total)
+
+
+def _check_sequence(frames, jobs) -> None:
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        msg = f"--jobs must be a whole number >= 1, not {jobs!r}."
+        raise ParameterError(msg)
+    if len(frames) == 0:
+        msg = "The sequence has no deformed image."
+        raise ParameterError(msg)
+
+
+def _fixed_in_processes(reference: np.ndarray, frames: Sequence[FrameLoader], options, mask, jobs: int,
+                        completed: dict, emit: Callable[[FrameResult], None], progress: _Progress) -> None:
+    """Fixed mode in ``jobs`` worker processes: the images are independent."""
+    # spawn, not fork: a forked child of a process whose OpenCV / BLAS threads hold locks
+    # can deadlock (seen here with the fork start method)
+    context = multiprocessing.get_context("spawn")
+    background_reported = False
+    # each worker gets its share of the thread budget before it loads NumPy (dicpipe.threads)
+    with ProcessPoolExecutor(max_workers=int(jobs), initializer=threads.set_thread_budget,
+                             initargs=(threads.worker_threads(int(jobs)),), mp_context=context) as pool:
+        futures = {index: pool.submit(_fixed_worker, reference, loader, options, mask)
+                   for index, loader in enumerate(frames) if index not in completed}
+        for index in range(len(frames)):
+            if index in completed:
+                emit(FrameResult(index=index, field=completed[index], error=None, reference=-1, seconds=0.0),
+                     callback=False)
+                continue
+            field, error, seconds = futures[index].result()
+            if field is not None:
+                field.meta["sequence"] = {"index": index, "reference_mode": "fixed", "reference": -1,
+                                          "seeded_from_previous": False, "seed_used": False}
+                background_reported = _report_background(field, index, background_reported, stacklevel=4)
+            emit(FrameResult(index=index, field=field, error=error, reference=-1, seconds=seconds))
+            progress.frame_done(index)
+
+
+class _References:
+    """The current reference of a sequence and the solutions that seed its next image."""
+
+    def __init__(self, reference: np.ndarray, refresh: int | None) -> None:
+        self.image = reference          # the current reference image
+        self.index = -1                 # its index (-1: the first reference)
+        self.total: DisplacementField | None = None   # its total field (None for the first reference)
+        self.mask: np.ndarray | None = None           # where the measured material lies in it
+        self.refresh = refresh
+        self.since_refresh = 0
+        self.last_relative: DisplacementField | None = None   # previous measurement against the current reference
+        self.last_increment: DisplacementField | None = None  # previous measurement, any reference
+        self.last_total: DisplacementField | None = None
+        self.before_last: DisplacementField | None = None     # the one before it, against the same reference
+
+    def keep_completed(self, field: DisplacementField) -> None:
+        """An image measured in an earlier run: it seeds the next image as it did then."""
+        self.before_last = self.last_relative
+        self.last_total = self.last_increment = self.last_relative = field
+
+    def frame_inputs(self, options, mask, shape: tuple[int, int]):
+        """The options, mask and initial guess of the next image against the current reference."""
+        if self.total is None:
+            guess = self.last_total if self.refresh is None else self.last_relative
+            if guess is not None and self.before_last is not None:
+                # the constant-rate guess first, the last solution where it is rejected
+                extrapolated = extrapolate(self.before_last, guess)
+                guess = guess if extrapolated is guess else [extrapolated, guess]
+            return options, mask, guess
+        roi = _displaced_roi(self.total, shape, subset_size=options.subset_size, step=options.step)
+        if roi is None:
+            msg = "no valid point of the reference grid is left to follow"
+            raise ParameterError(msg)
+        guess = self.last_relative if self.last_relative is not None else (
+            self.last_increment if self.refresh == 1 else None)
+        return replace(options, roi=roi, seed_point=None), self.mask, guess
+
+    def advance(self, image: np.ndarray, index: int, field: DisplacementField, relative: DisplacementField,
+                subset_size: int) -> None:
+        """After image ``index``: remember its solution; refresh the reference when due."""
+        self.before_last = self.last_relative if self.total is None and self.last_relative is not None else None
+        self.last_total = field
+        self.last_increment = self.last_relative = relative
+        self.since_refresh += 1
+        if self.refresh is not None and self.since_refresh >= self.refresh:
+            self.image = check_image("deformed", image)
+            self.index = index
+            self.total = field
+            self.mask = _material_mask(field, image.shape, subset_size=subset_size)
+            self.since_refresh = 0
+            self.last_relative = None
+
+
+def _accumulated_meta(field: DisplacementField, relative: DisplacementField, first: DisplacementField) -> None:
+    """The meta of a total field accumulated from an increment: counts and grid of the first reference."""
+    meta = field.meta
+    meta["n_valid"] = int(np.count_nonzero(field.valid))
+    meta["status_counts"] = {Status(code).name: int(np.count_nonzero(field.status == code)) for code in Status}
+    meta["mean_iterations"] = float(np.mean(field.iterations[field.valid])) if field.valid.any() else 0.0
+    meta["accumulation"] = {"method": "bilinear", "increment_roi": list(relative.meta["roi"]),
+                            "increment_grid_shape": relative.meta["grid_shape"],
+                            "increment_n_measurable": relative.meta["n_measurable"],
+                            "increment_n_valid": relative.meta["n_valid"],
+                            "increment_initial_guess_strategy": relative.meta["initial_guess_strategy"]}
+    # the counts and the grid are the first reference's
+    meta["n_points"] = int(field.valid.size)
+    meta["n_measurable"] = int(first.meta["n_measurable"])
+    meta["grid_shape"] = [int(n) for n in field.shape]
+    meta["roi"] = list(first.meta.get("roi", meta["roi"]))
+    # the options as given (each increment's own ROI is under "accumulation")
+    meta["options"] = dict(first.meta.get("options", meta["options"]))
+    meta["mask"] = bool(first.meta.get("mask", False))
+    meta["accumulation"]["increment_material_mask"] = True
+
+
+def _measure(references: _References, image: np.ndarray, index: int, options, mask, progress: _Progress):
+    """Image ``index`` against the current reference: ``(total field, relative field, guess)``."""
+    frame_options, frame_mask, guess = references.frame_inputs(options, mask, image.shape)
+    relative = correlate_frame(references.image, image, frame_options, mask=frame_mask, initial_field=guess,
+                               progress=progress.frame(index))
+    field = relative if references.total is None else accumulate(references.total, relative)
+    return field, relative, guess
 
 
 def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], options=None, *,
@@ -464,157 +501,55 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
     list of FrameResult
         In the order of ``frames``.
     """
-    from dicpipe.correlate.pipeline import CorrelateOptions, _check_image, correlate_pair
-
     options = CorrelateOptions() if options is None else options
     refresh = parse_reference_mode(reference_mode)
-    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
-        msg = f"--jobs must be a whole number >= 1, not {jobs!r}."
-        raise ParameterError(msg)
-    if len(frames) == 0:
-        msg = "The sequence has no deformed image."
-        raise ParameterError(msg)
-    reference = _check_image("reference", reference)
+    _check_sequence(frames, jobs)
+    reference = check_image("reference", reference)
     completed = dict(completed or {})
     if completed and refresh is not None:
         msg = (f"Completed images can be kept only in fixed mode; in {reference_mode} mode each image depends "
                f"on the one before.")
         raise ParameterError(msg)
-    n_frames = len(frames)
-    scale = 1000
-    total_work = n_frames * scale
     results: list[FrameResult] = []
+    tracker = _Progress(progress, len(frames))
 
-    def emit(result: FrameResult) -> None:
+    def emit(result: FrameResult, callback: bool = True) -> None:
         results.append(result)
-        if on_result is not None:
+        if on_result is not None and callback:
             on_result(result)
 
-    def frame_progress(index: int):
-        if progress is None:
-            return None
-
-        def report(done: int, total: int) -> None:
-            fraction = done / total if total else 1.0
-            progress(index * scale + int(round(fraction * (scale - 1))), total_work)
-
-        return report
-
-    background_reported = False
-    if refresh is None and jobs > 1 and n_frames > 1:
-        import multiprocessing
-
-        # spawn, not fork: a forked child of a process whose OpenCV / BLAS threads hold locks
-        # can deadlock (seen here with the fork start method)
-        context = multiprocessing.get_context("spawn")
-        # each worker gets its share of the thread budget before it loads NumPy (dicpipe.threads)
-        with ProcessPoolExecutor(max_workers=int(jobs), initializer=threads.set_thread_budget,
-                                 initargs=(threads.worker_threads(int(jobs)),), mp_context=context) as pool:
-            futures = {index: pool.submit(_fixed_worker, reference, loader, options, mask)
-                       for index, loader in enumerate(frames) if index not in completed}
-            for index in range(n_frames):
-                if index in completed:
-                    results.append(FrameResult(index=index, field=completed[index], error=None, reference=-1,
-                                               seconds=0.0))
-                    continue
-                field, error, seconds = futures[index].result()
-                if field is not None:
-                    field.meta["sequence"] = {"index": index, "reference_mode": "fixed", "reference": -1,
-                                              "seeded_from_previous": False, "seed_used": False}
-                    background_reported = _report_background(field, index, background_reported)
-                emit(FrameResult(index=index, field=field, error=error, reference=-1, seconds=seconds))
-                if progress is not None:
-                    progress((index + 1) * scale, total_work)
+    if refresh is None and jobs > 1 and len(frames) > 1:
+        _fixed_in_processes(reference, frames, options, mask, jobs, completed, emit, tracker)
         return results
     if jobs > 1 and refresh is not None:
         warnings.warn(f"--jobs {jobs} is ignored in {reference_mode} mode: each image depends on the "
                       f"previous one, so the images are measured one after another.", stacklevel=2)
-
-    current_image = reference          # the current reference image
-    current_index = -1                 # its index (-1: the first reference)
-    current_total: DisplacementField | None = None   # its total field (None for the first reference)
-    current_mask: np.ndarray | None = None           # where the measured material lies in it
-    since_refresh = 0
-    last_relative: DisplacementField | None = None   # previous measurement against the current reference
-    last_increment: DisplacementField | None = None  # previous measurement, any reference
-    last_total: DisplacementField | None = None
-    before_last: DisplacementField | None = None      # the one before it, against the same reference
+    references = _References(reference, refresh)
+    background_reported = False
     for index, loader in enumerate(frames):
         if index in completed:  # kept from an earlier run: it seeds the next image as it did then
-            results.append(FrameResult(index=index, field=completed[index], error=None, reference=-1, seconds=0.0))
-            before_last = last_relative
-            last_total = last_increment = last_relative = completed[index]
-            if progress is not None:
-                progress((index + 1) * scale, total_work)
+            emit(FrameResult(index=index, field=completed[index], error=None, reference=-1, seconds=0.0),
+                 callback=False)
+            references.keep_completed(completed[index])
+            tracker.frame_done(index)
             continue
         started = time.perf_counter()
         try:
             image = _load(loader, reference.shape)
-            if current_total is None:
-                frame_options, frame_mask = options, mask
-                guess = last_total if refresh is None else last_relative
-                if guess is not None and before_last is not None:
-                    # the constant-rate guess first, the last solution where it is rejected
-                    extrapolated = extrapolate(before_last, guess)
-                    guess = guess if extrapolated is guess else [extrapolated, guess]
-            else:
-                roi = _displaced_roi(current_total, reference.shape, subset_size=options.subset_size,
-                                     step=options.step)
-                if roi is None:
-                    msg = "no valid point of the reference grid is left to follow"
-                    raise ParameterError(msg)
-                frame_options = replace(options, roi=roi, seed_point=None)
-                frame_mask = current_mask
-                guess = last_relative if last_relative is not None else (last_increment if refresh == 1 else None)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                relative = correlate_pair(current_image, image, frame_options, mask=frame_mask,
-                                          progress=frame_progress(index), initial_field=guess)
-            field = relative if current_total is None else accumulate(current_total, relative)
+            field, relative, guess = _measure(references, image, index, options, mask, tracker)
         except DicpipeError as exc:
-            emit(FrameResult(index=index, field=None, error=str(exc).rstrip("."), reference=current_index,
+            emit(FrameResult(index=index, field=None, error=str(exc).rstrip("."), reference=references.index,
                              seconds=time.perf_counter() - started))
             continue
         finally:
-            if progress is not None:
-                progress((index + 1) * scale, total_work)
-        if current_total is not None:
-            meta = field.meta
-            meta["n_valid"] = int(np.count_nonzero(field.valid))
-            meta["status_counts"] = {Status(code).name: int(np.count_nonzero(field.status == code))
-                                     for code in Status}
-            meta["mean_iterations"] = (float(np.mean(field.iterations[field.valid]))
-                                       if field.valid.any() else 0.0)
-            meta["accumulation"] = {"method": "bilinear", "increment_roi": list(relative.meta["roi"]),
-                                    "increment_grid_shape": relative.meta["grid_shape"],
-                                    "increment_n_measurable": relative.meta["n_measurable"],
-                                    "increment_n_valid": relative.meta["n_valid"],
-                                    "increment_initial_guess_strategy": relative.meta["initial_guess_strategy"]}
-            # the counts and the grid are the first reference's
-            meta["n_points"] = int(field.valid.size)
-            meta["n_measurable"] = int(current_total.meta["n_measurable"])
-            meta["grid_shape"] = [int(n) for n in field.shape]
-            meta["roi"] = list(current_total.meta.get("roi", meta["roi"]))
-            # the options as given (each increment's own ROI is under "accumulation")
-            meta["options"] = dict(current_total.meta.get("options", meta["options"]))
-            meta["mask"] = bool(current_total.meta.get("mask", False))
-            meta["accumulation"]["increment_material_mask"] = True
+            tracker.frame_done(index)
+        if references.total is not None:
+            _accumulated_meta(field, relative, references.total)
         field.meta["sequence"] = {"index": index, "reference_mode": reference_mode,
-                                  "reference": current_index, "seeded_from_previous": guess is not None,
+                                  "reference": references.index, "seeded_from_previous": guess is not None,
                                   "seed_used": bool((relative.meta.get("initial_field") or {}).get("used"))}
         background_reported = _report_background(relative, index, background_reported)
-        emit(FrameResult(index=index, field=field, error=None, reference=current_index,
+        emit(FrameResult(index=index, field=field, error=None, reference=references.index,
                          seconds=time.perf_counter() - started))
-        before_last = last_relative if current_total is None and last_relative is not None else None
-        last_total = field
-        last_increment = relative
-        last_relative = relative
-        since_refresh += 1
-        if refresh is not None and since_refresh >= refresh:
-            current_image = _check_image("deformed", image)
-            current_index = index
-            current_total = field
-            current_mask = _material_mask(field, reference.shape, subset_size=options.subset_size)
-            since_refresh = 0
-            last_relative = None
+        references.advance(image, index, field, relative, options.subset_size)
     return results

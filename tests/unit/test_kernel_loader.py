@@ -14,7 +14,8 @@ import numpy as np
 import cv2
 from dicpipe.correlate import kernel_loader
 from dicpipe.correlate.pipeline import CorrelateOptions, correlate_pair
-kernel_loader.start_loading_kernels()
+from dicpipe.correlate.icgn import warm_up_kernels
+kernel_loader.start_loading_kernels(warm_up_kernels)
 rng = np.random.default_rng(0)
 base = cv2.GaussianBlur(rng.random((180, 180)).astype(np.float32), (0, 0), 2) * 4000
 field = correlate_pair(base[10:170, 10:170], base[8:168, 11:171], CorrelateOptions())
