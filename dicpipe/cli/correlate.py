@@ -164,9 +164,18 @@ def command(
     threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
+    scale: Annotated[Optional[Path], typer.Option(
+        "--scale", metavar="SCALE.json", help="Scale from dicpipe calibrate, recorded in the result's meta "
+                                              "(export, maps, score and the gauges then give lengths in its unit).")
+    ] = None,
+    pixel_size: Annotated[Optional[str], typer.Option(
+        "--pixel-size", metavar="LENGTH", help="Or the length of one pixel, e.g. 0.0125mm (units mm, um, m, in).")
+    ] = None,
 ) -> None:
     from dicpipe.io.inputs import check_input_file
+    from dicpipe.units import resolve_scale
 
+    image_scale = resolve_scale(scale, pixel_size)
     # a mistyped path is the commonest error: refused before NumPy and OpenCV load
     check_input_file(reference)
     if mask is not None:
@@ -188,7 +197,8 @@ def command(
         if resume:
             msg = "--resume continues a sequence (several deformed images and an -o folder), not one pair."
             raise ParameterError(msg)
-        _pair(reference, images[0], output, options, mask=mask, overwrite=overwrite, quiet=quiet)
+        _pair(reference, images[0], output, options, mask=mask, overwrite=overwrite, quiet=quiet,
+              image_scale=image_scale)
         return
     if len(images) == 1 and not pattern_given and not output.is_dir() and output.suffix.lower() in FILE_SUFFIXES:
         msg = f"With one deformed image -o is the result file, named .npz, not {output}."
@@ -198,11 +208,11 @@ def command(
                f"not the file name {output}.")
         raise ParameterError(msg)
     _sequence(reference, images, output, options, mask=mask, reference_mode=reference_mode, jobs=jobs,
-              overwrite=overwrite, quiet=quiet, resume=resume)
+              overwrite=overwrite, quiet=quiet, resume=resume, image_scale=image_scale)
 
 
 def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path | None, overwrite: bool,
-          quiet: bool) -> None:
+          quiet: bool, image_scale: dict | None = None) -> None:
     from dicpipe.correlate.checks import check_seed_point
     from dicpipe.correlate.pipeline import correlate_pair
     from dicpipe.io.atomic import check_outputs
@@ -241,6 +251,8 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
     }
     field.meta["timings"]["load"] = load_seconds
     field.meta["threads"] = budget()
+    if image_scale is not None:
+        field.meta["scale"] = image_scale
     save_result(output, field)
     typer.echo(str(output))
     if not quiet:
@@ -267,7 +279,8 @@ def _read_mask(mask: Path | None, shape) -> object:
 
 
 def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mask: Path | None,
-              reference_mode: str, jobs: int, overwrite: bool, quiet: bool, resume: bool = False) -> None:
+              reference_mode: str, jobs: int, overwrite: bool, quiet: bool, resume: bool = False,
+              image_scale: dict | None = None) -> None:
     from dicpipe.cli._common import fail
     from dicpipe.correlate.checks import check_seed_point
     from dicpipe.correlate.sequence import correlate_sequence, parse_reference_mode
@@ -336,6 +349,8 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
                 "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
             }
             field.meta[RESUME_KEY] = key(digest)  # the image hashed once, for both records
+            if image_scale is not None:
+                field.meta["scale"] = image_scale
             save_result(output, field)
             typer.echo(str(output))
             n_valid = int(field.meta["n_valid"])
@@ -355,6 +370,8 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
     summary = {"reference": str(reference), "reference_mode": reference_mode, "jobs": jobs, "threads": budget(),
                "n_images": len(images), "n_failed": len(failures), "n_resumed": len(done),
                "seconds": round(time.perf_counter() - started, 3), "images": [rows[k] for k in sorted(rows)]}
+    if image_scale is not None:
+        summary["scale"] = image_scale
     with atomic_outputs([summary_path]) as (temporary,):
         temporary.write_text(json.dumps(summary, indent=2) + "\n")
     typer.echo(str(summary_path))

@@ -19,6 +19,10 @@ COMMANDS = {
     "score": "score",
     "export": "export",
     "plot": "plot",
+    "calibrate": "calibrate",
+    "maps": "maps",
+    "extensometer": "extensometer",
+    "profile": "profile",
 }
 
 app = typer.Typer(
