@@ -1,6 +1,7 @@
 """Strain from a measured displacement field: five methods, definitions stated.
 
-Every method returns small-strain components in image coordinates (docs/conventions.md):
+Every method gives the displacement gradients; by default (``measure="small"``) the
+small-strain components in image coordinates (docs/conventions.md):
 ``exx = du/dx``, ``eyy = dv/dy``, ``gxy = du/dy + dv/dx`` (engineering shear, the
 paper's gamma_xy) and ``exy = gxy / 2`` (tensor shear). ``x`` is the column, ``y`` the
 row (down), displacements in pixels, so strains are dimensionless.
@@ -24,6 +25,34 @@ Methods
     A local least-squares plane fitted to u and to v over a (2n+1) x (2n+1)-point
     strain window; the plane's slopes are the gradients (the "strain window"
     practice of Ncorr, OpenCorr and DICe).
+
+Measures (``measure``)
+----------------------
+From the displacement gradient ``H = grad u`` (the four slopes above) and the deformation
+gradient ``F = I + H`` (reference configuration, x = column, y = row):
+
+``small``
+    The infinitesimal strain ``(H + H^T) / 2`` (the default, as before).
+``green-lagrange``
+    ``E = (F^T F - I) / 2``: ``Exx = dudx + (dudx^2 + dvdx^2)/2``, ``Eyy = dvdy + (dudy^2 +
+    dvdy^2)/2``, ``Exy = (dudy + dvdx + dudx dudy + dvdx dvdy)/2``.
+``log``
+    Hencky's logarithmic strain of the right stretch, ``ln U`` with ``U = sqrt(F^T F)`` from
+    the polar decomposition ``F = R U``: ``ln U = sum_i ln(lambda_i) N_i N_i^T`` over the
+    principal stretches ``lambda_i`` and directions ``N_i`` of ``C = F^T F``. The right
+    (material) tensor is used, not the left ``ln V = R ln U R^T``, because the grid, its axes
+    and the other two measures are all in the reference image: ``ln U`` has the principal
+    directions of ``E``, free of the rigid rotation ``R``, so the three measures are
+    comparable component by component; for a stretch without rotation ``ln U = ln V``.
+    A point where ``det F <= 0`` (the material folds over itself) is invalid.
+
+Every file stores ``exx, eyy`` and ``gxy = 2 exy`` (twice the tensor shear, the engineering
+shear of small strain) of its measure, and ``meta["measure"]``. Principal strains
+``e1 >= e2``, the direction of ``e1`` and the von Mises equivalent strain are derived from
+those (:func:`principal_strains`). References: G. A. Holzapfel, *Nonlinear Solid Mechanics*,
+Wiley 2000, sec. 2.5-2.6 (E, polar decomposition, Hencky strain); H. Xiao, O. T. Bruhns,
+A. Meyers, "Logarithmic strain, logarithmic spin and logarithmic rate", Acta Mech. 124
+(1997) 89-105.
 
 Invalid points stay invalid and are never filled: the moving average and the
 plane fit use only the valid points of a window, a window with fewer than half of
@@ -62,6 +91,20 @@ from dicpipe.fields import DisplacementField, StrainField
 
 WINDOWED_METHODS = ("smooth-differentiate", "gradients-smoothed", "window")
 StrainMethod = Literal["differentiate", "smooth-differentiate", "gradients", "gradients-smoothed", "window"]
+
+STRAIN_MEASURES = ("small", "green-lagrange", "log")
+StrainMeasure = Literal["small", "green-lagrange", "log"]
+MEASURE_DEFINITIONS = {
+    "small": None,  # DEFINITION below
+    "green-lagrange": ("Green-Lagrange strain E = (F^T F - I)/2, F = I + grad u, in image coordinates of the "
+                       "reference (x = column, y = row down): exx = Exx, eyy = Eyy, gxy = 2 Exy, exy = Exy; "
+                       "dimensionless"),
+    "log": ("Hencky (logarithmic) strain ln U of the right stretch U = sqrt(F^T F), F = R U, F = I + grad u, in "
+            "image coordinates of the reference (x = column, y = row down): exx, eyy, gxy = 2 exy of ln U; "
+            "dimensionless"),
+}
+VON_MISES_DEFINITION = ("von Mises equivalent strain (2/sqrt(3)) sqrt(e1^2 + e1 e2 + e2^2) of the in-plane principal "
+                        "strains, with e3 = -(e1 + e2) (incompressible, as ARAMIS/GOM and VIC report it)")
 
 DEFINITION = ("small strain in image coordinates (x = column, y = row down): exx = du/dx, eyy = dv/dy, "
               "gxy = du/dy + dv/dx (engineering shear), exy = gxy/2 (tensor shear); dimensionless")
@@ -278,8 +321,97 @@ def _plane_fit(field: DisplacementField, valid: np.ndarray, window: int) -> dict
     return out
 
 
-def compute_strain(field: DisplacementField, *, method: StrainMethod, window: int | None = None) -> StrainField:
-    """Compute small strain on the grid of a displacement field.
+def green_lagrange(dudx, dudy, dvdx, dvdy) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Green-Lagrange strain ``E = (F^T F - I) / 2`` from the displacement gradients.
+
+    Returns
+    -------
+    exx, eyy, gxy : ndarray
+        ``Exx, Eyy`` and ``2 Exy``.
+
+    Examples
+    --------
+    >>> [round(float(a), 12) for a in green_lagrange(0.3, 0.0, 0.0, -0.09)]
+    [0.345, -0.08595, 0.0]
+    """
+    dudx, dudy, dvdx, dvdy = (np.asarray(g, dtype=np.float64) for g in (dudx, dudy, dvdx, dvdy))
+    exx = dudx + 0.5 * (dudx * dudx + dvdx * dvdx)
+    eyy = dvdy + 0.5 * (dudy * dudy + dvdy * dvdy)
+    gxy = dudy + dvdx + dudx * dudy + dvdx * dvdy
+    return exx, eyy, gxy
+
+
+def _symmetric_eigen(a, b, c):
+    """Eigenvalues (larger first) and the angle of the first eigenvector of [[a, b], [b, c]] (radians)."""
+    mean = 0.5 * (a + c)
+    radius = np.hypot(0.5 * (a - c), b)
+    angle = 0.5 * np.arctan2(2.0 * b, a - c)
+    return mean + radius, mean - radius, angle
+
+
+def hencky(dudx, dudy, dvdx, dvdy) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Hencky strain ``ln U``, ``U = sqrt(F^T F)`` the right stretch of ``F = I + grad u`` (see the module).
+
+    Returns
+    -------
+    exx, eyy, gxy : ndarray
+        ``(ln U)_xx, (ln U)_yy`` and ``2 (ln U)_xy``; NaN where ``det F <= 0``.
+
+    Examples
+    --------
+    >>> [round(float(a), 12) for a in hencky(0.3, 0.0, 0.0, -0.09)] == [round(np.log(1.3), 12), round(np.log(0.91), 12), 0.0]
+    True
+    """
+    dudx, dudy, dvdx, dvdy = (np.asarray(g, dtype=np.float64) for g in (dudx, dudy, dvdx, dvdy))
+    f11, f12, f21, f22 = 1.0 + dudx, dudy, dvdx, 1.0 + dvdy
+    det = f11 * f22 - f12 * f21
+    c11 = f11 * f11 + f21 * f21
+    c12 = f11 * f12 + f21 * f22
+    c22 = f12 * f12 + f22 * f22
+    lam1, lam2, angle = _symmetric_eigen(c11, c12, c22)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ok = (det > 0) & (lam2 > 0)
+        h1 = np.where(ok, 0.5 * np.log(np.where(ok, lam1, 1.0)), np.nan)
+        h2 = np.where(ok, 0.5 * np.log(np.where(ok, lam2, 1.0)), np.nan)
+    cos, sin = np.cos(angle), np.sin(angle)
+    exx = h1 * cos * cos + h2 * sin * sin
+    eyy = h1 * sin * sin + h2 * cos * cos
+    gxy = 2.0 * (h1 - h2) * sin * cos
+    return exx, eyy, gxy
+
+
+def principal_strains(exx, eyy, gxy) -> dict[str, np.ndarray]:
+    """Principal strains, the direction of the larger one, and the von Mises equivalent strain.
+
+    Parameters
+    ----------
+    exx, eyy, gxy : ndarray
+        A strain tensor's components (``gxy = 2 exy``), of any measure.
+
+    Returns
+    -------
+    dict
+        ``e1 >= e2``; ``angle1``, the angle of e1's direction from the +x axis in degrees,
+        in (-90, 90], positive towards +y (down in the image, so clockwise on screen); and
+        ``von_mises`` (:data:`VON_MISES_DEFINITION`).
+
+    Examples
+    --------
+    >>> p = principal_strains(0.0, 0.0, 0.02)
+    >>> round(float(p["e1"]), 12), round(float(p["e2"]), 12), round(float(p["angle1"]), 9)
+    (0.01, -0.01, 45.0)
+    """
+    exx, eyy, exy = (np.asarray(a, dtype=np.float64) for a in (exx, eyy, 0.5 * np.asarray(gxy, np.float64)))
+    e1, e2, angle = _symmetric_eigen(exx, exy, eyy)
+    degrees = np.degrees(angle)
+    degrees = np.where(degrees <= -90.0, degrees + 180.0, degrees)
+    von_mises = (2.0 / np.sqrt(3.0)) * np.sqrt(np.maximum(e1 * e1 + e1 * e2 + e2 * e2, 0.0))
+    return {"e1": e1, "e2": e2, "angle1": degrees, "von_mises": von_mises}
+
+
+def compute_strain(field: DisplacementField, *, method: StrainMethod, window: int | None = None,
+                   measure: StrainMeasure = "small") -> StrainField:
+    """Compute strain (small, Green-Lagrange or Hencky) on the grid of a displacement field.
 
     Parameters
     ----------
@@ -291,6 +423,8 @@ def compute_strain(field: DisplacementField, *, method: StrainMethod, window: in
         ``2n+1``, the moving-average or plane-fit window in grid points (odd, >= 3).
         Default: :func:`default_window` of the result's meta. Ignored (and recorded
         as None) by ``differentiate`` and ``gradients``.
+    measure : {"small", "green-lagrange", "log"}
+        The strain measure computed from the gradients (see the module docstring).
 
     Returns
     -------
@@ -326,6 +460,9 @@ def compute_strain(field: DisplacementField, *, method: StrainMethod, window: in
     if method not in STRAIN_METHODS:
         msg = f"Unknown strain method {method!r}; choose one of {', '.join(STRAIN_METHODS)}."
         raise ParameterError(msg)
+    if measure not in STRAIN_MEASURES:
+        msg = f"Unknown strain measure {measure!r}; choose one of {', '.join(STRAIN_MEASURES)}."
+        raise ParameterError(msg)
     if method in WINDOWED_METHODS:
         window = _check_window(default_window(field.meta) if window is None else window, method)
     else:
@@ -351,20 +488,27 @@ def compute_strain(field: DisplacementField, *, method: StrainMethod, window: in
         grads = _differentiate(field, u_s, v_s, ok_u & ok_v)
     else:
         grads = _plane_fit(field, valid, window)
-    exx = grads["dudx"]
-    eyy = grads["dvdy"]
-    gxy = grads["dudy"] + grads["dvdx"]
+    if measure == "green-lagrange":
+        exx, eyy, gxy = green_lagrange(grads["dudx"], grads["dudy"], grads["dvdx"], grads["dvdy"])
+    elif measure == "log":
+        exx, eyy, gxy = hencky(grads["dudx"], grads["dudy"], grads["dvdx"], grads["dvdy"])
+    else:
+        exx = grads["dudx"]
+        eyy = grads["dvdy"]
+        gxy = grads["dudy"] + grads["dvdx"]
     out_valid = valid & np.isfinite(exx) & np.isfinite(eyy) & np.isfinite(gxy)
     nan = np.nan
     meta = {
         "method": method,
         "window": window,
-        "definition": DEFINITION,
+        "measure": measure,
+        "definition": MEASURE_DEFINITIONS[measure] or DEFINITION,
+        "von_mises_definition": VON_MISES_DEFINITION,
         "min_valid_fraction": MIN_VALID_FRACTION if window else None,
         "source": {key: value for key in ("method", "subset_size", "step", "interpolation")
                    if (value := _meta_value(field.meta, key)) is not None},
     }
-    for key in ("inputs", "reference", "deformed", "image_width", "image_height", "image_shape"):
+    for key in ("inputs", "reference", "deformed", "image_width", "image_height", "image_shape", "scale"):
         if key in field.meta:
             meta["source"][key] = field.meta[key]
     return StrainField(

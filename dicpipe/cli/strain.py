@@ -3,6 +3,10 @@
 Methods: differentiate (central differences), smooth-differentiate (the paper's
 (2n+1)^2 moving average, then differences), gradients (Extended DIC, raw),
 gradients-smoothed, window (least-squares plane over a (2n+1)^2-point window).
+
+Measures (--measure): small (default), green-lagrange (E = (F^T F - I)/2) or log (Hencky,
+ln U of the right stretch); the file records its measure and holds the principal strains,
+the direction of the larger one and the von Mises equivalent strain too.
 """
 
 from __future__ import annotations
@@ -28,6 +32,9 @@ def command(
         "--window", "-w",
         help="Filter / plane window 2n+1 in grid points (odd, >= 3). Default: the odd number nearest "
              "to subset_size / (2 step), at least 3 (the paper's half-subset filter).")] = None,
+    measure: Annotated[str, typer.Option(
+        "--measure", help="Strain measure: small, green-lagrange or log (Hencky). Use a finite measure "
+                          "above a few percent.")] = "small",
     threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
@@ -43,9 +50,9 @@ def command(
 
     check_outputs([output], overwrite=overwrite, inputs=[result])
     field = load_result(result)
-    strain = compute_strain(field, method=method, window=window)
+    strain = compute_strain(field, method=method, window=window, measure=measure)
     strain.meta["input"] = {"path": str(result), "sha256": sha256_file(result)}
     save_strain(output, strain)
     if not quiet:
-        stderr_console().print(f"{output}: {strain.meta['method']} strain (window {strain.meta['window']}), "
+        stderr_console().print(f"{output}: {strain.meta['measure']} strain by {strain.meta['method']} (window {strain.meta['window']}), "
                                f"{int(strain.valid.sum())} of {strain.valid.size} points valid")

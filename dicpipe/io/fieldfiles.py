@@ -5,7 +5,8 @@ for Extended DIC, ``dudx, dudy, dvdx, dvdy`` (with the quadratic shape function 
 ``d2udx2, d2udxdy, d2udy2, d2vdx2, d2vdxdy, d2vdy2``; with ``--curvature-correction``
 ``model_error_u, model_error_v``), all of the grid's shape, plus ``meta``:
 a JSON string (docs/conventions.md). A strain file holds ``x, y, exx, eyy, gxy, exy,
-valid`` and ``meta``. Both are written atomically.
+valid``, ``meta`` (with ``measure``: small, green-lagrange or log; absent in older files,
+which hold small strain) and, since measures were added, ``e1, e2, angle1, von_mises``. Both are written atomically.
 """
 
 from __future__ import annotations
@@ -50,7 +51,11 @@ def _write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
 _RESULT_REQUIRED = ("x", "y", "u", "v", "valid")
 _RESULT_OPTIONAL = ("status", "zncc", "iterations", "meta") + GRADIENT_NAMES + EXTRA_NAMES
 _STRAIN_REQUIRED = ("x", "y", "exx", "eyy", "gxy", "valid")
-_STRAIN_OPTIONAL = ("exy", "meta")
+# e1, e2, angle1, von_mises: principal strains, e1's direction (degrees) and the von Mises
+# equivalent, derived from exx, eyy, gxy when written (dicpipe.strain.principal_strains); files
+# without them (older ones) load the same
+PRINCIPAL_NAMES = ("e1", "e2", "angle1", "von_mises")
+_STRAIN_OPTIONAL = ("exy", "meta") + PRINCIPAL_NAMES
 # meta keys whose JSON type is fixed by the writers (correlate, strain); others are free
 _META_TYPES = {"schema": (str,), "method": (str,), "options": (dict,), "timings": (dict,),
                "inputs": (dict, type(None)), "input": (dict, type(None)), "image_shape": (list,)}
@@ -262,6 +267,10 @@ def save_strain(path: str | os.PathLike, strain: StrainField) -> None:
         "valid": np.asarray(strain.valid, dtype=bool),
         "meta": np.array(meta_to_json(meta)),
     }
+    from dicpipe.strain import principal_strains
+
+    for name, values in principal_strains(strain.exx, strain.eyy, strain.gxy).items():
+        arrays[name] = np.where(arrays["valid"], values, np.nan)
     _write_npz(path, arrays)
 
 
@@ -269,8 +278,9 @@ def load_strain(path: str | os.PathLike) -> StrainField:
     """Read and check a strain file written by :func:`save_strain` (same checks as :func:`load_result`)."""
     arrays = _read_npz(path, "strain")
     _check_names(arrays, path, "strain", _STRAIN_REQUIRED, _STRAIN_OPTIONAL)
-    _check_grid(arrays, path, "strain", ("y", "exx", "eyy", "gxy", "exy"))
+    _check_grid(arrays, path, "strain", ("y", "exx", "eyy", "gxy", "exy") + PRINCIPAL_NAMES)
     meta = _parse_meta(arrays, path, "strain")
+    meta.setdefault("measure", "small")  # files written before measures were recorded hold small strain
     return StrainField(
         x=arrays["x"].astype(np.float64),
         y=arrays["y"].astype(np.float64),
