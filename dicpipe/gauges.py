@@ -432,27 +432,24 @@ def profile_table(prof: Profile) -> str:
 # --- plots (matplotlib, the optional ``plot`` extra) ----------------------------------------------------
 
 
-def pyplot():
-    """matplotlib's pyplot on the Agg backend, or one sentence saying how to install it.
+def new_figure(**options):
+    """A matplotlib Figure (no pyplot state, nothing to close), or one sentence saying how to install it.
 
     Imported here, not at the top of the module, on purpose: matplotlib is optional and
     heavy, and ``--help`` and usage errors must stay fast (tests/unit/test_startup.py).
     """
     try:
-        import matplotlib
+        from matplotlib.figure import Figure
     except ImportError:
         msg = "Plots need matplotlib, which is not installed; install it with pip install 'dicpipe[plot]'."
         raise ParameterError(msg) from None
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return Figure(**options)
 
 
 def plot_gauge(reading: GaugeReading, path: str | os.PathLike, *, fmt: str = "png") -> None:
     """Draw the gauge's engineering strain (%) per frame and write it to ``path``."""
-    plt = pyplot()
-    figure, axes = plt.subplots(figsize=(6.4, 3.6), dpi=100, layout="constrained")
+    figure = new_figure(figsize=(6.4, 3.6), dpi=100, layout="constrained")
+    axes = figure.subplots()
     frames = np.arange(len(reading.frames))
     axes.plot(frames, 100.0 * reading.strain, "o-", color="tab:blue")
     axes.set_xticks(frames, reading.frames, rotation=30 if len(frames) > 6 else 0, ha="right" if len(frames) > 6 else "center")
@@ -465,15 +462,13 @@ def plot_gauge(reading: GaugeReading, path: str | os.PathLike, *, fmt: str = "pn
                    f"({reading.end[0]:g}, {reading.end[1]:g}) px, L0 {length}", fontsize=10)
     axes.grid(True, alpha=0.3)
     figure.savefig(path, format=fmt)
-    plt.close(figure)
 
 
 def plot_profile(prof: Profile, path: str | os.PathLike, *, fmt: str = "png") -> None:
     """Draw u, v (and the strain along the line) against the distance along the line."""
-    plt = pyplot()
     rows = 2 if "e_line" in prof.columns else 1
-    figure, panels = plt.subplots(rows, 1, figsize=(6.4, 2.6 * rows + 0.6), dpi=100, sharex=True,
-                                  layout="constrained", squeeze=False)
+    figure = new_figure(figsize=(6.4, 2.6 * rows + 0.6), dpi=100, layout="constrained")
+    panels = figure.subplots(rows, 1, sharex=True, squeeze=False)
     size, unit = (prof.scale["pixel_size"], prof.scale["unit"]) if prof.scale else (1.0, "px")
     top = panels[0, 0]
     top.plot(prof.distance * size, prof.columns["u_px"] * size, label="u (along x)")
@@ -493,4 +488,3 @@ def plot_profile(prof: Profile, path: str | os.PathLike, *, fmt: str = "png") ->
         bottom.grid(True, alpha=0.3)
     panels[-1, 0].set_xlabel(f"distance along the line ({unit})")
     figure.savefig(path, format=fmt)
-    plt.close(figure)

@@ -40,7 +40,7 @@ def command(
     check_input_file(source, "Sequence folder", file_only=False)
     begin = parse_numbers(start, "--from", 2)
     finish = parse_numbers(end, "--to", 2)
-    from dicpipe.gauges import extensometer, gauge_table, plot_gauge, pyplot
+    from dicpipe.gauges import extensometer, gauge_table, plot_gauge, new_figure
     from dicpipe.io.atomic import atomic_outputs, check_outputs
     from dicpipe.units import resolve_scale
 
@@ -48,7 +48,7 @@ def command(
     outputs = [output] + ([plot] if plot else [])
     check_outputs(outputs, overwrite=overwrite, inputs=[source, scale])
     if plot is not None:
-        pyplot()  # matplotlib missing: said before any work
+        new_figure()  # matplotlib missing: said before any work
     reading = extensometer(source, begin, finish, scale=given)
     with atomic_outputs(outputs) as temporaries:
         temporaries[0].write_text(gauge_table(reading), encoding="utf-8")

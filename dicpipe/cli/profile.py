@@ -43,7 +43,7 @@ def command(
     if strain is not None:
         check_input_file(strain, "Strain file", file_only=False)
     ends = parse_numbers(line, "--line", 4)
-    from dicpipe.gauges import plot_profile, profile, profile_table, pyplot
+    from dicpipe.gauges import plot_profile, profile, profile_table, new_figure
     from dicpipe.io.atomic import atomic_outputs, check_outputs
     from dicpipe.io.fieldfiles import load_result, load_strain
     from dicpipe.units import resolve_scale
@@ -52,7 +52,7 @@ def command(
     outputs = [output] + ([plot] if plot else [])
     check_outputs(outputs, overwrite=overwrite, inputs=[result, strain, scale])
     if plot is not None:
-        pyplot()
+        new_figure()  # matplotlib missing: said before any work
     field = load_result(result)
     strain_field = None if strain is None else load_strain(strain)
     if strain_field is not None and strain_field.x.shape != field.x.shape:
