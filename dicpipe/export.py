@@ -3,8 +3,9 @@
 Formats:
 
 ``csv``
-    A header row, then one row per point (row-major over the grid): ``x, y, u, v``,
-    the gradients ``dudx, dudy, dvdx, dvdy`` when the result has them, then its extra
+    A header row, then one row per point (row-major over the grid): ``x, y, u, v``
+    (px), with a scale in the result's meta (``correlate --scale``) also
+    ``x_mm, y_mm, u_mm, v_mm`` (in its unit), the gradients ``dudx, dudy, dvdx, dvdy`` when the result has them, then its extra
     arrays (the quadratic shape function's ``d2udx2 ... d2vdy2``, the curvature
     correction's ``model_error_u, model_error_v``), the strains
     ``exx, eyy, gxy, exy`` when a strain field is given (or derived from the
@@ -51,6 +52,12 @@ def export_columns(result: DisplacementField, strain: StrainField | None = None)
         "u": np.where(valid, result.u, np.nan),
         "v": np.where(valid, result.v, np.nan),
     }
+    from dicpipe.units import scale_of
+
+    scale = scale_of(result.meta)
+    if scale is not None:  # beside the pixels: x, y, u, v in the scale's unit (correlate --scale)
+        for name in ("x", "y", "u", "v"):
+            columns[f"{name}_{scale['unit']}"] = columns[name] * scale["pixel_size"]
     if result.gradients is not None:
         for name in GRADIENT_NAMES:
             columns[name] = np.where(valid, result.gradients[name], np.nan)

@@ -189,3 +189,36 @@ def scale_of(meta: dict, override: dict | None = None) -> dict | None:
     if scale is None:
         return None
     return check_scale(scale, "The result's meta")
+
+
+def _scaled(value, factor: float):
+    """Every number in a nest of dicts and lists multiplied by ``factor`` (None and booleans kept)."""
+    if isinstance(value, dict):
+        return {key: _scaled(item, factor) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_scaled(item, factor) for item in value]
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return value * factor
+    return value
+
+
+def add_lengths_in_unit(report: dict, scale: dict | None) -> dict:
+    """Give a score report's displacement figures (px) in the scale's unit too, beside the pixels.
+
+    Adds ``report["scale"]`` and ``report["in_unit"]``: the ``displacement`` section (errors of
+    u, v and the end-to-end error, scored against a truth) and the ``u``, ``v`` statistics of
+    ``fields`` (``--truth none``), every figure multiplied by the pixel size. Strains are
+    ratios and are left alone. Without a scale the report is returned unchanged.
+    """
+    if scale is None:
+        return report
+    size = scale["pixel_size"]
+    in_unit = {"unit": scale["unit"], "pixel_size": size}
+    if isinstance(report.get("displacement"), dict):
+        in_unit["displacement"] = _scaled(report["displacement"], size)
+    fields = report.get("fields")
+    if isinstance(fields, dict):
+        in_unit["fields"] = {name: _scaled(fields[name], size) for name in ("u", "v") if name in fields}
+    report["scale"] = scale
+    report["in_unit"] = in_unit
+    return report

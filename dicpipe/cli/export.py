@@ -24,14 +24,24 @@ def command(
     strain: Annotated[Optional[Path], typer.Option("--strain", "-s", help="Strain file (.npz) to include.")] = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
+    scale: Annotated[Optional[Path], typer.Option(
+        "--scale", metavar="SCALE.json", help="Scale from dicpipe calibrate, for results made without one: "
+                                              "x, y, u, v also in its unit.")] = None,
+    pixel_size: Annotated[Optional[str], typer.Option(
+        "--pixel-size", metavar="LENGTH", help="Or the length of one pixel, e.g. 0.0125mm.")] = None,
 ) -> None:
     from dicpipe.export import infer_format, write_csv, write_mat, write_vtk
     from dicpipe.io.atomic import atomic_outputs, check_outputs
     from dicpipe.io.fieldfiles import load_result, load_strain
 
     kind = infer_format(output.suffix, fmt)
-    check_outputs([output], overwrite=overwrite, inputs=[result, strain])
+    check_outputs([output], overwrite=overwrite, inputs=[result, strain, scale])
+    from dicpipe.units import resolve_scale
+
+    image_scale = resolve_scale(scale, pixel_size)
     field = load_result(result)
+    if image_scale is not None:
+        field.meta["scale"] = image_scale
     strain_field = load_strain(strain) if strain is not None else None
     with atomic_outputs([output]) as (tmp,):
         if kind == "csv":

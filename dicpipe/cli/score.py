@@ -126,7 +126,7 @@ def _write_maps(pictures: dict, folder: Path, *, overwrite: bool) -> str:
 
 
 def _without_truth(result_path, field, strains, reference, image_source, image_notes, *, output, maps,
-                   json_output, overwrite, quiet, challenge) -> None:
+                   json_output, overwrite, quiet, challenge, image_scale=None) -> None:
     """--truth none: statistics of the measured values and maps of the fields, nothing scored."""
     from dicpipe.errors import ParameterError
     from dicpipe.io.atomic import atomic_outputs
@@ -138,6 +138,9 @@ def _without_truth(result_path, field, strains, reference, image_source, image_n
         raise ParameterError(msg)
     report = summarise_field(field, strains=strains)
     report["notes"].extend(image_notes)
+    from dicpipe.units import add_lengths_in_unit, scale_of
+
+    add_lengths_in_unit(report, scale_of(field.meta, image_scale))
     report["inputs"] = {
         "result": {"path": str(result_path), "sha256": sha256_file(result_path)},
         "images": ({"source": image_source, "reference": reference.path} if reference is not None else None),
@@ -197,9 +200,16 @@ def command(
     threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
+    scale: Annotated[Optional[Path], typer.Option(
+        "--scale", metavar="SCALE.json", help="Scale from dicpipe calibrate (for results made without one): the "
+                                              "report gives displacements in its unit too (in_unit).")] = None,
+    pixel_size: Annotated[Optional[str], typer.Option(
+        "--pixel-size", metavar="LENGTH", help="Or the length of one pixel, e.g. 0.0125mm.")] = None,
 ) -> None:
     from dicpipe.io.inputs import check_input_file
+    from dicpipe.units import resolve_scale
 
+    image_scale = resolve_scale(scale, pixel_size)
     # the same words as load_result's, before NumPy loads: a mistyped path costs no import
     check_input_file(result, "Result file", file_only=False)
     from dicpipe.io.atomic import atomic_outputs, check_outputs
@@ -235,7 +245,8 @@ def command(
             msg = "--append and --noise-floor need a truth: give --truth, not none."
             raise ParameterError(msg)
         _without_truth(result, field, strains, reference, image_source, image_notes, output=output, maps=maps,
-                       json_output=json_output, overwrite=overwrite, quiet=quiet, challenge=challenge)
+                       json_output=json_output, overwrite=overwrite, quiet=quiet, challenge=challenge,
+                       image_scale=image_scale)
         return
     image_size = (reference.shape[1], reference.shape[0]) if reference is not None else None
     truth_model = read_truth(truth, result_meta=field.meta, image_size=image_size)
@@ -244,6 +255,9 @@ def command(
                          deformed_image=deformed.data if deformed is not None else None,
                          noise_sigma=noise_sigma)
     report["notes"].extend(image_notes)
+    from dicpipe.units import add_lengths_in_unit, scale_of
+
+    add_lengths_in_unit(report, scale_of(field.meta, image_scale))
     if challenge is not None:
         from dicpipe.score.challenge import score_challenge
 

@@ -115,3 +115,34 @@ def test_correlate_records_the_scale_in_meta(tmp_path):
     assert scale["pixel_size"] == 0.02 and scale["unit"] == "mm" and "given" in scale["how"]
     one_sentence(invoke("correlate", sample / "reference.tif", sample / "deformed.tif", "-o", tmp_path / "x.npz",
                         "--pixel-size", "3"), "has no unit")
+
+
+def test_export_and_score_give_lengths_in_the_unit_beside_pixels(tmp_path):
+    import csv
+
+    from dicpipe.export import export_columns
+    from dicpipe.io.fieldfiles import load_result
+
+    result = tmp_path / "r.npz"
+    assert invoke("correlate", SAMPLE_DATA / "reference.tif", SAMPLE_DATA / "deformed.tif", "-o", result,
+                  "--step", "40", "-q").exit_code == 0
+    field = load_result(result)
+    assert "u_mm" not in export_columns(field)  # no scale: pixels only
+    out = tmp_path / "r.csv"
+    res = invoke("export", result, "-o", out, "--pixel-size", "0.5mm", "-q")
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader(out.open()))
+    ok = [row for row in rows if row["valid"] == "1"]
+    assert {"x_mm", "y_mm", "u_mm", "v_mm"} <= set(rows[0])
+    assert float(ok[0]["u_mm"]) == pytest.approx(0.5 * float(ok[0]["u"]), rel=1e-14)
+    assert float(rows[3]["x_mm"]) == pytest.approx(0.5 * float(rows[3]["x"]), rel=1e-14)
+    report_path = tmp_path / "score.json"
+    res = invoke("score", result, "--truth", SAMPLE_DATA / "truth.json", "-o", report_path, "--pixel-size", "20um",
+                 "-q")
+    assert res.exit_code == 0, res.output
+    report = json.loads(report_path.read_text())
+    assert report["in_unit"]["unit"] == "um"
+    assert report["in_unit"]["displacement"]["e2e"]["rms"] == pytest.approx(20 * report["displacement"]["e2e"]["rms"])
+    res = invoke("score", result, "--truth", "none", "--json", "--pixel-size", "2mm", "-q")
+    report = json.loads(res.stdout)
+    assert report["in_unit"]["fields"]["v"]["mean"] == pytest.approx(2 * report["fields"]["v"]["mean"])
