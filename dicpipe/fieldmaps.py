@@ -5,7 +5,8 @@ points' deformed positions ``x + u, y + v`` over the deformed image): every grid
 paints the cell of the points nearest to it (matplotlib's ``pcolormesh`` with nearest
 shading), in the VIRIDIS map at the opacity of ``dicpipe score --maps``
 (:mod:`dicpipe.score.maps`), invalid points in grey with a legend line, a title saying
-what is shown and a second line with the point count and the colour range.
+what is shown and a second line with the point count and the colour range. Under the
+colours the image keeps half its contrast, as in ``score --maps``.
 
 Choices, stated on every map:
 
@@ -33,7 +34,7 @@ import numpy as np
 
 from dicpipe.errors import ParameterError
 from dicpipe.fields import DisplacementField, StrainField
-from dicpipe.score.maps import _ALPHA
+from dicpipe.score.maps import _ALPHA, _UNDER_CONTRAST
 
 #: Percentiles of the valid points that bound the colour range.
 ROBUST_PERCENTILES = (0.5, 99.5)
@@ -181,6 +182,10 @@ def draw_map(layer: MapLayer, x: np.ndarray, y: np.ndarray, *, image: np.ndarray
         axes.imshow(_gray8(image), cmap="gray", vmin=0, vmax=255, extent=(-0.5 * size, (width - 0.5) * size,
                                                                           (height - 0.5) * size, -0.5 * size),
                     interpolation="nearest")
+    if image is not None:  # under the colours the image keeps part of its contrast, as in score --maps
+        under = np.ma.masked_where(~valid, np.ones(valid.shape))
+        axes.pcolormesh(px * size, py * size, under, shading="nearest", cmap=ListedColormap(["#808080"]),
+                        alpha=1 - _UNDER_CONTRAST, rasterized=True)
     mesh = axes.pcolormesh(px * size, py * size, values, shading="nearest", cmap="viridis", vmin=ticks[0],
                            vmax=ticks[-1], alpha=_ALPHA, rasterized=True)
     n_bad = int((~valid).sum())
@@ -206,7 +211,7 @@ def draw_map(layer: MapLayer, x: np.ndarray, y: np.ndarray, *, image: np.ndarray
         [f"longest arrow {arrows:.3g} {unit} (drawn one arrow spacing long)"] if arrows else [])
     if notes:
         lines.append("; ".join(notes))
-    axes.set_title("\n".join(lines), fontsize=8)
+    figure.suptitle("\n".join(lines), fontsize=8)
     if n_bad:
         axes.legend(handles=[Patch(color="#969696", label=f"invalid point ({n_bad} of {valid.size})")],
                     loc="lower right", fontsize=7, framealpha=0.8)

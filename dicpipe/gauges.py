@@ -71,23 +71,25 @@ def calibrate(image, points: tuple[float, float, float, float] | None, *, distan
 
 
 def draw_calibration(image: np.ndarray, scale: dict) -> np.ndarray:
-    """The reference image in grey with the two marks, the line between them and the scale (BGR uint8)."""
+    """The reference image, dimmed, with the two marks, the line between them and the scale above (BGR uint8)."""
     import cv2
 
-    gray = _gray8(image)
+    gray = (0.5 * _gray8(image) + 0.5 * 200).astype(np.uint8)  # dimmed, so that the marks stand out
     picture = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
     x0, y0, x1, y1 = scale["points"]
-    thickness = max(1, int(round(max(gray.shape) / 400)))
-    radius = 4 * thickness
-    cv2.line(picture, (int(round(x0)), int(round(y0))), (int(round(x1)), int(round(y1))), (0, 0, 220),
-             thickness, cv2.LINE_AA)
-    for x, y in ((x0, y0), (x1, y1)):
-        cv2.circle(picture, (int(round(x)), int(round(y))), radius, (0, 160, 255), thickness, cv2.LINE_AA)
-    text = f"{scale['distance']:g} {scale['unit']} = {scale['distance_px']:.1f} px; 1 px = " \
-           f"{scale['pixel_size']:.4g} {scale['unit']}"
-    font = 0.4 * thickness + 0.2
-    cv2.putText(picture, text, (10, int(30 * font) + 6), 0, font, (0, 0, 220), thickness, cv2.LINE_AA)
-    return picture
+    thickness = max(2, int(round(max(gray.shape) / 250)))
+    ends = [(int(round(x0)), int(round(y0))), (int(round(x1)), int(round(y1)))]
+    cv2.line(picture, ends[0], ends[1], (0, 0, 220), thickness, cv2.LINE_AA)
+    for end in ends:
+        cv2.circle(picture, end, 5 * thickness, (0, 110, 255), thickness, cv2.LINE_AA)
+    text = (f"{scale['distance']:g} {scale['unit']} = {scale['distance_px']:.1f} px; "
+            f"1 px = {scale['pixel_size']:.4g} {scale['unit']}")
+    font = max(0.5, picture.shape[1] / 900)
+    strip = int(40 * font)
+    canvas = np.full((picture.shape[0] + strip, picture.shape[1], 3), 255, np.uint8)
+    canvas[strip:] = picture
+    cv2.putText(canvas, text, (8, int(28 * font)), 0, font, (0, 0, 200), max(1, int(font * 1.5)), cv2.LINE_AA)
+    return canvas
 
 
 def _gray8(image: np.ndarray) -> np.ndarray:
@@ -479,11 +481,16 @@ def plot_profile(prof: Profile, path: str | os.PathLike, *, fmt: str = "png") ->
     x0, y0, x1, y1 = prof.line
     top.set_title(f"profile ({x0:g}, {y0:g}) to ({x1:g}, {y1:g}) px", fontsize=10)
     if rows == 2:
+        from dicpipe.fieldmaps import strain_units
+
         bottom = panels[1, 0]
-        for name in ("exx", "eyy", "gxy", "e_line"):
-            bottom.plot(prof.distance * size, 100.0 * prof.columns[name], label=name,
+        names = ("exx", "eyy", "gxy", "e_line")
+        finite = np.concatenate([prof.columns[name][np.isfinite(prof.columns[name])] for name in names])
+        factor, units = strain_units(*(np.percentile(finite, [0.5, 99.5]) if finite.size else (0.0, 0.0)))
+        for name in names:
+            bottom.plot(prof.distance * size, factor * prof.columns[name], label=name,
                         linewidth=2.0 if name == "e_line" else 1.0)
-        bottom.set_ylabel(f"{prof.strain_measure} strain (%)")
+        bottom.set_ylabel(f"{prof.strain_measure} strain ({units})")
         bottom.legend(fontsize=8, ncol=4)
         bottom.grid(True, alpha=0.3)
     panels[-1, 0].set_xlabel(f"distance along the line ({unit})")

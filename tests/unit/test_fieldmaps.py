@@ -44,7 +44,7 @@ def test_field_maps_units_axes_and_deformed_positions():
     assert set(figures) == {"u", "v", "magnitude", "exx", "eyy", "gxy", "e1", "e2", "von_mises"}
     assert figures["u"].axes[1].get_ylabel() == "mm" and figures["exx"].axes[1].get_ylabel() == "%"
     assert figures["u"].axes[0].get_xlabel() == "x (mm)"
-    assert "longest arrow" in figures["magnitude"].axes[0].get_title()
+    assert "longest arrow" in figures["magnitude"].get_suptitle()
     assert "invalid point (1 of 651)" in figures["u"].axes[0].get_legend().get_texts()[0].get_text()
     assert field_maps(None, small)["exx"].axes[1].get_ylabel() == "microstrain"
     deformed = field_maps(field, None, on="deformed")

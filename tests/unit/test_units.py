@@ -84,8 +84,10 @@ def test_calibrate_writes_the_scale_and_a_picture(tmp_path, speckle_image):
     import cv2
 
     drawn = cv2.imread(str(picture))
-    assert drawn.shape == (120, 160, 3)
-    assert (drawn[45, 70] != drawn[45, 70].mean()).any()  # the red line between the marks is coloured
+    strip = drawn.shape[0] - 120  # the scale written on a strip above the image
+    assert drawn.shape[1:] == (160, 3) and strip > 0
+    b, g, r = (int(c) for c in drawn[strip + 45, 70])
+    assert r > 150 and b < 80 and g < 80  # the red line between the marks
     res = invoke("calibrate", speckle_image, "--pixel-size", "12um", "-o", tmp_path / "s2.json")
     assert res.exit_code == 0 and json.loads((tmp_path / "s2.json").read_text())["unit"] == "um"
 
