@@ -22,6 +22,10 @@ nav:
       - strain: commands/strain.md
       - score: commands/score.md
       - export and plot: commands/export-plot.md
+      - calibrate: commands/calibrate.md
+      - maps: commands/maps.md
+      - extensometer: commands/extensometer.md
+      - profile: commands/profile.md
       - demo: commands/demo.md
   - Methods:
       - Extended DIC: extended-dic.md

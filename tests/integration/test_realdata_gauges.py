@@ -113,7 +113,7 @@ def test_opencorr_extensometer_and_finite_strain(opencorr, tmp_path):
             s = load_strain(out)
             ok = s.valid
             # measured median errors 4e-7 to 6e-6 (window method, 740 points; small strain would be off
-            # by 0.045-0.10 in exx)
+            # by 0.04-0.10 in exx)
             assert np.median(s.exx[ok]) == pytest.approx(exx, abs=1e-4), measure
             assert np.median(s.eyy[ok]) == pytest.approx(eyy, abs=1e-4), measure
 
