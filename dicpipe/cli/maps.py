@@ -20,12 +20,15 @@ from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, std
 
 def _load(path: Path, strain_path: Path | None):
     """The result and the strain field to draw, from the argument and --strain."""
-    import numpy as np
+    import zipfile
 
     from dicpipe.io.fieldfiles import load_result, load_strain
 
-    with np.load(path, allow_pickle=False) as data:
-        is_strain = "exx" in data.files
+    try:  # a strain file holds exx.npy; anything else is read (and refused in one sentence) as a result
+        with zipfile.ZipFile(path) as archive:
+            is_strain = "exx.npy" in archive.namelist()
+    except (OSError, zipfile.BadZipFile, EOFError, ValueError):
+        is_strain = False
     if not is_strain:
         return load_result(path), (None if strain_path is None else load_strain(strain_path))
     strain = load_strain(path)

@@ -87,3 +87,10 @@ def test_without_matplotlib_the_commands_say_how_to_install_it(tmp_path, monkeyp
     one_sentence(invoke("profile", tmp_path / "r.npz", "--line", "15,105,295,105", "-o", tmp_path / "p.csv",
                         "--plot", tmp_path / "p.png"), "matplotlib, which is not installed")
     assert not (tmp_path / "p.csv").exists() and not (tmp_path / "maps").exists()
+
+
+def test_maps_refuses_a_file_that_is_no_result_in_one_sentence(tmp_path):
+    (tmp_path / "notes.txt").write_text("not a result\n")
+    one_sentence(invoke("maps", tmp_path / "notes.txt", "-o", tmp_path / "maps"), "Result file")
+    one_sentence(invoke("maps", tmp_path / "none.npz", "-o", tmp_path / "maps"), "does not exist")
+    assert not (tmp_path / "maps").exists()
