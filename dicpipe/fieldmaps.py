@@ -36,6 +36,9 @@ from dicpipe.errors import ParameterError
 from dicpipe.fields import DisplacementField, StrainField
 from dicpipe.score.maps import _ALPHA, _UNDER_CONTRAST
 
+# matplotlib and scipy are imported inside the functions on purpose: matplotlib is optional, and both
+# are heavy, so that --help and usage errors stay fast (tests/unit/test_startup.py)
+
 #: Percentiles of the valid points that bound the colour range.
 ROBUST_PERCENTILES = (0.5, 99.5)
 #: Strains whose colour range reaches this are shown in percent, others in microstrain.

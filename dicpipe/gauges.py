@@ -36,6 +36,9 @@ from dicpipe.units import scale_from_pixel_size, scale_from_points
 
 SEQUENCE_SUMMARY = "sequence.json"
 
+# cv2, matplotlib and the correlation modules are imported inside the functions on purpose: they are
+# heavy (matplotlib optional), and --help and usage errors must stay fast (tests/unit/test_startup.py)
+
 
 def calibrate(image, points: tuple[float, float, float, float] | None, *, distance: str | None,
               pixel_size: str | None) -> dict:
