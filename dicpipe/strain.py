@@ -380,6 +380,25 @@ def hencky(dudx, dudy, dvdx, dvdy) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return exx, eyy, gxy
 
 
+def strain_of_measure(measure: str, dudx, dudy, dvdx, dvdy) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``exx, eyy, gxy`` of ``measure`` (small, green-lagrange or log) from displacement gradients.
+
+    Examples
+    --------
+    >>> [round(float(a), 12) for a in strain_of_measure("small", 0.3, 0.0, 0.0, -0.09)]
+    [0.3, -0.09, 0.0]
+    """
+    if measure == "green-lagrange":
+        return green_lagrange(dudx, dudy, dvdx, dvdy)
+    if measure == "log":
+        return hencky(dudx, dudy, dvdx, dvdy)
+    if measure != "small":
+        msg = f"Unknown strain measure {measure!r}; choose one of {', '.join(STRAIN_MEASURES)}."
+        raise ParameterError(msg)
+    dudx, dudy, dvdx, dvdy = (np.asarray(g, dtype=np.float64) for g in (dudx, dudy, dvdx, dvdy))
+    return dudx, dvdy, dudy + dvdx
+
+
 def principal_strains(exx, eyy, gxy) -> dict[str, np.ndarray]:
     """Principal strains, the direction of the larger one, and the von Mises equivalent strain.
 
@@ -488,14 +507,7 @@ def compute_strain(field: DisplacementField, *, method: StrainMethod, window: in
         grads = _differentiate(field, u_s, v_s, ok_u & ok_v)
     else:
         grads = _plane_fit(field, valid, window)
-    if measure == "green-lagrange":
-        exx, eyy, gxy = green_lagrange(grads["dudx"], grads["dudy"], grads["dvdx"], grads["dvdy"])
-    elif measure == "log":
-        exx, eyy, gxy = hencky(grads["dudx"], grads["dudy"], grads["dvdx"], grads["dvdy"])
-    else:
-        exx = grads["dudx"]
-        eyy = grads["dvdy"]
-        gxy = grads["dudy"] + grads["dvdx"]
+    exx, eyy, gxy = strain_of_measure(measure, grads["dudx"], grads["dudy"], grads["dvdx"], grads["dvdy"])
     out_valid = valid & np.isfinite(exx) & np.isfinite(eyy) & np.isfinite(gxy)
     nan = np.nan
     meta = {

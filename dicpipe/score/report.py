@@ -55,11 +55,20 @@ def _number_or_none(value: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def truth_strain(values) -> dict[str, np.ndarray] | None:
-    """``exx, eyy, gxy`` of a :class:`~dicpipe.score.truth.TruthValues` (None without gradients)."""
+def truth_strain(values, measure: str = "small") -> dict[str, np.ndarray] | None:
+    """``exx, eyy, gxy`` of a :class:`~dicpipe.score.truth.TruthValues` (None without gradients).
+
+    ``measure``: the strain file's (``meta["measure"]``), so that a Green-Lagrange or Hencky
+    file is scored against the same measure of the truth (dicpipe.strain.strain_of_measure).
+    """
     if values.gradients is None:
         return None
     g = values.gradients
+    if measure != "small":
+        from dicpipe.strain import strain_of_measure
+
+        exx, eyy, gxy = strain_of_measure(measure, g["dudx"], g["dudy"], g["dvdx"], g["dvdy"])
+        return {"exx": exx, "eyy": eyy, "gxy": gxy}
     return {"exx": g["dudx"], "eyy": g["dvdy"], "gxy": g["dudy"] + g["dvdx"]}
 
 
@@ -81,7 +90,7 @@ def strain_errors(strain: StrainField, truth: Truth) -> dict[str, np.ndarray] | 
     """Per-point strain errors ``exx, eyy, gxy`` against the truth's analytic strain (None if unknown)."""
     if not truth.has_gradients:
         return None
-    true = truth_strain(truth.evaluate(strain.x, strain.y))
+    true = truth_strain(truth.evaluate(strain.x, strain.y), strain.meta.get("measure", "small"))
     if true is None:
         return None
     out = {}

@@ -143,6 +143,15 @@ def test_closed_loop_through_simulate_and_correlate_at_20_percent(tmp_path):
         assert np.median(strain.exx[ok]) == pytest.approx(exx, abs=5e-4)
         assert np.median(strain.eyy[ok]) == pytest.approx(eyy, abs=5e-4)
         assert np.median(strain.gxy[ok]) == pytest.approx(0.0, abs=5e-4)
+        # score compares a finite-strain file with the same measure of the truth's gradients
+        # (measured bias of exx, eyy: 1.8e-5, -4e-7 Green-Lagrange; 1.2e-5, -1.3e-6 log)
+        report_path = tmp_path / f"{measure}.json"
+        res = invoke("score", result, "--truth", sim / "truth.json", "--strain", out, "-o", report_path, "-q")
+        assert res.exit_code == 0, res.output
+        import json
+
+        scored = json.loads(report_path.read_text())["strain"]["gradients"]
+        assert abs(scored["exx"]["bias"]) < 5e-4 and abs(scored["eyy"]["bias"]) < 5e-4, scored
     # small strain misses both the finite stretch and the rotation: 0.18 for a 20 % stretch
     small = tmp_path / "small.npz"
     assert invoke("strain", result, "-o", small, "--method", "gradients", "-q").exit_code == 0
