@@ -315,7 +315,7 @@ def _fmt(value: float) -> str:
 
 
 def gauge_table(reading: GaugeReading) -> str:
-    """The extensometer's CSV: frame, file, end displacements (px), length (px), strain; and in the scale's unit."""
+    """The extensometer's CSV: frame, file, end displacements (px), length (px), strain; then in the scale's unit."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     scale = reading.scale
@@ -323,7 +323,8 @@ def gauge_table(reading: GaugeReading) -> str:
               "strain", "strain_percent"]
     if scale:
         unit = scale["unit"]
-        header += [f"length_{unit}", f"elongation_{unit}"]
+        header += [f"u_start_{unit}", f"v_start_{unit}", f"u_end_{unit}", f"v_end_{unit}", f"length_{unit}",
+                   f"elongation_{unit}"]
     writer.writerow(header)
     length = reading.length
     strain = reading.strain
@@ -332,6 +333,7 @@ def gauge_table(reading: GaugeReading) -> str:
                _fmt(reading.v1[k]), _fmt(length[k]), _fmt(strain[k]), _fmt(100.0 * strain[k])]
         if scale:
             size = scale["pixel_size"]
+            row += [_fmt(value[k] * size) for value in (reading.u0, reading.v0, reading.u1, reading.v1)]
             row += [_fmt(length[k] * size), _fmt((length[k] - reading.length0) * size)]
         writer.writerow(row)
     return out.getvalue()

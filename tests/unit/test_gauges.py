@@ -69,6 +69,7 @@ def test_extensometer_reads_the_engineering_strain_of_each_frame(tmp_path):
     table = list(csv.DictReader(io.StringIO(gauge_table(reading))))
     assert float(table[3]["strain_percent"]) == pytest.approx(100 * expected[3], abs=1e-9)
     assert float(table[0]["length_mm"]) == pytest.approx(np.hypot(*d) * 0.02)
+    assert float(table[2]["u_end_mm"]) == pytest.approx(0.02 * float(table[2]["u_end_px"]), rel=1e-14)
     assert float(table[4]["elongation_mm"]) == pytest.approx((expected[4]) * np.hypot(*d) * 0.02)
     # the folder moved: result files are found next to sequence.json
     moved = tmp_path / "moved"
