@@ -26,13 +26,13 @@ Adding a setting is one entry: append a ``Setting(...)`` to :data:`CORRELATE` (o
 (a ``CorrelateOptions`` field only) or ``"command"`` (a command-line option only, for
 the command itself, such as ``--jobs``). The command receives it by name in its
 ``settings`` dict; ``python -m dicpipe.settings --write-docs`` rewrites the docs table.
-For example, a pixel scale for ``correlate``::
+For example, a working distance for ``correlate``::
 
-    Setting("scale", float, None, unit="mm/px", minimum=0.0, low_open=True, metavar="MM_PER_PX",
-            help="Size of a pixel on the specimen, mm; the result's meta records it. Default: none."),
+    Setting("working_distance", float, None, unit="mm", minimum=0.0, low_open=True, metavar="MM",
+            help="Distance from the lens to the specimen, mm; the result's meta records it. Default: none."),
 
-gives ``--scale MM_PER_PX`` with that help, ``CorrelateOptions.scale`` (default None) and
-the sentence ``--scale must be a number > 0.0, not -1.0.``. Text that is not a plain
+gives ``--working-distance MM`` with that help, ``CorrelateOptions.working_distance``
+(default None) and the sentence ``--working-distance must be a number > 0.0, not -1.0.``. Text that is not a plain
 number (``--roi X0,Y0,X1,Y1``) takes a ``parse``; a check of its own a ``validate``; a
 rule that joins several settings goes into the registry's ``rules``.
 
@@ -478,6 +478,11 @@ CORRELATE = Registry("correlate", (
     Setting("roi_polygon", str, None, scope=COMMAND, metavar="'X,Y X,Y ...'",
             help="Measure only inside this polygon (at least 3 vertices, px, pixel centres at whole numbers): a "
                  "pixel is in it when its centre is inside or on the boundary."),
+    Setting("scale", Path, None, scope=COMMAND, metavar="SCALE.json",
+            help="Scale from dicpipe calibrate, recorded in the result's meta (export, maps, score and the gauges "
+                 "then give lengths in its unit)."),
+    Setting("pixel_size", str, None, scope=COMMAND, metavar="LENGTH",
+            help="Or the length of one pixel, e.g. 0.0125mm (units mm, um, m, in)."),
     Setting("auto_mask", bool, False, scope=COMMAND, flags=("--auto-mask",),
             help="Find the specimen (textured points whose subsets match in the first deformed image) and mask "
                  "the background; what was masked is reported on stderr and in meta."),

@@ -21,6 +21,7 @@ import typer
 from dicpipe.cli._common import (JsonOption, OverwriteOption, QuietOption, ThreadsOption, handle_errors,
                                  stderr_console, with_thread_budget)
 from dicpipe.io.inputs import check_input_file
+from dicpipe.units import resolve_scale
 
 
 def _print_table(report: dict, console) -> None:
@@ -113,7 +114,13 @@ def command(
     threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
+    scale: Annotated[Optional[Path], typer.Option(
+        "--scale", metavar="SCALE.json", help="Scale from dicpipe calibrate (for results made without one): the "
+                                              "report gives displacements in its unit too (in_unit).")] = None,
+    pixel_size: Annotated[Optional[str], typer.Option(
+        "--pixel-size", metavar="LENGTH", help="Or the length of one pixel, e.g. 0.0125mm.")] = None,
 ) -> None:
+    image_scale = resolve_scale(scale, pixel_size)
     # the same words as load_result's, before NumPy loads: a mistyped path costs no import
     check_input_file(result, "Result file", file_only=False)
     # deferred: NumPy loads only once the command runs, after the thread budget is set (tests/unit/test_startup.py)
@@ -121,7 +128,7 @@ def command(
 
     run = run_score(result, truth, output=output, strain=strain or [], append=append, label=label, maps=maps,
                     images=images, noise_sigma=noise_sigma, challenge=challenge, noise_floor=noise_floor,
-                    overwrite=overwrite)
+                    overwrite=overwrite, image_scale=image_scale)
     if json_output:
         typer.echo(run.text, nl=False)
     if quiet:

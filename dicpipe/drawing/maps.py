@@ -25,8 +25,8 @@ import numpy as np
 from dicpipe.errors import OutputError
 
 _FONT = 0  # cv2.FONT_HERSHEY_SIMPLEX
-_ALPHA = 0.6  # opacity of the colours over the image
-_UNDER_CONTRAST = 0.5  # contrast of the image left under the colours
+COLOUR_OPACITY = 0.6  # opacity of the colours over the image
+IMAGE_CONTRAST_UNDER_COLOURS = 0.5  # contrast of the image left under the colours
 _INVALID_BGR = (150, 150, 150)
 # layout of a map: title strip height, colour bar width, margin (px), text size
 _TITLE_H, _BAR_W, _MARGIN = 64, 150, 10
@@ -208,8 +208,8 @@ def _blend(gray: np.ndarray, pixel_values: np.ndarray, pixel_ok: np.ndarray, lo:
     picture = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR).astype(np.float64)
     mask = pixel_ok[..., None]
     # under the colours the image keeps half its contrast: visible, without drowning the colours
-    under = _UNDER_CONTRAST * picture + (1 - _UNDER_CONTRAST) * 128.0
-    return np.where(mask, _ALPHA * colours + (1 - _ALPHA) * under, picture)
+    under = IMAGE_CONTRAST_UNDER_COLOURS * picture + (1 - IMAGE_CONTRAST_UNDER_COLOURS) * 128.0
+    return np.where(mask, COLOUR_OPACITY * colours + (1 - COLOUR_OPACITY) * under, picture)
 
 
 def _shown_size(picture: np.ndarray, pixel_bad: np.ndarray) -> np.ndarray:

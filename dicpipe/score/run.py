@@ -24,6 +24,7 @@ from dicpipe.io.images import read_image, sha256_file
 from dicpipe.score.challenge import score_challenge
 from dicpipe.score.maps import render_field_maps, render_score_maps
 from dicpipe.score.report import report_to_json, score_field, summarise_field
+from dicpipe.units import add_lengths_in_unit, scale_of
 from dicpipe.score.table import append_row, check_table, flatten_report
 from dicpipe.score.truth import image_paths, read_truth, truth_input_paths
 
@@ -65,7 +66,7 @@ def run_score(result: Path, truth: str, *, output: Optional[Path] = None, strain
               append: Optional[Path] = None, label: Optional[str] = None, maps: Optional[Path] = None,
               images: Optional[tuple[Path, Path]] = None, noise_sigma: Optional[float] = None,
               challenge: Optional[str] = None, noise_floor: Optional[Path] = None,
-              overwrite: bool = False) -> ScoreRun:
+              overwrite: bool = False, image_scale: Optional[dict] = None) -> ScoreRun:
     """Score a result file against a truth and write what was asked for.
 
     Parameters
@@ -94,6 +95,9 @@ def run_score(result: Path, truth: str, *, output: Optional[Path] = None, strain
         With a star challenge: the result of a noise-floor pair.
     overwrite : bool
         Replace existing output files.
+    image_scale : dict, optional
+        A scale (:func:`dicpipe.units.resolve_scale`) for a result made without one: the
+        report's displacement figures are then also given in its unit (``in_unit``).
 
     Returns
     -------
@@ -117,10 +121,11 @@ def run_score(result: Path, truth: str, *, output: Optional[Path] = None, strain
             msg = "--append and --noise-floor need a truth: give --truth, not none."
             raise ParameterError(msg)
         return _summarise(result, measured, strains, found, output=output, maps=maps, overwrite=overwrite,
-                          challenge=challenge)
+                          challenge=challenge, image_scale=image_scale)
     report, truth_model = _score_report(result, measured, strains, found, truth=truth, strain_paths=strain,
                                         noise_sigma=noise_sigma, challenge=challenge, noise_floor=noise_floor,
                                         noise_field=noise_field)
+    add_lengths_in_unit(report, scale_of(measured.meta, image_scale))
     text = report_to_json(report)
     row = flatten_report(report, label=label) if append is not None else None  # its errors before any file
     written = []
@@ -183,13 +188,14 @@ def _score_report(result_path: Path, measured: DisplacementField, strains: list[
 
 
 def _summarise(result_path: Path, measured: DisplacementField, strains: list[StrainField], found: _Images, *,
-               output, maps, overwrite, challenge) -> ScoreRun:
+               output, maps, overwrite, challenge, image_scale=None) -> ScoreRun:
     """The truth ``none``: statistics of the measured values and maps of the fields, nothing scored."""
     if challenge is not None:
         msg = "--challenge needs a truth: give --truth (e.g. the star's expression), not none."
         raise ParameterError(msg)
     report = summarise_field(measured, strains=strains)
     report["notes"].extend(found.notes)
+    add_lengths_in_unit(report, scale_of(measured.meta, image_scale))
     report["inputs"] = {
         "result": {"path": str(result_path), "sha256": sha256_file(result_path)},
         "images": ({"source": found.source, "reference": found.reference.path}

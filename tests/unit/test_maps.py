@@ -8,7 +8,7 @@ import pytest
 
 from dicpipe.errors import OutputError
 from dicpipe.fields import DisplacementField
-from dicpipe.drawing.maps import _ALPHA, _UNDER_CONTRAST, _diverging_lut, render_map, write_png
+from dicpipe.drawing.maps import COLOUR_OPACITY, IMAGE_CONTRAST_UNDER_COLOURS, _diverging_lut, render_map, write_png
 from dicpipe.score.maps import render_score_maps
 from dicpipe.score.truth import affine_truth
 from dicpipe.strain import compute_strain
@@ -38,7 +38,7 @@ def test_colours_over_a_flat_reference_follow_the_value():
     lut = cv2.applyColorMap(np.array([[int(0.29 / 0.3 * 255)]], np.uint8), cv2.COLORMAP_VIRIDIS)[0, 0]
     row = TITLE_H + 100 * scale
     col = MARGIN + 290 * scale
-    expected = _ALPHA * lut + (1 - _ALPHA) * (_UNDER_CONTRAST * gray + (1 - _UNDER_CONTRAST) * 128)
+    expected = COLOUR_OPACITY * lut + (1 - COLOUR_OPACITY) * (IMAGE_CONTRAST_UNDER_COLOURS * gray + (1 - IMAGE_CONTRAST_UNDER_COLOURS) * 128)
     np.testing.assert_allclose(picture[row, col].astype(float), expected, rtol=0, atol=2.0)
     # outside the measured area (x < 15) the grey image shows unchanged
     assert np.all(np.abs(picture[row, MARGIN + 5 * scale].astype(float) - gray) <= 1.0)

@@ -160,20 +160,20 @@ def test_a_new_setting_is_one_entry(monkeypatch):
     from dicpipe.settings import Registry, Setting, markdown_table, options_dataclass
 
     registry = Registry("demo", (*CORRELATE.settings, Setting(
-        "scale", float, None, unit="mm/px", minimum=0.0, low_open=True, metavar="MM_PER_PX",
-        help="Size of a pixel on the specimen, mm.")))
+        "working_distance", float, None, unit="mm", minimum=0.0, low_open=True, metavar="MM",
+        help="Distance from the lens to the specimen, mm.")))
 
     @options_dataclass(registry)
     class Options:
         """Options."""
 
-    assert Options().scale is None and Options(scale=0.5).scale == 0.5
-    with pytest.raises(ParameterError, match="--scale must be a number > 0.0"):
-        Options(scale=-1.0)
-    assert "| `--scale` | `MM_PER_PX` |" in markdown_table(registry)
+    assert Options().working_distance is None and Options(working_distance=0.5).working_distance == 0.5
+    with pytest.raises(ParameterError, match="--working-distance must be a number > 0.0"):
+        Options(working_distance=-1.0)
+    assert "| `--working-distance` | `MM` |" in markdown_table(registry)
 
     def command(output: str, settings: dict) -> None:
         """Demo."""
 
     wrapped = with_settings(registry)(command)
-    assert "scale" in inspect.signature(wrapped).parameters
+    assert "working_distance" in inspect.signature(wrapped).parameters
