@@ -1,0 +1,61 @@
+"""Choices of the correlator made from the images: the prefilter (``--prefilter-sigma auto``).
+
+The Gaussian prefilter (Pan 2013) removes the sub-pixel phase bias of images whose
+pattern holds energy up to the Nyquist frequency (unblurred hard-edged discs, such as the
+DISTRESS paper's), but on blurred camera images it lowers the grey-level gradients, and
+with them the precision, for no gain. ``auto`` applies it where the image is aliased: where
+the share of the reference's spectral energy within 0.1 cycle/px of the Nyquist limit
+(:func:`dicpipe.inspect.nyquist_energy_fraction`) exceeds ``ALIASED_ENERGY_FRACTION``. The
+threshold and the evidence for it (the paper's images against camera images and the DIC
+Challenge sets) are in docs/defaults.md, which ``benchmarks/bench_defaults.py`` reproduces.
+
+References
+----------
+B. Pan, "Bias error reduction of digital image correlation using Gaussian pre-filtering",
+Opt. Lasers Eng. 51 (2013) 1161-1167, doi:10.1016/j.optlaseng.2013.04.009.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# The Nyquist-band energy share above which an image counts as aliased (docs/defaults.md).
+ALIASED_ENERGY_FRACTION = 0.012
+# The prefilter applied to an aliased image (px): the recipe of docs/commands/correlate.md.
+AUTO_PREFILTER_SIGMA = 1.0
+
+
+def choose_prefilter(reference: np.ndarray) -> dict:
+    """Decide the Gaussian prefilter of both images from the reference's spectrum.
+
+    Parameters
+    ----------
+    reference : ndarray, shape (height, width)
+        The reference image (or its region of interest).
+
+    Returns
+    -------
+    dict
+        ``sigma`` (px, 0 = none), ``nyquist_energy_fraction``, ``threshold``, ``aliased``
+        and ``reason`` (one sentence), for the result's ``meta``.
+
+    Examples
+    --------
+    >>> import cv2
+    >>> rng = np.random.default_rng(0)
+    >>> blurred = cv2.GaussianBlur(rng.random((200, 200)), (0, 0), 2.0)
+    >>> choose_prefilter(blurred)["sigma"]
+    0.0
+    """
+    from dicpipe.inspect import NYQUIST_BAND_START, nyquist_energy_fraction
+
+    fraction = nyquist_energy_fraction(reference)
+    aliased = fraction > ALIASED_ENERGY_FRACTION
+    relation = "above" if aliased else "at or below"
+    action = (f"a {AUTO_PREFILTER_SIGMA:g} px Gaussian prefilter is applied" if aliased
+              else "no prefilter is applied")
+    reason = (f"{fraction:.2%} of the reference's spectral energy lies at max(|fx|, |fy|) >= "
+              f"{NYQUIST_BAND_START} cycle/px, {relation} the aliasing threshold {ALIASED_ENERGY_FRACTION:.1%}: "
+              f"{action}.")
+    return {"sigma": AUTO_PREFILTER_SIGMA if aliased else 0.0, "nyquist_energy_fraction": fraction,
+            "threshold": ALIASED_ENERGY_FRACTION, "aliased": bool(aliased), "reason": reason}
