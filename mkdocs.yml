@@ -21,6 +21,7 @@ nav:
       - correlate: commands/correlate.md
       - strain: commands/strain.md
       - score: commands/score.md
+      - inspect: commands/inspect.md
       - export and plot: commands/export-plot.md
       - demo: commands/demo.md
   - Methods:

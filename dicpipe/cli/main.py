@@ -19,6 +19,7 @@ COMMANDS = {
     "score": "score",
     "export": "export",
     "plot": "plot",
+    "inspect": "inspect",
 }
 
 app = typer.Typer(
