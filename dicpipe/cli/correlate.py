@@ -97,6 +97,17 @@ def _tolerance(text: str | None):
         raise ParameterError(msg) from None
 
 
+def _prefilter(text: str) -> float | str:
+    """--prefilter-sigma: a number of px or "auto"."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return float(text)
+    except ValueError:
+        msg = f"--prefilter-sigma must be a number of px or 'auto', not {text!r}."
+        raise ParameterError(msg) from None
+
+
 @handle_errors
 @with_thread_budget
 def command(
@@ -121,7 +132,9 @@ def command(
     interpolation: Annotated[str, typer.Option(
         help=f"Interpolation of the deformed image (Extended DIC): {', '.join(INTERPOLATIONS)}.")
     ] = DEFAULT_INTERPOLATION,
-    prefilter_sigma: Annotated[float, typer.Option(help="Gaussian prefilter of both images, px; 0 = off.")] = 0.0,
+    prefilter_sigma: Annotated[str, typer.Option(
+        help="Gaussian prefilter of both images, px; 0 = off; auto = 1 px where the reference is aliased "
+             "(its spectrum near Nyquist, docs/defaults.md), else off.")] = "0",
     max_iterations: Annotated[int, typer.Option(help="Gauss-Newton iteration limit per point.")] = 40,
     tolerance: Annotated[Optional[str], typer.Option(
         help="Convergence tolerance (a number, px) or 'paper' (the DISTRESS paper's criteria). "
@@ -177,7 +190,7 @@ def command(
 
     options = CorrelateOptions(
         method=method, subset_size=subset_size, step=step, roi=_numbers(roi, "--roi", 4, int),
-        search_radius=search_radius, interpolation=interpolation, prefilter_sigma=prefilter_sigma,
+        search_radius=search_radius, interpolation=interpolation, prefilter_sigma=_prefilter(prefilter_sigma),
         max_iterations=max_iterations, tolerance=_tolerance(tolerance), shape_function=shape_function,
         seed_point=_numbers(seed_point, "--seed-point", 2, float), zncc_threshold=zncc_threshold,
         initial_guess=initial_guess, seed_zncc_threshold=seed_zncc_threshold,

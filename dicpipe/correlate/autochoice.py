@@ -59,3 +59,19 @@ def choose_prefilter(reference: np.ndarray) -> dict:
               f"{action}.")
     return {"sigma": AUTO_PREFILTER_SIGMA if aliased else 0.0, "nyquist_energy_fraction": fraction,
             "threshold": ALIASED_ENERGY_FRACTION, "aliased": bool(aliased), "reason": reason}
+
+
+def resolve_prefilter(setting: float | str, reference: np.ndarray) -> dict:
+    """The prefilter to apply for ``--prefilter-sigma`` (a number of px, or "auto").
+
+    Returns
+    -------
+    dict
+        ``setting`` (as given), ``sigma`` (px applied, 0 = none) and ``reason``; for
+        "auto" also the measurements of :func:`choose_prefilter`.
+    """
+    if setting == "auto":
+        return {"setting": "auto", **choose_prefilter(reference)}
+    sigma = float(setting)
+    return {"setting": sigma, "sigma": sigma,
+            "reason": f"--prefilter-sigma {sigma:g} was given" + (" (no prefilter)." if sigma <= 0 else ".")}

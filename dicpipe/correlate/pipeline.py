@@ -48,6 +48,7 @@ import numpy as np
 from dicpipe.choices import (DEFAULT_INTERPOLATION, DEFAULT_SEARCH_RADIUS, DEFAULT_STEP, DEFAULT_SUBSET_SIZE,
                              DEFAULT_TOLERANCE, DEFAULT_ZNCC_THRESHOLD, INITIAL_GUESSES, INTERPOLATIONS, METHODS,
                              SHAPE_FUNCTIONS)
+from dicpipe.correlate.autochoice import resolve_prefilter
 from dicpipe.correlate.grid import make_grid, mask_fraction
 from dicpipe.correlate.seeds import choose_seed_candidates, global_seed, propagate
 from dicpipe.correlate.zncc import (SEARCH_METHODS, basic_dic, image_noise_sigma, noise_texture_bound, subset_std,
@@ -132,8 +133,10 @@ class CorrelateOptions:
     interpolation : str or None
         Interpolant of the deformed image for Extended DIC (None: the default of
         :mod:`dicpipe.correlate.interp`).
-    prefilter_sigma : float
-        Standard deviation (px) of a Gaussian applied to both images; 0 = none.
+    prefilter_sigma : float or "auto"
+        Standard deviation (px) of a Gaussian applied to both images; 0 = none; "auto":
+        1 px where the reference's ROI is aliased, else none
+        (:func:`dicpipe.correlate.autochoice.resolve_prefilter`; ``meta["prefilter"]``).
     max_iterations : int
         IC-GN iteration limit.
     tolerance : float, "paper" or None
@@ -189,7 +192,7 @@ class CorrelateOptions:
     roi: tuple[int, int, int, int] | None = None
     search_radius: int = DEFAULT_SEARCH_RADIUS
     interpolation: str | None = None
-    prefilter_sigma: float = 0.0
+    prefilter_sigma: float | str = 0.0
     max_iterations: int = 40
     tolerance: float | str | None = None
     shape_function: Literal["affine", "quadratic"] = "affine"
@@ -244,7 +247,8 @@ class CorrelateOptions:
             whole("search_stride", self.search_stride, 1)
         if self.propagation_layers is not None:
             whole("propagation_layers", self.propagation_layers, 1)
-        number("prefilter_sigma", self.prefilter_sigma, 0.0, 100.0)
+        if self.prefilter_sigma != "auto":
+            number("prefilter_sigma", self.prefilter_sigma, 0.0, 100.0)
         number("zncc_threshold", self.zncc_threshold, -1.0, 1.0)
         number("texture_threshold", self.texture_threshold, 0.0, 1.0)
         number("min_mask_fraction", self.min_mask_fraction, 0.0, 1.0, low_open=True)
@@ -503,13 +507,16 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
 
     tick = time.perf_counter()
     height, width = reference.shape
-    border = prefilter_radius(options.prefilter_sigma)
+    x0, y0, x1, y1 = grid.roi
+    prefilter = resolve_prefilter(options.prefilter_sigma, reference[y0:y1, x0:x1])
+    prefilter_sigma = prefilter["sigma"]
+    border = prefilter_radius(prefilter_sigma)
     if border:
         import cv2
 
         size = 2 * border + 1
-        reference = cv2.GaussianBlur(reference, (size, size), options.prefilter_sigma, borderType=cv2.BORDER_REFLECT)
-        deformed = cv2.GaussianBlur(deformed, (size, size), options.prefilter_sigma, borderType=cv2.BORDER_REFLECT)
+        reference = cv2.GaussianBlur(reference, (size, size), prefilter_sigma, borderType=cv2.BORDER_REFLECT)
+        deformed = cv2.GaussianBlur(deformed, (size, size), prefilter_sigma, borderType=cv2.BORDER_REFLECT)
         # Pixels within the kernel's radius of the image edge were computed partly from
         # reflected pixels, which differ between the two images: no subset may use them.
         near_edge = ((grid.x - half < border) | (grid.x + half >= width - border)
@@ -1114,6 +1121,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         "dynamic_range": dynamic_range,
         "mask": mask is not None,
         "curvature_correction": curvature_info,
+        "prefilter": prefilter,
         "versions": _versions(),
         "timings": timings,
     }

@@ -1,0 +1,57 @@
+"""--prefilter-sigma auto: the prefilter where the reference is aliased, recorded in meta."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dicpipe.correlate import CorrelateOptions, correlate_pair
+from dicpipe.correlate.autochoice import resolve_prefilter
+from dicpipe.errors import ParameterError
+from dicpipe.simulate import simulate_pair
+from tests._cli import invoke, one_sentence
+
+
+def _e2e(pair, field):
+    truth = pair.field.evaluate(field.x[field.valid], field.y[field.valid])
+    return float(np.mean(np.hypot(field.u[field.valid] - truth.u, field.v[field.valid] - truth.v)))
+
+
+def test_auto_prefilters_the_papers_images_as_the_recipe_does():
+    # measured (paper-500, subset 41, step 20): 0.0031 px with auto and with 1 px, 0.0052 without
+    pair = simulate_pair(preset="paper-500", seed=1)
+    ref, defo = pair.reference.astype(np.float32), pair.deformed.astype(np.float32)
+    auto = correlate_pair(ref, defo, CorrelateOptions(subset_size=41, step=20, prefilter_sigma="auto"))
+    given = correlate_pair(ref, defo, CorrelateOptions(subset_size=41, step=20, prefilter_sigma=1.0))
+    none = correlate_pair(ref, defo, CorrelateOptions(subset_size=41, step=20))
+    assert auto.meta["prefilter"]["sigma"] == 1.0 and auto.meta["prefilter"]["aliased"] is True
+    assert auto.meta["options"]["prefilter_sigma"] == "auto"
+    np.testing.assert_array_equal(auto.u, given.u)
+    assert _e2e(pair, auto) < 0.7 * _e2e(pair, none)
+
+
+def test_auto_leaves_a_blurred_image_unfiltered():
+    pair = simulate_pair(width=300, speckle_size=0.03, speckle_spacing=0.03, blur_sigma=1.0, noise_sigma=2.0,
+                         bit_depth=8, field="translation", field_params={"u": 0.3}, seed=4)
+    ref, defo = pair.reference.astype(np.float32), pair.deformed.astype(np.float32)
+    auto = correlate_pair(ref, defo, CorrelateOptions(step=20, prefilter_sigma="auto"))
+    none = correlate_pair(ref, defo, CorrelateOptions(step=20))
+    assert auto.meta["prefilter"]["sigma"] == 0.0 and "no prefilter" in auto.meta["prefilter"]["reason"]
+    np.testing.assert_array_equal(auto.u, none.u)
+    assert none.meta["prefilter"] == {"setting": 0.0, "sigma": 0.0, "reason": "--prefilter-sigma 0 was given (no prefilter)."}
+
+
+def test_prefilter_setting_is_checked():
+    assert resolve_prefilter(1.5, np.zeros((10, 10)))["sigma"] == 1.5
+    with pytest.raises(ParameterError, match="prefilter-sigma"):
+        CorrelateOptions(prefilter_sigma="sometimes")
+    with pytest.raises(ParameterError, match="prefilter-sigma"):
+        CorrelateOptions(prefilter_sigma=-1.0)
+
+
+def test_cli_refuses_a_prefilter_that_is_neither_a_number_nor_auto(tmp_path):
+    for name in ("a.tif", "b.tif"):
+        (tmp_path / name).write_bytes(b"")
+    res = invoke("correlate", tmp_path / "a.tif", tmp_path / "b.tif", "-o", tmp_path / "r.npz",
+                 "--prefilter-sigma", "often")
+    one_sentence(res, "--prefilter-sigma must be a number of px or 'auto'")
