@@ -4,8 +4,8 @@
 any correlation, and recommends a subset size for a target random error:
 
 - **speckle size**: the full width at half maximum of the pattern's autocorrelation along
-  x and y (the mean-subtracted image's circular autocorrelation, normalised to 1 at zero
-  lag). For Gaussian blobs of standard deviation ``s`` it is
+  x and y (the circular autocorrelation of the image minus its local mean over a 32 px
+  Gaussian, normalised to 1 at zero lag). For Gaussian blobs of standard deviation ``s`` it is
   ``2 sqrt(2 ln 2) sqrt(2) s = 3.33 s``; for the simulator's discs of diameter ``D``
   (spacing ``D``, blurred) about two thirds of ``D`` (docs/defaults.md).
 - **contrast**: the mean intensity gradient ``mean |grad f|`` (Pan et al. 2010) and the sum
@@ -14,9 +14,11 @@ any correlation, and recommends a subset size for a target random error:
   differences), as :func:`dicpipe.score.noise.predicted_displacement_std` computes them.
 - **aliasing**: the share of the image's spectral energy (mean subtracted, Hann window)
   at spatial frequencies within 0.1 cycle/px of the Nyquist limit in x or y
-  (``max(|f_x|, |f_y|) >= 0.4``), :func:`nyquist_energy_fraction`. Blurred (camera-like)
-  images hold little energy there; unblurred hard-edged discs hold much more. White
-  noise puts ``0.36 sigma^2 / var(image)`` there too.
+  (``max(|f_x|, |f_y|) >= 0.4``), and the band's flatness (its mean power over that at
+  0.2-0.3 cycle/px), :func:`nyquist_measures`. Blurred (camera-like) images hold little
+  energy there; unblurred hard-edged discs hold much more, with a spectrum still decaying
+  towards Nyquist. White noise puts ``0.36 sigma^2 / var(image)`` there with a flat spectrum
+  (flatness about 1).
 - **noise**: :func:`dicpipe.correlate.zncc.image_noise_sigma` (Immerkaer's operator, the
   estimate the correlator uses for its background check). Speckle finer than a few
   pixels reaches the operator and raises it: an upper estimate.
@@ -46,6 +48,8 @@ from dicpipe.score.noise import predicted_displacement_std
 # The spectrum and the autocorrelation are computed over at most this central square (px):
 # enough for thousands of speckles, and bounded cost on large images.
 ANALYSIS_SIDE = 1024
+# Speckle size: the local mean over a Gaussian of this std (px) is subtracted first.
+LOCAL_MEAN_SIGMA = 32.0
 # The band near Nyquist: max(|f_x|, |f_y|) at least this (cycles/px; Nyquist is 0.5).
 NYQUIST_BAND_START = 0.4
 # The share of the subsets whose predicted std must meet the target.
@@ -96,8 +100,12 @@ def speckle_size(image: np.ndarray) -> dict[str, float]:
     >>> round(speckle_size(blobs)["mean"], 1)  # white noise blurred by s = 2 px: 3.33 s = 6.7 px expected
     6.4
     """
+    import cv2
+
     data = _central_crop(np.asarray(image, np.float64))
-    data = data - data.mean()
+    # the local mean is removed first, so that a background, a hole or uneven lighting (scales
+    # far above a speckle) does not widen the autocorrelation
+    data = data - cv2.GaussianBlur(data, (0, 0), LOCAL_MEAN_SIGMA, borderType=cv2.BORDER_REFLECT)
     spectrum = np.abs(np.fft.rfft2(data)) ** 2
     correlation = np.fft.irfft2(spectrum, s=data.shape)
     if correlation[0, 0] <= 0:
@@ -109,8 +117,8 @@ def speckle_size(image: np.ndarray) -> dict[str, float]:
     return {"x": along_x, "y": along_y, "mean": float(np.mean([along_x, along_y]))}
 
 
-def nyquist_energy_fraction(image: np.ndarray, *, band_start: float = NYQUIST_BAND_START) -> float:
-    """The share of the image's spectral energy near the Nyquist frequency.
+def nyquist_measures(image: np.ndarray, *, band_start: float = NYQUIST_BAND_START) -> dict[str, float]:
+    """The share of the image's spectral energy near Nyquist, and how flat the spectrum is there.
 
     Parameters
     ----------
@@ -120,16 +128,19 @@ def nyquist_energy_fraction(image: np.ndarray, *, band_start: float = NYQUIST_BA
 
     Returns
     -------
-    float
-        Energy in the band over all energy, of the mean-subtracted image times a 2-D
-        Hann window (so that the image's borders add no spurious high frequencies);
-        0 for a constant image.
+    dict
+        ``fraction``: the energy in the band over all energy, of the mean-subtracted image
+        times a 2-D Hann window (so that the image's borders add no spurious high
+        frequencies); ``flatness``: the band's mean power over the mean power at
+        ``0.2 <= max(|f_x|, |f_y|) < 0.3``, about 1 for white noise and well below 1 for a
+        pattern whose spectrum decays towards Nyquist. Both 0 for a constant image.
 
     Examples
     --------
     >>> rng = np.random.default_rng(0)
-    >>> round(nyquist_energy_fraction(rng.standard_normal((256, 256))), 2)  # white noise: 1 - 0.8^2
-    0.36
+    >>> measures = nyquist_measures(rng.standard_normal((256, 256)))  # white noise: 1 - 0.8^2 of the bins
+    >>> round(measures["fraction"], 2), round(measures["flatness"], 1)
+    (0.36, 1.0)
     """
     data = _central_crop(np.asarray(image, np.float64))
     data = data - data.mean()
@@ -138,11 +149,27 @@ def nyquist_energy_fraction(image: np.ndarray, *, band_start: float = NYQUIST_BA
     power = np.abs(np.fft.fft2(data * window)) ** 2
     total = float(power.sum())
     if total <= 0:
-        return 0.0
+        return {"fraction": 0.0, "flatness": 0.0}
     fy = np.abs(np.fft.fftfreq(height))[:, None]
     fx = np.abs(np.fft.fftfreq(width))[None, :]
-    band = np.maximum(fx, fy) >= band_start
-    return float(power[band].sum() / total)
+    radius = np.maximum(fx, fy)
+    band = radius >= band_start
+    middle = (radius >= 0.2) & (radius < 0.3)
+    middle_power = float(power[middle].mean()) if middle.any() else 0.0
+    flatness = float(power[band].mean() / middle_power) if middle_power > 0 and band.any() else 0.0
+    return {"fraction": float(power[band].sum() / total), "flatness": flatness}
+
+
+def nyquist_energy_fraction(image: np.ndarray, *, band_start: float = NYQUIST_BAND_START) -> float:
+    """The share of the image's spectral energy near Nyquist (:func:`nyquist_measures`' ``fraction``).
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> round(nyquist_energy_fraction(rng.standard_normal((256, 256))), 2)  # white noise: 1 - 0.8^2
+    0.36
+    """
+    return nyquist_measures(image, band_start=band_start)["fraction"]
 
 
 def _subset_grid(shape: tuple[int, int], subset_size: int, *, max_points: int = 4000) -> tuple[np.ndarray, np.ndarray]:

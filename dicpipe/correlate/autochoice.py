@@ -5,7 +5,9 @@ pattern holds energy up to the Nyquist frequency (unblurred hard-edged discs, su
 DISTRESS paper's), but on blurred camera images it lowers the grey-level gradients, and
 with them the precision, for no gain. ``auto`` applies it where the image is aliased: where
 the share of the reference's spectral energy within 0.1 cycle/px of the Nyquist limit
-(:func:`dicpipe.inspect.nyquist_energy_fraction`) exceeds ``ALIASED_ENERGY_FRACTION``. The
+(:func:`dicpipe.inspect.nyquist_measures`) exceeds ``ALIASED_ENERGY_FRACTION`` and that band's
+power density is below ``NOISE_FLATNESS`` times the density at 0.2-0.3 cycle/px (a spectrum
+still decaying towards Nyquist: signal folded back, not white noise, which is flat). The
 threshold and the evidence for it (the paper's images against camera images and the DIC
 Challenge sets) are in docs/defaults.md, which ``benchmarks/bench_defaults.py`` reproduces.
 
@@ -21,6 +23,8 @@ import numpy as np
 
 # The Nyquist-band energy share above which an image counts as aliased (docs/defaults.md).
 ALIASED_ENERGY_FRACTION = 0.012
+# ... and the band's mean power below this share of the power at 0.2-0.3 cycle/px (white noise: 1).
+NOISE_FLATNESS = 0.5
 # The prefilter applied to an aliased image (px): the recipe of docs/commands/correlate.md.
 AUTO_PREFILTER_SIGMA = 1.0
 
@@ -36,8 +40,8 @@ def choose_prefilter(reference: np.ndarray) -> dict:
     Returns
     -------
     dict
-        ``sigma`` (px, 0 = none), ``nyquist_energy_fraction``, ``threshold``, ``aliased``
-        and ``reason`` (one sentence), for the result's ``meta``.
+        ``sigma`` (px, 0 = none), ``nyquist_energy_fraction``, ``nyquist_flatness``, the
+        two limits, ``aliased`` and ``reason`` (one sentence), for the result's ``meta``.
 
     Examples
     --------
@@ -47,18 +51,28 @@ def choose_prefilter(reference: np.ndarray) -> dict:
     >>> choose_prefilter(blurred)["sigma"]
     0.0
     """
-    from dicpipe.inspect import NYQUIST_BAND_START, nyquist_energy_fraction
+    from dicpipe.inspect import NYQUIST_BAND_START, nyquist_measures
 
-    fraction = nyquist_energy_fraction(reference)
-    aliased = fraction > ALIASED_ENERGY_FRACTION
-    relation = "above" if aliased else "at or below"
-    action = (f"a {AUTO_PREFILTER_SIGMA:g} px Gaussian prefilter is applied" if aliased
-              else "no prefilter is applied")
-    reason = (f"{fraction:.2%} of the reference's spectral energy lies at max(|fx|, |fy|) >= "
-              f"{NYQUIST_BAND_START} cycle/px, {relation} the aliasing threshold {ALIASED_ENERGY_FRACTION:.1%}: "
-              f"{action}.")
+    measures = nyquist_measures(reference)
+    fraction, flatness = measures["fraction"], measures["flatness"]
+    energetic = fraction > ALIASED_ENERGY_FRACTION
+    flat = flatness >= NOISE_FLATNESS
+    aliased = energetic and not flat
+    share = (f"{fraction:.2%} of the reference's spectral energy lies at max(|fx|, |fy|) >= "
+             f"{NYQUIST_BAND_START} cycle/px")
+    if not energetic:
+        reason = f"{share}, at or below the aliasing threshold {ALIASED_ENERGY_FRACTION:.1%}: no prefilter is applied."
+    elif flat:
+        reason = (f"{share}, above the aliasing threshold {ALIASED_ENERGY_FRACTION:.1%}, but its power density is "
+                  f"{flatness:.2f} of that at 0.2-0.3 cycle/px (at least {NOISE_FLATNESS}: a flat spectrum, noise "
+                  f"rather than aliased signal): no prefilter is applied.")
+    else:
+        reason = (f"{share}, above the aliasing threshold {ALIASED_ENERGY_FRACTION:.1%}, with a power density "
+                  f"{flatness:.2f} of that at 0.2-0.3 cycle/px (below {NOISE_FLATNESS}: aliased signal, not white "
+                  f"noise): a {AUTO_PREFILTER_SIGMA:g} px Gaussian prefilter is applied.")
     return {"sigma": AUTO_PREFILTER_SIGMA if aliased else 0.0, "nyquist_energy_fraction": fraction,
-            "threshold": ALIASED_ENERGY_FRACTION, "aliased": bool(aliased), "reason": reason}
+            "nyquist_flatness": flatness, "threshold": ALIASED_ENERGY_FRACTION, "flatness_limit": NOISE_FLATNESS,
+            "aliased": bool(aliased), "reason": reason}
 
 
 def resolve_prefilter(setting: float | str, reference: np.ndarray) -> dict:

@@ -134,8 +134,8 @@ class CorrelateOptions:
         Interpolant of the deformed image for Extended DIC (None: the default of
         :mod:`dicpipe.correlate.interp`).
     prefilter_sigma : float or "auto"
-        Standard deviation (px) of a Gaussian applied to both images; 0 = none; "auto":
-        1 px where the reference's ROI is aliased, else none
+        Standard deviation (px) of a Gaussian applied to both images; 0 = none (default);
+        "auto": 1 px where the reference's ROI is aliased, else none
         (:func:`dicpipe.correlate.autochoice.resolve_prefilter`; ``meta["prefilter"]``).
     max_iterations : int
         IC-GN iteration limit.

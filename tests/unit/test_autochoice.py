@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dicpipe.correlate import CorrelateOptions, correlate_pair
-from dicpipe.correlate.autochoice import resolve_prefilter
+from dicpipe.correlate.autochoice import choose_prefilter, resolve_prefilter
 from dicpipe.errors import ParameterError
 from dicpipe.simulate import simulate_pair
 from tests._cli import invoke, one_sentence
@@ -23,7 +23,7 @@ def test_auto_prefilters_the_papers_images_as_the_recipe_does():
     ref, defo = pair.reference.astype(np.float32), pair.deformed.astype(np.float32)
     auto = correlate_pair(ref, defo, CorrelateOptions(subset_size=41, step=20, prefilter_sigma="auto"))
     given = correlate_pair(ref, defo, CorrelateOptions(subset_size=41, step=20, prefilter_sigma=1.0))
-    none = correlate_pair(ref, defo, CorrelateOptions(subset_size=41, step=20))
+    none = correlate_pair(ref, defo, CorrelateOptions(subset_size=41, step=20, prefilter_sigma=0.0))
     assert auto.meta["prefilter"]["sigma"] == 1.0 and auto.meta["prefilter"]["aliased"] is True
     assert auto.meta["options"]["prefilter_sigma"] == "auto"
     np.testing.assert_array_equal(auto.u, given.u)
@@ -35,7 +35,7 @@ def test_auto_leaves_a_blurred_image_unfiltered():
                          bit_depth=8, field="translation", field_params={"u": 0.3}, seed=4)
     ref, defo = pair.reference.astype(np.float32), pair.deformed.astype(np.float32)
     auto = correlate_pair(ref, defo, CorrelateOptions(step=20, prefilter_sigma="auto"))
-    none = correlate_pair(ref, defo, CorrelateOptions(step=20))
+    none = correlate_pair(ref, defo, CorrelateOptions(step=20, prefilter_sigma=0.0))
     assert auto.meta["prefilter"]["sigma"] == 0.0 and "no prefilter" in auto.meta["prefilter"]["reason"]
     np.testing.assert_array_equal(auto.u, none.u)
     assert none.meta["prefilter"] == {"setting": 0.0, "sigma": 0.0, "reason": "--prefilter-sigma 0 was given (no prefilter)."}
@@ -55,3 +55,14 @@ def test_cli_refuses_a_prefilter_that_is_neither_a_number_nor_auto(tmp_path):
     res = invoke("correlate", tmp_path / "a.tif", tmp_path / "b.tif", "-o", tmp_path / "r.npz",
                  "--prefilter-sigma", "often")
     one_sentence(res, "--prefilter-sigma must be a number of px or 'auto'")
+
+
+def test_white_noise_is_not_taken_for_aliasing():
+    # measured: uniform white noise 38 % of its energy near Nyquist, flatness 1.05; the paper's
+    # discs 2.8 % with flatness 0.14
+    rng = np.random.default_rng(5)
+    decision = choose_prefilter(rng.random((120, 130)))
+    assert decision["nyquist_energy_fraction"] > 0.3 and decision["nyquist_flatness"] > 0.9
+    assert decision["sigma"] == 0.0 and "flat spectrum" in decision["reason"]
+    paper = choose_prefilter(simulate_pair(preset="paper-500", seed=1).reference.astype(float))
+    assert paper["nyquist_flatness"] < 0.3 and paper["sigma"] == 1.0 and "aliased signal" in paper["reason"]

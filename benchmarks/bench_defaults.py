@@ -1,0 +1,307 @@
+"""The correlator's defaults beside the recipes, on the same pairs (issue 15's figures).
+
+Run: ``python benchmarks/bench_defaults.py [--sections synthetic paper noisy interp real] [--step 10]``.
+
+Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
+
+- ``synthetic``: analytic camera-like speckle, 512 px: Gaussian blobs (std 1.5 px) evaluated
+  exactly at the inverse-mapped position of every pixel centre (no interpolation enters the
+  truth), noise-free, float: a translation (0.37, -0.21) px, a 0.5 degree rotation, a 1 %
+  affine strain (exx) and a sinusoid (u, amplitude 0.5 px, period 100 px). Figure: RMS of the
+  error vector's length, ``sqrt(mean(e_u^2 + e_v^2))``, px, at valid points a subset from every edge.
+- ``paper``: ``simulate --preset paper-500`` (the DISTRESS paper's hard discs, no blur), subset
+  41: mean end-to-end error (px), as ``dicpipe score`` reports it.
+- ``noisy``: the analytic translation with white noise of 4 grey levels (the pattern's
+  grey-level std is about 80): the random error (std of u and v errors) over the bound
+  ``sqrt(2) sigma / sqrt(SSSIG)`` with the true sigma (the bound ``dicpipe score`` reports).
+- ``interp``: the synthetic noise-free pairs with each interpolant (item 3 of the issue:
+  does the up-sampled grid's linear step or the spline order limit the default?), with the
+  refinement's seconds.
+- ``real``: external sets in ../shared/realdata (skipped when absent): DIC Challenge 1.0
+  Sample 3 (0.3 px shift), Sample 14 (L5), Sample 12 (no truth: the change against the
+  defaults), DIC Challenge 2.0 Star 1 and Star 3 (RMS over the valid points at x >= 1000 px,
+  periods of 80 px and more), OpenCorr Pattern 1
+  translation and tension.
+
+Each recipe column is the defaults plus the options it names. Every pair also prints what ``--prefilter-sigma auto`` decided (the share of the reference's
+spectral energy near Nyquist, :mod:`dicpipe.correlate.autochoice`). Timings are wall times on
+a shared machine (noisy); the accuracy figures do not depend on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _table import table  # noqa: E402
+
+from dicpipe.correlate import CorrelateOptions, correlate_pair  # noqa: E402
+from dicpipe.correlate.autochoice import choose_prefilter  # noqa: E402
+from dicpipe.io.images import read_image  # noqa: E402
+from dicpipe.score.noise import predicted_displacement_std  # noqa: E402
+from dicpipe.simulate import simulate_pair  # noqa: E402
+from dicpipe.simulate.fields import make_field  # noqa: E402
+
+REALDATA = Path(os.environ.get("DICPIPE_REALDATA", Path(__file__).resolve().parents[2] / "shared" / "realdata"))
+SIZE = 512
+BLOB_SIGMA = 1.5
+BLOB_DENSITY = 0.09  # blobs per px^2
+SCALE = 133.0  # grey levels per unit blob amplitude: the pattern's grey-level std is about 80
+NOISE = 4.0  # grey levels, the noisy pair
+
+RECIPES = {
+    "defaults": {},
+    "prefilter auto": {"prefilter_sigma": "auto"},
+    "prefilter 1": {"prefilter_sigma": 1.0},
+    "bspline5": {"interpolation": "bspline5"},
+    "bspline5-up8": {"interpolation": "bspline5-up8"},
+    "bspline5 + prefilter 1": {"interpolation": "bspline5", "prefilter_sigma": 1.0},
+    "quadratic + bspline5": {"shape_function": "quadratic", "interpolation": "bspline5"},
+}
+FIELDS = {
+    "translation": ("translation", {"u": 0.37, "v": -0.21}),
+    "rotation 0.5 deg": ("rotation", {"angle": 0.5}),
+    "affine exx 1 %": ("affine", {"exx": 0.01}),
+    "sinusoid 0.5 px / 100 px": ("sinusoid", {"amplitude": 0.5, "period": 100.0, "component": "u"}),
+}
+
+
+def analytic_speckle(model, *, size: int = SIZE, seed: int = 0, sigma: float = BLOB_SIGMA, tile: int = 16):
+    """Gaussian blobs at the reference positions of the pixel centres under ``model`` (None: the reference).
+
+    The reference position ``X`` of a deformed pixel ``x`` solves ``X + u(X) = x``, by
+    fixed-point iteration (the fields here have gradients well below 1).
+    """
+    rng = np.random.default_rng(seed)
+    margin = 20.0
+    count = int(BLOB_DENSITY * (size + 2 * margin) ** 2)
+    cx = rng.uniform(-margin, size + margin, count)
+    cy = rng.uniform(-margin, size + margin, count)
+    amplitude = rng.uniform(0.5, 1.0, count)
+    cutoff = 6.0 * sigma
+    cell = 16.0
+    cell_x = np.floor((cx + margin) / cell).astype(int)
+    cell_y = np.floor((cy + margin) / cell).astype(int)
+    image = np.zeros((size, size))
+    for top in range(0, size, tile):
+        for left in range(0, size, tile):
+            py, px = np.mgrid[top:top + tile, left:left + tile].astype(np.float64)
+            qx, qy = px.copy(), py.copy()
+            if model is not None:
+                for _ in range(40):
+                    values = model.evaluate(qx, qy)
+                    qx, qy = px - values.u, py - values.v
+            lo_x, hi_x = qx.min() - cutoff, qx.max() + cutoff
+            lo_y, hi_y = qy.min() - cutoff, qy.max() + cutoff
+            near = ((cell_x >= np.floor((lo_x + margin) / cell)) & (cell_x <= np.floor((hi_x + margin) / cell))
+                    & (cell_y >= np.floor((lo_y + margin) / cell)) & (cell_y <= np.floor((hi_y + margin) / cell)))
+            dx = qx.ravel()[:, None] - cx[near][None, :]
+            dy = qy.ravel()[:, None] - cy[near][None, :]
+            image[top:top + tile, left:left + tile] = (np.exp(-(dx * dx + dy * dy) / (2 * sigma * sigma))
+                                                       @ amplitude[near]).reshape(tile, tile)
+    return 20.0 + SCALE * image
+
+
+def _interior(field, shape, margin):
+    height, width = shape
+    return (field.valid & (field.x >= margin) & (field.x <= width - 1 - margin) & (field.y >= margin)
+            & (field.y <= height - 1 - margin))
+
+
+def rms_vector_error(field, truth_u, truth_v, chosen):
+    return float(np.sqrt(np.mean((field.u[chosen] - truth_u) ** 2 + (field.v[chosen] - truth_v) ** 2)))
+
+
+def run(reference, deformed, recipe: dict, *, subset: int, step: int):
+    options = CorrelateOptions(subset_size=subset, step=step, **recipe)
+    start = time.perf_counter()
+    field = correlate_pair(np.asarray(reference, np.float32), np.asarray(deformed, np.float32), options)
+    return field, time.perf_counter() - start
+
+
+def _decision(reference) -> str:
+    decision = choose_prefilter(np.asarray(reference, np.float64))
+    return f"{decision['nyquist_energy_fraction']:.3%} -> {decision['sigma']:g} px"
+
+
+def section_synthetic(args, recipes):
+    rows = []
+    reference = analytic_speckle(None)
+    for label, (name, params) in FIELDS.items():
+        model = make_field(name, params, width=SIZE, height=SIZE)
+        deformed = analytic_speckle(model)
+        row = [label, _decision(reference)]
+        for recipe in recipes.values():
+            field, _ = run(reference, deformed, recipe, subset=31, step=args.step)
+            chosen = _interior(field, reference.shape, 31)
+            truth = model.evaluate(field.x[chosen], field.y[chosen])
+            row.append(rms_vector_error(field, truth.u, truth.v, chosen))
+        rows.append(row)
+    table("analytic speckle (blobs 1.5 px), noise-free, 512 px, subset 31: RMS error vector (px)",
+          ["pair", "auto: Nyquist share -> sigma", *recipes], rows)
+
+
+def section_paper(args, recipes):
+    recipes = {**recipes, "prefilter 1 + curvature correction": {"prefilter_sigma": 1.0, "curvature_correction": True}}
+    rows = []
+    for seed in (1, 0):
+        pair = simulate_pair(preset="paper-500", seed=seed)
+        row = [f"paper-500 seed {seed}", _decision(pair.reference)]
+        for recipe in recipes.values():
+            if recipe.get("shape_function") == "quadratic":
+                row.append("-")
+                continue
+            field, _ = run(pair.reference, pair.deformed, recipe, subset=41, step=args.step)
+            truth = pair.field.evaluate(field.x[field.valid], field.y[field.valid])
+            row.append(float(np.mean(np.hypot(field.u[field.valid] - truth.u, field.v[field.valid] - truth.v))))
+        rows.append(row)
+    table("simulate --preset paper-500 (hard discs, no blur), subset 41: mean end-to-end error (px)",
+          ["pair", "auto: Nyquist share -> sigma", *recipes], rows)
+
+
+def section_noisy(args, recipes):
+    noise = NOISE
+    rng = np.random.default_rng(11)
+    clean_ref = analytic_speckle(None)
+    model = make_field("translation", {"u": 0.37, "v": -0.21}, width=SIZE, height=SIZE)
+    clean_def = analytic_speckle(model)
+    reference = clean_ref + noise * rng.standard_normal(clean_ref.shape)
+    deformed = clean_def + noise * rng.standard_normal(clean_def.shape)
+    rows = []
+    for label, recipe in recipes.items():
+        field, _ = run(reference, deformed, recipe, subset=31, step=args.step)
+        chosen = _interior(field, reference.shape, 31)
+        bound_u, bound_v = predicted_displacement_std(clean_ref, field.x[chosen], field.y[chosen], subset_size=31,
+                                                      noise_sigma=noise)
+        std_u, std_v = float(np.std(field.u[chosen])), float(np.std(field.v[chosen]))
+        rows.append([label, field.meta["prefilter"]["sigma"], std_u, std_v, std_u / float(np.median(bound_u)),
+                     std_v / float(np.median(bound_v))])
+    table(f"analytic translation with noise {noise:g} grey levels (pattern std ~80), subset 31: random error / bound "
+          f"(auto: {_decision(reference)})", ["recipe", "prefilter applied", "std u", "std v", "std u / bound",
+                                              "std v / bound"], rows)
+
+
+def section_interp(args):
+    methods = ["bspline5-up4", "bspline5-up6", "bspline5-up8", "bspline3", "bspline5"]
+    reference = analytic_speckle(None)
+    rows = []
+    for label, (name, params) in list(FIELDS.items())[:3]:
+        model = make_field(name, params, width=SIZE, height=SIZE)
+        deformed = analytic_speckle(model)
+        row = [label]
+        for method in methods:
+            field, seconds = run(reference, deformed, {"interpolation": method}, subset=31, step=args.step)
+            chosen = _interior(field, reference.shape, 31)
+            truth = model.evaluate(field.x[chosen], field.y[chosen])
+            row.append(f"{rms_vector_error(field, truth.u, truth.v, chosen):.3g} ({seconds:.2f} s)")
+        rows.append(row)
+    table("interpolants on the noise-free analytic pairs, subset 31: RMS error vector px (correlate seconds)",
+          ["pair", *methods], rows)
+
+
+def _real_pairs():
+    """(label, reference path, deformed path, subset, truth(x, y) -> (u, v) or None)."""
+    s3 = REALDATA / "dicchallenge1_sample3_translation"
+    s14 = REALDATA / "dicchallenge1_sample14_sine_sweep"
+    s12 = REALDATA / "dicchallenge1_sample12_openhole_cfrp"
+    star1 = REALDATA / "dicchallenge2_star1_disp_nonoise"
+    star3 = REALDATA / "dicchallenge2_star3_strain_nonoise"
+    oc = REALDATA / "opencorr_speckle_affine"
+
+    def sample14(x, y):
+        with open(s14 / "ground_truth_u_vs_x.csv", newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        table_x = np.array([float(r["x_px"]) for r in rows])
+        table_u = np.array([float(r["u_L5_px"]) for r in rows])
+        return np.interp(x, table_x, table_u), np.zeros_like(y)
+
+    def star(x, y, kind):
+        period = 10.0 + 0.07 * x
+        if kind == 1:
+            return np.zeros_like(x), 0.5 * np.cos(2 * np.pi * (y - 250) / period)
+        return np.zeros_like(x), 0.05 * period / (2 * np.pi) * np.sin(2 * np.pi * (y - 250) / period)
+
+    return [
+        ("Sample 3, 0.3 px shift", s3 / "Sample3 Reference.tif", s3 / "Sample3-003 X0.30 Y0.30 N2 C0 R0.tif", 31,
+         lambda x, y: (np.full_like(x, 0.3), np.full_like(y, 0.3))),
+        ("Sample 14 L5", s14 / "Sample14 Reference.tif", s14 / "Sample14 L5 Amp0.1b.tif", 31, sample14),
+        ("Sample 12 frame 5 (no truth)", s12 / "oht_cfrp_00.tiff", s12 / "oht_cfrp_05.tiff", 31, None),
+        ("Star 1 (x >= 1000: periods >= 80 px)", star1 / "DIC_Challenge_Wave_Reference_NoiseFree.tif",
+         star1 / "DIC_Challenge_Wave_Deformed_NoiseFree.tif", 31, lambda x, y: star(x, y, 1)),
+        ("Star 3 (x >= 1000)", star3 / "DIC_Challenge_Wave_Reference_Strain.tif", star3 / "DIC_Challenge_Wave_Deformed_Strain.tif",
+         31, lambda x, y: star(x, y, 3)),
+        ("OpenCorr Pattern 1 translation", oc / "Pattern_1.bmp", oc / "Pattern_1_Translation.bmp", 31,
+         lambda x, y: (np.full_like(x, 7.085), np.full_like(y, 7.085))),
+        ("OpenCorr Pattern 1 tension", oc / "Pattern_1.bmp", oc / "Pattern_1_Tension.bmp", 31,
+         lambda x, y: (0.02 * x, -0.01 * (y - 250))),
+    ]
+
+
+def section_real(args, recipes):
+    if not REALDATA.is_dir():
+        print(f"\n(real sets skipped: {REALDATA} is absent)")
+        return
+    recipes = {k: v for k, v in recipes.items() if k in ("defaults", "prefilter auto", "prefilter 1", "bspline5",
+                                                        "bspline5-up8")}
+    rows = []
+    for label, ref_path, def_path, subset, truth in _real_pairs():
+        if not (ref_path.is_file() and def_path.is_file()):
+            continue
+        reference, deformed = read_image(ref_path).data, read_image(def_path).data
+        row = [label, _decision(reference)]
+        baseline = None
+        for recipe in recipes.values():
+            field, _ = run(reference, deformed, recipe, subset=subset, step=args.step)
+            if truth is None:
+                if baseline is None:
+                    baseline = field
+                    row.append(f"{int(field.valid.sum())} valid")
+                else:
+                    both = baseline.valid & field.valid
+                    change = float(np.sqrt(np.mean((field.u[both] - baseline.u[both]) ** 2
+                                                   + (field.v[both] - baseline.v[both]) ** 2)))
+                    row.append(f"RMS change {change:.3g}")
+                continue
+            chosen = _interior(field, reference.shape, subset)
+            if label.startswith("Star"):
+                chosen &= field.x >= 1000
+            true_u, true_v = truth(field.x[chosen], field.y[chosen])
+            row.append(rms_vector_error(field, true_u, true_v, chosen))
+        rows.append(row)
+    table("real and external sets, subset 31: RMS error vector (px) against the published truth",
+          ["pair", "auto: Nyquist share -> sigma", *recipes], rows)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sections", nargs="+", default=["synthetic", "paper", "noisy", "interp", "real"])
+    parser.add_argument("--step", type=int, default=10)
+    args = parser.parse_args()
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                            cwd=Path(__file__).resolve().parent).stdout.strip()
+    print(f"# bench_defaults: {platform.machine()}, {os.cpu_count()} cores, commit {commit}, "
+          f"{time.strftime('%Y-%m-%d', time.gmtime())}, step {args.step}")
+    for name in args.sections:
+        if name == "synthetic":
+            section_synthetic(args, RECIPES)
+        elif name == "paper":
+            section_paper(args, RECIPES)
+        elif name == "noisy":
+            section_noisy(args, RECIPES)
+        elif name == "interp":
+            section_interp(args)
+        elif name == "real":
+            section_real(args, RECIPES)
+
+
+if __name__ == "__main__":
+    main()
