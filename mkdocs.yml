@@ -29,6 +29,7 @@ nav:
       - Backgrounds and seeds: failures.md
   - Results:
       - Accuracy and speed: accuracy.md
+      - Defaults from the image: defaults.md
       - The paper's study: study.md
       - Real and external images: real-data.md
   - Running it:

@@ -1,6 +1,7 @@
 """The correlator's defaults beside the recipes, on the same pairs (issue 15's figures).
 
-Run: ``python benchmarks/bench_defaults.py [--sections synthetic paper noisy interp real] [--step 10]``.
+Run: ``python benchmarks/bench_defaults.py [--sections synthetic paper noisy interp strained-filter real]
+[--step 10]``.
 
 Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
 
@@ -17,6 +18,9 @@ Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
 - ``interp``: the synthetic noise-free pairs with each interpolant (item 3 of the issue:
   does the up-sampled grid's linear step or the spline order limit the default?), with the
   refinement's seconds.
+- ``strained-filter``: the 1 % strain pair blurred before correlation, by the same 1 px Gaussian
+  on both images and by a kernel strained with the deformed image (1.01 px along x): why the
+  prefilter costs under strain.
 - ``real``: external sets in ../shared/realdata (skipped when absent): DIC Challenge 1.0
   Sample 3 (0.3 px shift), Sample 14 (L5), Sample 12 (no truth: the change against the
   defaults), DIC Challenge 2.0 Star 1 and Star 3 (RMS over the valid points at x >= 1000 px,
@@ -208,6 +212,33 @@ def section_interp(args):
           ["pair", *methods], rows)
 
 
+def section_strained_filter(args):
+    """Why a 1 px prefilter costs on the 1 % strain: a fixed Gaussian does not commute with the warp."""
+    import cv2
+
+    reference = analytic_speckle(None)
+    model = make_field("affine", {"exx": 0.01}, width=SIZE, height=SIZE)
+    deformed = analytic_speckle(model)
+
+    def blur(image, sigma_x, sigma_y):
+        return cv2.GaussianBlur(image, (0, 0), sigmaX=sigma_x, sigmaY=sigma_y, borderType=cv2.BORDER_REFLECT)
+
+    cases = {"no prefilter": (reference, deformed),
+             "1 px on both": (blur(reference, 1, 1), blur(deformed, 1, 1)),
+             "1 px on the reference, 1.01 x 1 px on the deformed (the kernel strained with the image)":
+                 (blur(reference, 1, 1), blur(deformed, 1.01, 1))}
+    rows = []
+    for label, (ref, defo) in cases.items():
+        field, _ = run(ref, defo, {"prefilter_sigma": 0.0}, subset=31, step=args.step)
+        chosen = _interior(field, reference.shape, 40)  # away from the reflected border of the blur
+        truth = model.evaluate(field.x[chosen], field.y[chosen])
+        error_u = field.u[chosen] - truth.u
+        rows.append([label, rms_vector_error(field, truth.u, truth.v, chosen), float(np.mean(error_u)),
+                     float(np.std(error_u))])
+    table("analytic affine exx 1 %, images blurred before correlate_pair (prefilter 0), subset 31",
+          ["images", "RMS error vector (px)", "mean u error", "std u error"], rows)
+
+
 def _real_pairs():
     """(label, reference path, deformed path, subset, truth(x, y) -> (u, v) or None)."""
     s3 = REALDATA / "dicchallenge1_sample3_translation"
@@ -283,7 +314,7 @@ def section_real(args, recipes):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sections", nargs="+", default=["synthetic", "paper", "noisy", "interp", "real"])
+    parser.add_argument("--sections", nargs="+", default=["synthetic", "paper", "noisy", "interp", "strained-filter", "real"])
     parser.add_argument("--step", type=int, default=10)
     args = parser.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
@@ -299,6 +330,8 @@ def main() -> None:
             section_noisy(args, RECIPES)
         elif name == "interp":
             section_interp(args)
+        elif name == "strained-filter":
+            section_strained_filter(args)
         elif name == "real":
             section_real(args, RECIPES)
 
