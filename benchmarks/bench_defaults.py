@@ -1,7 +1,7 @@
 """The correlator's defaults beside the recipes, on the same pairs (issue 15's figures).
 
-Run: ``python benchmarks/bench_defaults.py [--sections synthetic paper noisy interp strained-filter real]
-[--step 10]``.
+Run: ``python benchmarks/bench_defaults.py [--sections synthetic paper noisy interp strained-filter shape
+real] [--step 10]``.
 
 Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
 
@@ -21,6 +21,9 @@ Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
 - ``strained-filter``: the 1 % strain pair blurred before correlation, by the same 1 px Gaussian
   on both images and by a kernel strained with the deformed image (1.01 px along x): why the
   prefilter costs under strain.
+- ``shape``: the analytic pairs, noise-free and with the noise, correlated with the affine and
+  the quadratic subset; :func:`dicpipe.correlate.autochoice.choose_shape_functions` picks one
+  per point from the affine result: its share, and the RMS error of each and of the choice.
 - ``real``: external sets in ../shared/realdata (skipped when absent): DIC Challenge 1.0
   Sample 3 (0.3 px shift), Sample 14 (L5), Sample 12 (no truth: the change against the
   defaults), DIC Challenge 2.0 Star 1 and Star 3 (RMS over the valid points at x >= 1000 px,
@@ -239,6 +242,38 @@ def section_strained_filter(args):
           ["images", "RMS error vector (px)", "mean u error", "std u error"], rows)
 
 
+def section_shape(args):
+    """Affine or quadratic per point (autochoice.choose_shape_functions) against either everywhere."""
+    from dicpipe.correlate.autochoice import choose_shape_functions
+    from dicpipe.correlate.zncc import image_noise_sigma
+
+    rng = np.random.default_rng(3)
+    clean_ref = analytic_speckle(None)
+    rows = []
+    for label in ("translation", "affine exx 1 %", "rotation 0.5 deg", "sinusoid 0.5 px / 100 px"):
+        name, params = FIELDS[label]
+        model = make_field(name, params, width=SIZE, height=SIZE)
+        clean_def = analytic_speckle(model)
+        for noise in (0.0, NOISE):
+            reference = clean_ref + noise * rng.standard_normal(clean_ref.shape)
+            deformed = clean_def + noise * rng.standard_normal(clean_def.shape)
+            affine, _ = run(reference, deformed, {}, subset=31, step=args.step)
+            quadratic, _ = run(reference, deformed, {"shape_function": "quadratic"}, subset=31, step=args.step)
+            choice = choose_shape_functions(affine, reference, subset_size=31,
+                                            noise_sigma=image_noise_sigma(reference))["quadratic"]
+            chosen = _interior(affine, reference.shape, 31) & quadratic.valid
+            truth = model.evaluate(affine.x[chosen], affine.y[chosen])
+
+            def rms(u, v):
+                return float(np.sqrt(np.mean((u[chosen] - truth.u) ** 2 + (v[chosen] - truth.v) ** 2)))
+
+            rows.append([label, noise, f"{np.mean(choice[affine.valid]):.1%} of {int(affine.valid.sum())}",
+                         rms(affine.u, affine.v), rms(quadratic.u, quadratic.v),
+                         rms(np.where(choice, quadratic.u, affine.u), np.where(choice, quadratic.v, affine.v))])
+    table("shape function per point (quadratic where the affine model error > 1.6 x the predicted std), subset 31: "
+          "RMS error vector (px)", ["pair", "noise", "quadratic at", "affine", "quadratic", "chosen per point"], rows)
+
+
 def _real_pairs():
     """(label, reference path, deformed path, subset, truth(x, y) -> (u, v) or None)."""
     s3 = REALDATA / "dicchallenge1_sample3_translation"
@@ -314,7 +349,7 @@ def section_real(args, recipes):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sections", nargs="+", default=["synthetic", "paper", "noisy", "interp", "strained-filter", "real"])
+    parser.add_argument("--sections", nargs="+", default=["synthetic", "paper", "noisy", "interp", "strained-filter", "shape", "real"])
     parser.add_argument("--step", type=int, default=10)
     args = parser.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
@@ -332,6 +367,8 @@ def main() -> None:
             section_interp(args)
         elif name == "strained-filter":
             section_strained_filter(args)
+        elif name == "shape":
+            section_shape(args)
         elif name == "real":
             section_real(args, RECIPES)
 

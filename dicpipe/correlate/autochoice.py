@@ -89,3 +89,59 @@ def resolve_prefilter(setting: float | str, reference: np.ndarray) -> dict:
     sigma = float(setting)
     return {"setting": sigma, "sigma": sigma,
             "reason": f"--prefilter-sigma {sigma:g} was given" + (" (no prefilter)." if sigma <= 0 else ".")}
+
+
+# Shape function per point (a measured prototype of --shape-function auto, not yet wired into
+# correlate_pair): the quadratic subset pays where the affine subset's estimated model error
+# exceeds this many times its predicted random error. The quadratic's random error is about 1.9
+# times the affine's (docs/defaults.md), so it lowers the total error only where
+# bias^2 + std^2 > (1.9 std)^2, i.e. bias > sqrt(1.9^2 - 1) std = 1.6 std.
+QUADRATIC_NOISE_FACTOR = 1.9
+CURVATURE_TEST_FACTOR = float(np.sqrt(QUADRATIC_NOISE_FACTOR ** 2 - 1.0))
+
+
+def choose_shape_functions(field, reference: np.ndarray, *, subset_size: int, noise_sigma: float,
+                           factor: float = CURVATURE_TEST_FACTOR, window: int | None = None) -> dict:
+    """Per point: affine where it suffices, quadratic where the affine solution shows curvature.
+
+    Parameters
+    ----------
+    field : DisplacementField
+        An affine Extended DIC result (with gradients) on a regular grid.
+    reference : ndarray
+        The reference image, for each subset's predicted random error.
+    subset_size : int
+        The subset that measured ``field`` (px).
+    noise_sigma : float
+        Image noise std (grey levels), e.g. :func:`dicpipe.correlate.zncc.image_noise_sigma`.
+    factor : float
+        Quadratic where ``|model error| > factor * predicted std``.
+    window : int, optional
+        Width (px) of the window the second derivatives are fitted over
+        (:func:`dicpipe.correlate.curvature.affine_model_error`); None: the subset plus one
+        grid step, at least two steps (the correction's default of three subsets smooths a
+        100 px wave away: docs/defaults.md).
+
+    Returns
+    -------
+    dict
+        ``quadratic`` (bool, grid-shaped), ``model_error`` (px: the length of the affine
+        subset's model error estimated from the measured gradients' second derivatives,
+        :func:`dicpipe.correlate.curvature.affine_model_error`), ``predicted_std`` (px:
+        the larger of ``sqrt(2) sigma / sqrt(SSSIG)`` of u and v), ``factor``, ``window``.
+    """
+    from dicpipe.correlate.curvature import affine_model_error
+    from dicpipe.score.noise import predicted_displacement_std
+
+    valid = np.asarray(field.valid, bool)
+    if window is None:
+        step = float(field.x[0, 1] - field.x[0, 0]) if field.x.shape[1] > 1 else float(field.y[1, 0] - field.y[0, 0])
+        window = int(max(subset_size + step, 2 * step))
+    estimate = affine_model_error(field.x, field.y, valid, field.gradients, subset_size=subset_size, window=window)
+    model_error = np.hypot(estimate.error_u, estimate.error_v)
+    std_u, std_v = predicted_displacement_std(reference, field.x, field.y, subset_size=subset_size,
+                                              noise_sigma=max(float(noise_sigma), 1e-12))
+    predicted = np.fmax(std_u, std_v)
+    quadratic = valid & np.isfinite(model_error) & (model_error > factor * predicted)
+    return {"quadratic": quadratic, "model_error": model_error, "predicted_std": predicted, "factor": factor,
+            "window": window}

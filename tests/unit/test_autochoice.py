@@ -66,3 +66,39 @@ def test_white_noise_is_not_taken_for_aliasing():
     assert decision["sigma"] == 0.0 and "flat spectrum" in decision["reason"]
     paper = choose_prefilter(simulate_pair(preset="paper-500", seed=1).reference.astype(float))
     assert paper["nyquist_flatness"] < 0.3 and paper["sigma"] == 1.0 and "aliased signal" in paper["reason"]
+
+
+def _affine_quadratic_choice(field_name, params, noise):
+    from dicpipe.correlate.autochoice import choose_shape_functions
+    from dicpipe.correlate.zncc import image_noise_sigma
+
+    pair = simulate_pair(width=300, speckle_size=0.02, speckle_spacing=0.02, blur_sigma=1.0, noise_sigma=noise,
+                         bit_depth=8, field=field_name, field_params=params, speckle_motion="deform", seed=5)
+    ref, defo = pair.reference.astype(np.float32), pair.deformed.astype(np.float32)
+    affine = correlate_pair(ref, defo, CorrelateOptions(step=10))
+    quadratic = correlate_pair(ref, defo, CorrelateOptions(step=10, shape_function="quadratic"))
+    choice = choose_shape_functions(affine, ref, subset_size=31, noise_sigma=image_noise_sigma(ref))["quadratic"]
+    both = affine.valid & quadratic.valid
+    truth = pair.field.evaluate(affine.x[both], affine.y[both])
+
+    def rms(u, v):
+        return float(np.sqrt(np.mean((u[both] - truth.u) ** 2 + (v[both] - truth.v) ** 2)))
+
+    hybrid = rms(np.where(choice, quadratic.u, affine.u), np.where(choice, quadratic.v, affine.v))
+    return float(choice[affine.valid].mean()), rms(affine.u, affine.v), rms(quadratic.u, quadratic.v), hybrid
+
+
+def test_per_point_shape_function_no_false_alarm_on_a_noisy_translation():
+    # measured: 0 of 729 points quadratic (affine 0.0068 px RMS, quadratic 0.0131)
+    share, affine, quadratic, hybrid = _affine_quadratic_choice("translation", {"u": 0.3, "v": -0.2}, 3.0)
+    assert share == 0.0 and hybrid == affine < 0.6 * quadratic
+
+
+@pytest.mark.parametrize("noise", [0.0, 3.0])
+def test_per_point_shape_function_takes_the_quadratic_on_a_wave(noise):
+    # measured: 81 % of the points quadratic; RMS affine 0.050 / 0.051, quadratic 0.0043 / 0.0136,
+    # chosen per point 0.0040 / 0.0126 px (noise-free / 3 grey levels)
+    share, affine, quadratic, hybrid = _affine_quadratic_choice(
+        "sinusoid", {"amplitude": 0.5, "period": 100.0, "component": "u"}, noise)
+    assert 0.6 < share < 0.95
+    assert hybrid < 1.05 * quadratic and hybrid < 0.3 * affine
