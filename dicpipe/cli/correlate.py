@@ -139,7 +139,9 @@ def command(
     tolerance: Annotated[Optional[str], typer.Option(
         help="Convergence tolerance (a number, px) or 'paper' (the DISTRESS paper's criteria). "
              "Default: the IC-GN module's measured default.")] = None,
-    shape_function: Annotated[str, typer.Option(help="affine or quadratic (Extended DIC).")] = "affine",
+    shape_function: Annotated[str, typer.Option(
+        help="affine, quadratic or auto (Extended DIC); auto: affine, then quadratic at the points whose "
+             "affine solution is curved beyond its predicted random error (docs/defaults.md).")] = "affine",
     seed_point: Annotated[Optional[str], typer.Option(
         help="X,Y of the seed for the seeded search; default: a well-textured point near the ROI centre.")
     ] = None,

@@ -130,18 +130,84 @@ def choose_shape_functions(field, reference: np.ndarray, *, subset_size: int, no
         :func:`dicpipe.correlate.curvature.affine_model_error`), ``predicted_std`` (px:
         the larger of ``sqrt(2) sigma / sqrt(SSSIG)`` of u and v), ``factor``, ``window``.
     """
+    return curvature_test(field.x, field.y, field.valid, field.gradients, reference, subset_size=subset_size,
+                          noise_sigma=noise_sigma, factor=factor, window=window)
+
+
+def curvature_test(x: np.ndarray, y: np.ndarray, valid: np.ndarray, gradients: dict, reference: np.ndarray, *,
+                   subset_size: int, noise_sigma: float, factor: float = CURVATURE_TEST_FACTOR,
+                   window: int | None = None) -> dict:
+    """:func:`choose_shape_functions` on grid-shaped arrays (positions, validity, affine gradients)."""
     from dicpipe.correlate.curvature import affine_model_error
     from dicpipe.score.noise import predicted_displacement_std
 
-    valid = np.asarray(field.valid, bool)
+    x = np.asarray(x, np.float64)
+    y = np.asarray(y, np.float64)
+    valid = np.asarray(valid, bool)
     if window is None:
-        step = float(field.x[0, 1] - field.x[0, 0]) if field.x.shape[1] > 1 else float(field.y[1, 0] - field.y[0, 0])
+        step = float(x[0, 1] - x[0, 0]) if x.shape[1] > 1 else float(y[1, 0] - y[0, 0])
         window = int(max(subset_size + step, 2 * step))
-    estimate = affine_model_error(field.x, field.y, valid, field.gradients, subset_size=subset_size, window=window)
+    estimate = affine_model_error(x, y, valid, gradients, subset_size=subset_size, window=window)
     model_error = np.hypot(estimate.error_u, estimate.error_v)
-    std_u, std_v = predicted_displacement_std(reference, field.x, field.y, subset_size=subset_size,
+    std_u, std_v = predicted_displacement_std(reference, x, y, subset_size=subset_size,
                                               noise_sigma=max(float(noise_sigma), 1e-12))
     predicted = np.fmax(std_u, std_v)
     quadratic = valid & np.isfinite(model_error) & (model_error > factor * predicted)
     return {"quadratic": quadratic, "model_error": model_error, "predicted_std": predicted, "factor": factor,
             "window": window}
+
+
+def refine_curved_points(prepared_reference, reference: np.ndarray, interpolant, grid_x: np.ndarray,
+                         grid_y: np.ndarray, params: np.ndarray, zncc: np.ndarray, status: np.ndarray,
+                         iterations: np.ndarray, *, icgn_options, zncc_threshold: float) -> dict:
+    """``--shape-function auto``: refine with the quadratic subset the points whose affine solution is curved.
+
+    The affine solution (``params`` with 6 parameters per point) is tested by
+    :func:`curvature_test`; the points it selects are refined again from it with the
+    quadratic shape function (:func:`dicpipe.correlate.icgn.refine_points`). A point whose
+    quadratic refinement fails or falls below ``zncc_threshold`` keeps its affine solution.
+
+    Returns
+    -------
+    dict
+        ``params`` (grid-shaped, 12 parameters: NaN second derivatives at the affine points,
+        which records the choice per point), ``zncc``, ``status``, ``iterations`` (affine
+        plus quadratic) and ``info`` for ``meta["shape_function"]``.
+    """
+    from dataclasses import replace
+
+    from dicpipe.correlate.icgn import refine_points
+    from dicpipe.correlate.zncc import image_noise_sigma
+    from dicpipe.fields import GRADIENT_NAMES, Status
+
+    valid = status == Status.OK
+    gradients = {name: np.where(valid, params[:, :, 2 + k], np.nan) for k, name in enumerate(GRADIENT_NAMES)}
+    sigma = image_noise_sigma(reference)
+    test = curvature_test(grid_x, grid_y, valid, gradients, reference, subset_size=icgn_options.subset_size,
+                          noise_sigma=sigma)
+    extended = np.full(params.shape[:2] + (12,), np.nan)
+    extended[:, :, :6] = params[:, :, :6]
+    zncc, iterations = zncc.copy(), iterations.copy()
+    index = np.flatnonzero(test["quadratic"].ravel())
+    kept = 0
+    if index.size:
+        flat = extended.reshape(-1, 12)
+        result = refine_points(prepared_reference, interpolant, grid_x.ravel()[index], grid_y.ravel()[index],
+                               params.reshape(-1, params.shape[-1])[index, :6],
+                               replace(icgn_options, shape_function="quadratic"))
+        good = (np.asarray(result.status) == Status.OK) & (result.zncc >= zncc_threshold)
+        flat[index[good]] = result.params[good]
+        zncc.ravel()[index[good]] = result.zncc[good]
+        iterations.ravel()[index] += np.asarray(result.iterations, iterations.dtype)
+        kept = int(np.count_nonzero(~good))
+    n_valid = int(np.count_nonzero(valid))
+    n_quadratic = int(index.size) - kept
+    info = {"setting": "auto", "n_quadratic": n_quadratic, "n_affine": n_valid - n_quadratic,
+            "n_quadratic_failed_kept_affine": kept, "noise_sigma": sigma, "factor": test["factor"],
+            "window_px": int(test["window"]),
+            "reason": (f"quadratic at {n_quadratic} of {n_valid} valid points, where the affine subset's model "
+                       f"error estimated from the measured gradients' second derivatives ({test['window']} px "
+                       f"window) exceeds {test['factor']:.2f} times the predicted random error sqrt(2) sigma / "
+                       f"sqrt(SSSIG) (sigma {sigma:.3g}); affine elsewhere. The choice per point: finite "
+                       f"d2udx2 ... d2vdy2 at the quadratic points, NaN at the affine ones.")}
+    return {"params": extended, "zncc": zncc, "status": status, "iterations": iterations, "info": info}

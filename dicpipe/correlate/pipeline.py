@@ -141,8 +141,10 @@ class CorrelateOptions:
         IC-GN iteration limit.
     tolerance : float, "paper" or None
         IC-GN convergence tolerance (None: the default of :mod:`dicpipe.correlate.icgn`).
-    shape_function : {"affine", "quadratic"}
-        Subset shape function of Extended DIC.
+    shape_function : {"affine", "quadratic", "auto"}
+        Subset shape function of Extended DIC; "auto": affine, then quadratic at the points
+        whose affine solution is curved (:func:`dicpipe.correlate.autochoice.refine_curved_points`;
+        ``meta["shape_function"]``).
     seed_point : tuple of float or None
         ``(x, y)`` of the seed for propagation; None chooses one near the ROI centre.
     zncc_threshold : float
@@ -195,7 +197,7 @@ class CorrelateOptions:
     prefilter_sigma: float | str = 0.0
     max_iterations: int = 40
     tolerance: float | str | None = None
-    shape_function: Literal["affine", "quadratic"] = "affine"
+    shape_function: Literal["affine", "quadratic", "auto"] = "affine"
     seed_point: tuple[float, float] | None = None
     zncc_threshold: float = DEFAULT_ZNCC_THRESHOLD
     initial_guess: Literal["auto", "search", "seeded", "features"] = "auto"
@@ -233,7 +235,7 @@ class CorrelateOptions:
                 raise ParameterError(msg)
 
         choice("method", self.method, METHODS)
-        choice("shape_function", self.shape_function, SHAPE_FUNCTIONS)
+        choice("shape_function", self.shape_function, (*SHAPE_FUNCTIONS, "auto"))
         choice("initial_guess", self.initial_guess, INITIAL_GUESSES)
         choice("search_method", self.search_method, SEARCH_METHODS)
         whole("step", self.step, 1)
@@ -262,8 +264,9 @@ class CorrelateOptions:
         if self.curvature_correction and (self.method != "extended" or self.shape_function != "affine"):
             msg = ("--curvature-correction corrects the affine shape function of Extended DIC (it needs the "
                    "measured gradients); it does not apply to "
-                   + ("--method basic." if self.method != "extended" else "--shape-function quadratic, "
-                      "which has no such model error."))
+                   + ("--method basic." if self.method != "extended" else f"--shape-function {self.shape_function}, "
+                      "which chooses the quadratic where the field is curved." if self.shape_function == "auto" else
+                      "--shape-function quadratic, which has no such model error."))
             raise ParameterError(msg)
         if self.interpolation is not None:
             choice("interpolation", self.interpolation, INTERPOLATIONS)
@@ -581,7 +584,8 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         from dicpipe.correlate.icgn import IcgnOptions, prepare_reference, refine_points
         from dicpipe.correlate.interp import build_interpolant
 
-        icgn_options = IcgnOptions(subset_size=options.subset_size, shape_function=options.shape_function,
+        icgn_options = IcgnOptions(subset_size=options.subset_size,
+                                   shape_function="affine" if options.shape_function == "auto" else options.shape_function,
                                    max_iterations=options.max_iterations, tolerance=resolved["tolerance"])
         n_params = icgn_options.n_params
     tracker = _Progress(progress, n_candidates, 2)
@@ -1048,13 +1052,23 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
                     f"particle images, need lower --zncc-threshold and --seed-zncc-threshold)")
         warnings.warn(f"No point could be measured; most of the {n_candidates} measurable points are "
                       f"{worst[1]} (are the images of the same specimen?){hint}.", stacklevel=2)
+    shape_info = None
+    if extended and options.shape_function == "auto" and valid.any():
+        from dicpipe.correlate.autochoice import refine_curved_points
+
+        tick = time.perf_counter()
+        chosen = refine_curved_points(prepared.get("reference", reference), reference, interpolant, grid.x, grid.y,
+                                      params, zncc, status, iterations, icgn_options=icgn_options,
+                                      zncc_threshold=options.zncc_threshold)
+        params, zncc, iterations, shape_info = chosen["params"], chosen["zncc"], chosen["iterations"], chosen["info"]
+        timings["shape_function"] = time.perf_counter() - tick
     u = np.where(valid, params[:, :, 0], np.nan)
     v = np.where(valid, params[:, :, 1], np.nan)
     gradients = None
     extras: dict[str, np.ndarray] = {}
     if extended:
         gradients = {name: np.where(valid, params[:, :, 2 + k], np.nan) for k, name in enumerate(GRADIENT_NAMES)}
-        if options.shape_function == "quadratic":
+        if params.shape[-1] == 12:  # quadratic, or auto (NaN at its affine points)
             extras = {name: np.where(valid, params[:, :, 6 + k], np.nan)
                       for k, name in enumerate(SECOND_DERIVATIVE_NAMES)}
     curvature_info = None
@@ -1122,6 +1136,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         "mask": mask is not None,
         "curvature_correction": curvature_info,
         "prefilter": prefilter,
+        "shape_function": shape_info,
         "versions": _versions(),
         "timings": timings,
     }

@@ -68,37 +68,61 @@ def test_white_noise_is_not_taken_for_aliasing():
     assert paper["nyquist_flatness"] < 0.3 and paper["sigma"] == 1.0 and "aliased signal" in paper["reason"]
 
 
-def _affine_quadratic_choice(field_name, params, noise):
-    from dicpipe.correlate.autochoice import choose_shape_functions
-    from dicpipe.correlate.zncc import image_noise_sigma
-
+def _three_shape_functions(field_name, params, noise):
+    """RMS error vector of affine, quadratic and auto on one simulated pair, and auto's meta and result."""
     pair = simulate_pair(width=300, speckle_size=0.02, speckle_spacing=0.02, blur_sigma=1.0, noise_sigma=noise,
                          bit_depth=8, field=field_name, field_params=params, speckle_motion="deform", seed=5)
     ref, defo = pair.reference.astype(np.float32), pair.deformed.astype(np.float32)
-    affine = correlate_pair(ref, defo, CorrelateOptions(step=10))
-    quadratic = correlate_pair(ref, defo, CorrelateOptions(step=10, shape_function="quadratic"))
-    choice = choose_shape_functions(affine, ref, subset_size=31, noise_sigma=image_noise_sigma(ref))["quadratic"]
-    both = affine.valid & quadratic.valid
-    truth = pair.field.evaluate(affine.x[both], affine.y[both])
-
-    def rms(u, v):
-        return float(np.sqrt(np.mean((u[both] - truth.u) ** 2 + (v[both] - truth.v) ** 2)))
-
-    hybrid = rms(np.where(choice, quadratic.u, affine.u), np.where(choice, quadratic.v, affine.v))
-    return float(choice[affine.valid].mean()), rms(affine.u, affine.v), rms(quadratic.u, quadratic.v), hybrid
+    fields = {name: correlate_pair(ref, defo, CorrelateOptions(step=10, shape_function=name))
+              for name in ("affine", "quadratic", "auto")}
+    both = fields["affine"].valid & fields["quadratic"].valid & fields["auto"].valid
+    truth = pair.field.evaluate(fields["affine"].x[both], fields["affine"].y[both])
+    errors = {name: float(np.sqrt(np.mean((f.u[both] - truth.u) ** 2 + (f.v[both] - truth.v) ** 2)))
+              for name, f in fields.items()}
+    return errors, fields
 
 
-def test_per_point_shape_function_no_false_alarm_on_a_noisy_translation():
+def test_shape_function_auto_no_false_alarm_on_a_noisy_translation():
     # measured: 0 of 729 points quadratic (affine 0.0068 px RMS, quadratic 0.0131)
-    share, affine, quadratic, hybrid = _affine_quadratic_choice("translation", {"u": 0.3, "v": -0.2}, 3.0)
-    assert share == 0.0 and hybrid == affine < 0.6 * quadratic
+    errors, fields = _three_shape_functions("translation", {"u": 0.3, "v": -0.2}, 3.0)
+    info = fields["auto"].meta["shape_function"]
+    assert info["n_quadratic"] == 0 and info["n_affine"] == int(fields["auto"].valid.sum())
+    np.testing.assert_array_equal(fields["auto"].u, fields["affine"].u)
+    assert errors["auto"] < 0.6 * errors["quadratic"]
+    assert fields["affine"].meta["shape_function"] is None
 
 
 @pytest.mark.parametrize("noise", [0.0, 3.0])
-def test_per_point_shape_function_takes_the_quadratic_on_a_wave(noise):
-    # measured: 81 % of the points quadratic; RMS affine 0.050 / 0.051, quadratic 0.0043 / 0.0136,
-    # chosen per point 0.0040 / 0.0126 px (noise-free / 3 grey levels)
-    share, affine, quadratic, hybrid = _affine_quadratic_choice(
-        "sinusoid", {"amplitude": 0.5, "period": 100.0, "component": "u"}, noise)
+def test_shape_function_auto_takes_the_quadratic_on_a_wave(noise):
+    # measured: 594 of 729 points (81 %) quadratic; RMS affine 0.050 / 0.051, quadratic 0.0043 /
+    # 0.0136, auto 0.0040 / 0.0126 px (noise-free / 3 grey levels)
+    errors, fields = _three_shape_functions("sinusoid", {"amplitude": 0.5, "period": 100.0, "component": "u"}, noise)
+    auto = fields["auto"]
+    share = auto.meta["shape_function"]["n_quadratic"] / auto.valid.sum()
     assert 0.6 < share < 0.95
-    assert hybrid < 1.05 * quadratic and hybrid < 0.3 * affine
+    assert errors["auto"] < 1.05 * errors["quadratic"] and errors["auto"] < 0.3 * errors["affine"]
+    # the choice per point: second derivatives where quadratic, NaN where affine
+    assert np.count_nonzero(np.isfinite(auto.extras["d2udx2"])) == auto.meta["shape_function"]["n_quadratic"]
+
+
+def test_shape_function_auto_refuses_the_curvature_correction():
+    with pytest.raises(ParameterError, match="auto, which chooses the quadratic"):
+        CorrelateOptions(shape_function="auto", curvature_correction=True)
+
+
+def test_cli_shape_function_auto_writes_the_choice(tmp_path):
+    from dicpipe.io.fieldfiles import load_result
+    from dicpipe.io.images import write_tiff
+
+    pair = simulate_pair(width=200, speckle_size=0.03, speckle_spacing=0.03, blur_sigma=1.0, bit_depth=8,
+                         field="sinusoid", field_params={"amplitude": 0.5, "period": 80.0, "component": "u"},
+                         speckle_motion="deform", seed=2)
+    write_tiff(tmp_path / "ref.tif", pair.reference)
+    write_tiff(tmp_path / "def.tif", pair.deformed)
+    res = invoke("correlate", tmp_path / "ref.tif", tmp_path / "def.tif", "-o", tmp_path / "r.npz",
+                 "--shape-function", "auto", "--step", "10", "--quiet")
+    assert res.exit_code == 0, res.output
+    field = load_result(tmp_path / "r.npz")
+    info = field.meta["shape_function"]
+    assert info["setting"] == "auto" and info["n_quadratic"] > 0
+    assert np.count_nonzero(np.isfinite(field.extras["d2udx2"])) == info["n_quadratic"]
