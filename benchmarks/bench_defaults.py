@@ -21,9 +21,9 @@ Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
 - ``strained-filter``: the 1 % strain pair blurred before correlation, by the same 1 px Gaussian
   on both images and by a kernel strained with the deformed image (1.01 px along x): why the
   prefilter costs under strain.
-- ``shape``: the analytic pairs, noise-free and with the noise, correlated with the affine and
-  the quadratic subset; :func:`dicpipe.correlate.autochoice.choose_shape_functions` picks one
-  per point from the affine result: its share, and the RMS error of each and of the choice.
+- ``shape``: the analytic pairs, noise-free and with the noise, correlated with
+  ``--shape-function affine``, ``quadratic`` and ``auto`` (quadratic at the points whose affine
+  solution is curved, :func:`dicpipe.correlate.autochoice.refine_curved_points`).
 - ``real``: external sets in ../shared/realdata (skipped when absent): DIC Challenge 1.0
   Sample 3 (0.3 px shift), Sample 14 (L5), Sample 12 (no truth: the change against the
   defaults), DIC Challenge 2.0 Star 1 and Star 3 (RMS over the valid points at x >= 1000 px,
@@ -73,6 +73,8 @@ RECIPES = {
     "bspline5-up8": {"interpolation": "bspline5-up8"},
     "bspline5 + prefilter 1": {"interpolation": "bspline5", "prefilter_sigma": 1.0},
     "quadratic + bspline5": {"shape_function": "quadratic", "interpolation": "bspline5"},
+    "shape auto": {"shape_function": "auto"},
+    "shape auto + prefilter auto": {"shape_function": "auto", "prefilter_sigma": "auto"},
 }
 FIELDS = {
     "translation": ("translation", {"u": 0.37, "v": -0.21}),
@@ -243,10 +245,7 @@ def section_strained_filter(args):
 
 
 def section_shape(args):
-    """Affine or quadratic per point (autochoice.choose_shape_functions) against either everywhere."""
-    from dicpipe.correlate.autochoice import choose_shape_functions
-    from dicpipe.correlate.zncc import image_noise_sigma
-
+    """--shape-function auto against affine and quadratic everywhere, noise-free and noisy."""
     rng = np.random.default_rng(3)
     clean_ref = analytic_speckle(None)
     rows = []
@@ -257,21 +256,19 @@ def section_shape(args):
         for noise in (0.0, NOISE):
             reference = clean_ref + noise * rng.standard_normal(clean_ref.shape)
             deformed = clean_def + noise * rng.standard_normal(clean_def.shape)
-            affine, _ = run(reference, deformed, {}, subset=31, step=args.step)
-            quadratic, _ = run(reference, deformed, {"shape_function": "quadratic"}, subset=31, step=args.step)
-            choice = choose_shape_functions(affine, reference, subset_size=31,
-                                            noise_sigma=image_noise_sigma(reference))["quadratic"]
-            chosen = _interior(affine, reference.shape, 31) & quadratic.valid
-            truth = model.evaluate(affine.x[chosen], affine.y[chosen])
-
-            def rms(u, v):
-                return float(np.sqrt(np.mean((u[chosen] - truth.u) ** 2 + (v[chosen] - truth.v) ** 2)))
-
-            rows.append([label, noise, f"{np.mean(choice[affine.valid]):.1%} of {int(affine.valid.sum())}",
-                         rms(affine.u, affine.v), rms(quadratic.u, quadratic.v),
-                         rms(np.where(choice, quadratic.u, affine.u), np.where(choice, quadratic.v, affine.v))])
-    table("shape function per point (quadratic where the affine model error > 1.6 x the predicted std), subset 31: "
-          "RMS error vector (px)", ["pair", "noise", "quadratic at", "affine", "quadratic", "chosen per point"], rows)
+            fields = {shape: run(reference, deformed, {"shape_function": shape}, subset=31, step=args.step)
+                      for shape in ("affine", "quadratic", "auto")}
+            chosen = _interior(fields["affine"][0], reference.shape, 31)
+            for field, _ in fields.values():
+                chosen &= field.valid
+            truth = model.evaluate(fields["affine"][0].x[chosen], fields["affine"][0].y[chosen])
+            info = fields["auto"][0].meta["shape_function"]
+            rows.append([label, noise, f"{info['n_quadratic']} of {info['n_quadratic'] + info['n_affine']}",
+                         *[rms_vector_error(field, truth.u, truth.v, chosen) for field, _ in fields.values()],
+                         *[f"{seconds:.2f}" for _, seconds in fields.values()]])
+    table("--shape-function auto (quadratic where the affine model error > 1.6 x the predicted std), subset 31: "
+          "RMS error vector (px) and correlate seconds", ["pair", "noise", "auto: quadratic points", "affine",
+                                                          "quadratic", "auto", "s affine", "s quadratic", "s auto"], rows)
 
 
 def _real_pairs():
@@ -317,7 +314,7 @@ def section_real(args, recipes):
         print(f"\n(real sets skipped: {REALDATA} is absent)")
         return
     recipes = {k: v for k, v in recipes.items() if k in ("defaults", "prefilter auto", "prefilter 1", "bspline5",
-                                                        "bspline5-up8")}
+                                                        "bspline5-up8", "shape auto", "quadratic + bspline5")}
     rows = []
     for label, ref_path, def_path, subset, truth in _real_pairs():
         if not (ref_path.is_file() and def_path.is_file()):
