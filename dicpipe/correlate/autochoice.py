@@ -157,15 +157,18 @@ def curvature_test(x: np.ndarray, y: np.ndarray, valid: np.ndarray, gradients: d
             "window": window}
 
 
-def refine_curved_points(prepared_reference, reference: np.ndarray, interpolant, grid_x: np.ndarray,
-                         grid_y: np.ndarray, params: np.ndarray, zncc: np.ndarray, status: np.ndarray,
-                         iterations: np.ndarray, *, icgn_options, zncc_threshold: float) -> dict:
+def refine_curved_points(prepared_reference, reference: np.ndarray, deformed: np.ndarray, interpolant,
+                         grid_x: np.ndarray, grid_y: np.ndarray, params: np.ndarray, zncc: np.ndarray,
+                         status: np.ndarray, iterations: np.ndarray, *, icgn_options, zncc_threshold: float) -> dict:
     """``--shape-function auto``: refine with the quadratic subset the points whose affine solution is curved.
 
     The affine solution (``params`` with 6 parameters per point) is tested by
     :func:`curvature_test`; the points it selects are refined again from it with the
     quadratic shape function (:func:`dicpipe.correlate.icgn.refine_points`). A point whose
     quadratic refinement fails or falls below ``zncc_threshold`` keeps its affine solution.
+    The noise in the bound is the root mean square of the two images' estimates
+    (:func:`dicpipe.correlate.zncc.image_noise_sigma`): the bound's ``sqrt(2) sigma`` is
+    the noise of both images.
 
     Returns
     -------
@@ -182,7 +185,7 @@ def refine_curved_points(prepared_reference, reference: np.ndarray, interpolant,
 
     valid = status == Status.OK
     gradients = {name: np.where(valid, params[:, :, 2 + k], np.nan) for k, name in enumerate(GRADIENT_NAMES)}
-    sigma = image_noise_sigma(reference)
+    sigma = float(np.sqrt(0.5 * (image_noise_sigma(reference) ** 2 + image_noise_sigma(deformed) ** 2)))
     test = curvature_test(grid_x, grid_y, valid, gradients, reference, subset_size=icgn_options.subset_size,
                           noise_sigma=sigma)
     extended = np.full(params.shape[:2] + (12,), np.nan)

@@ -1057,7 +1057,8 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         from dicpipe.correlate.autochoice import refine_curved_points
 
         tick = time.perf_counter()
-        chosen = refine_curved_points(prepared.get("reference", reference), reference, interpolant, grid.x, grid.y,
+        chosen = refine_curved_points(prepared.get("reference", reference), reference, deformed, interpolant,
+                                      grid.x, grid.y,
                                       params, zncc, status, iterations, icgn_options=icgn_options,
                                       zncc_threshold=options.zncc_threshold)
         params, zncc, iterations, shape_info = chosen["params"], chosen["zncc"], chosen["iterations"], chosen["info"]
