@@ -21,6 +21,7 @@ nav:
       - correlate: commands/correlate.md
       - strain: commands/strain.md
       - score: commands/score.md
+      - inspect: commands/inspect.md
       - export and plot: commands/export-plot.md
       - calibrate: commands/calibrate.md
       - maps: commands/maps.md
@@ -32,6 +33,7 @@ nav:
       - Backgrounds and seeds: failures.md
   - Results:
       - Accuracy and speed: accuracy.md
+      - Defaults from the image: defaults.md
       - The paper's study: study.md
       - Real and external images: real-data.md
   - Running it:

@@ -345,6 +345,23 @@ def _check_tolerance(value, label: str) -> None:
     TOLERANCE._check_number(value, label)
 
 
+def _parse_prefilter(text: str):
+    if str(text).strip().lower() == "auto":
+        return "auto"
+    try:
+        return float(text)
+    except ValueError:
+        raise ParameterError(f"--prefilter-sigma must be a number of px or 'auto', not {text!r}.") from None
+
+
+def _check_prefilter(value, label: str) -> None:
+    if isinstance(value, str):
+        if value != "auto":
+            raise ParameterError(f"{label} must be a number of px or 'auto', not {value!r}.")
+        return
+    PREFILTER_SIGMA._check_number(value, label)
+
+
 def _check_point(value, label: str) -> None:
     try:
         values = tuple(float(v) for v in value)
@@ -367,8 +384,10 @@ def _curvature_rule(values: dict) -> None:
     if values["curvature_correction"] and (values["method"] != "extended" or values["shape_function"] != "affine"):
         msg = ("--curvature-correction corrects the affine shape function of Extended DIC (it needs the "
                "measured gradients); it does not apply to "
-               + ("--method basic." if values["method"] != "extended" else "--shape-function quadratic, "
-                  "which has no such model error."))
+               + ("--method basic." if values["method"] != "extended" else
+                  "--shape-function auto, which chooses the quadratic where the field is curved."
+                  if values["shape_function"] == "auto" else
+                  "--shape-function quadratic, which has no such model error."))
         raise ParameterError(msg)
 
 
@@ -389,6 +408,12 @@ TOLERANCE = Setting(
     parse=_parse_tolerance, validate=_check_tolerance,
     help=f"Convergence tolerance of the Gauss-Newton refinement: a number of pixels, or 'paper' for the "
          f"DISTRESS paper's criteria. Default: {DEFAULT_TOLERANCE:g} px.")
+
+PREFILTER_SIGMA = Setting(
+    "prefilter_sigma", float, 0.0, unit="px", minimum=0.0, maximum=100.0, metavar="PX|auto",
+    parse=_parse_prefilter, validate=_check_prefilter,
+    help="Gaussian prefilter of both images, px; 0 = off; auto = 1 px where the reference is aliased (its "
+         "spectrum near Nyquist, docs/defaults.md), else off.")
 
 _MIN_MASK_FRACTION = 0.9
 _FALLBACK_FRACTION = 0.1
@@ -415,14 +440,15 @@ CORRELATE = Registry("correlate", (
                  "automatically."),
     Setting("interpolation", str, "bspline5-up6", choices=INTERPOLATIONS, metavar="NAME",
             help="Interpolation of the deformed image (Extended DIC): " + ", ".join(INTERPOLATIONS) + "."),
-    Setting("prefilter_sigma", float, 0.0, unit="px", minimum=0.0, maximum=100.0, metavar="PX",
-            help="Gaussian prefilter of both images, px; 0 = off."),
+    PREFILTER_SIGMA,
     Setting("max_iterations", int, 40, minimum=1, maximum=_MAX_ITERATIONS, metavar="N",
             help=f"Gauss-Newton iteration limit per point (at most {_MAX_ITERATIONS}: iterations are stored as "
                  f"16-bit integers)."),
     TOLERANCE,
-    Setting("shape_function", str, "affine", choices=("affine", "quadratic"), metavar="NAME",
-            help="affine or quadratic subset shape function (Extended DIC)."),
+    Setting("shape_function", str, "affine", choices=("affine", "quadratic", "auto"), metavar="NAME",
+            help="affine, quadratic or auto subset shape function (Extended DIC); auto: affine, then quadratic at "
+                 "the points whose affine solution is curved beyond its predicted random error "
+                 "(docs/defaults.md)."),
     Setting("seed_point", tuple, None, unit="px", metavar="X,Y", parse=_numbers("--seed-point", 2, float),
             validate=_check_point,
             help="X,Y of the seed for the seeded search. Default: a well-textured point near the ROI centre."),

@@ -428,6 +428,50 @@ def principal_strains(exx, eyy, gxy) -> dict[str, np.ndarray]:
     return {"e1": e1, "e2": e2, "angle1": degrees, "von_mises": von_mises}
 
 
+def _displacement_gradients(field: DisplacementField, method: str, window: int | None,
+                            valid: np.ndarray) -> dict[str, np.ndarray]:
+    """``dudx, dudy, dvdx, dvdy`` on the grid by ``method`` (see :func:`compute_strain`)."""
+    if method in ("gradients", "gradients-smoothed"):
+        if field.gradients is None:
+            msg = (f"Method {method} needs the displacement gradients of Extended DIC, and this result has none "
+                   f"(Basic DIC?); use --method differentiate, smooth-differentiate or window.")
+            raise ParameterError(msg)
+        grads = {name: np.asarray(field.gradients[name], dtype=np.float64) for name in field.gradients}
+        grad_valid = valid & np.all([np.isfinite(g) for g in grads.values()], axis=0)
+        if method == "gradients-smoothed":
+            smoothed = {}
+            for name, g in grads.items():
+                smoothed[name], _ = moving_average(g, grad_valid, x=field.x, y=field.y, window=window)
+            grads = smoothed
+        return grads
+    if method == "differentiate":
+        return _differentiate(field, field.u, field.v, valid)
+    elif method == "smooth-differentiate":
+        u_s, ok_u = moving_average(field.u, valid, x=field.x, y=field.y, window=window)
+        v_s, ok_v = moving_average(field.v, valid, x=field.x, y=field.y, window=window)
+        return _differentiate(field, u_s, v_s, ok_u & ok_v)
+    else:
+        return _plane_fit(field, valid, window)
+
+
+def _strain_meta(field: DisplacementField, method: str, window: int | None, measure: str) -> dict:
+    """A strain file's ``meta``: how it was computed and the displacement result's provenance."""
+    meta = {
+        "method": method,
+        "window": window,
+        "measure": measure,
+        "definition": MEASURE_DEFINITIONS[measure] or DEFINITION,
+        "von_mises_definition": VON_MISES_DEFINITION,
+        "min_valid_fraction": MIN_VALID_FRACTION if window else None,
+        "source": {key: value for key in ("method", "subset_size", "step", "interpolation")
+                   if (value := _meta_value(field.meta, key)) is not None},
+    }
+    for key in ("inputs", "reference", "deformed", "image_width", "image_height", "image_shape", "scale"):
+        if key in field.meta:
+            meta["source"][key] = field.meta[key]
+    return meta
+
+
 def compute_strain(field: DisplacementField, *, method: StrainMethod, window: int | None = None,
                    measure: StrainMeasure = "small") -> StrainField:
     """Compute strain (small, Green-Lagrange or Hencky) on the grid of a displacement field.
@@ -487,42 +531,11 @@ def compute_strain(field: DisplacementField, *, method: StrainMethod, window: in
     else:
         window = None
     valid = np.asarray(field.valid, dtype=bool)
-    if method in ("gradients", "gradients-smoothed"):
-        if field.gradients is None:
-            msg = (f"Method {method} needs the displacement gradients of Extended DIC, and this result has none "
-                   f"(Basic DIC?); use --method differentiate, smooth-differentiate or window.")
-            raise ParameterError(msg)
-        grads = {name: np.asarray(field.gradients[name], dtype=np.float64) for name in field.gradients}
-        grad_valid = valid & np.all([np.isfinite(g) for g in grads.values()], axis=0)
-        if method == "gradients-smoothed":
-            smoothed = {}
-            for name, g in grads.items():
-                smoothed[name], _ = moving_average(g, grad_valid, x=field.x, y=field.y, window=window)
-            grads = smoothed
-    elif method == "differentiate":
-        grads = _differentiate(field, field.u, field.v, valid)
-    elif method == "smooth-differentiate":
-        u_s, ok_u = moving_average(field.u, valid, x=field.x, y=field.y, window=window)
-        v_s, ok_v = moving_average(field.v, valid, x=field.x, y=field.y, window=window)
-        grads = _differentiate(field, u_s, v_s, ok_u & ok_v)
-    else:
-        grads = _plane_fit(field, valid, window)
+    grads = _displacement_gradients(field, method, window, valid)
     exx, eyy, gxy = strain_of_measure(measure, grads["dudx"], grads["dudy"], grads["dvdx"], grads["dvdy"])
     out_valid = valid & np.isfinite(exx) & np.isfinite(eyy) & np.isfinite(gxy)
     nan = np.nan
-    meta = {
-        "method": method,
-        "window": window,
-        "measure": measure,
-        "definition": MEASURE_DEFINITIONS[measure] or DEFINITION,
-        "von_mises_definition": VON_MISES_DEFINITION,
-        "min_valid_fraction": MIN_VALID_FRACTION if window else None,
-        "source": {key: value for key in ("method", "subset_size", "step", "interpolation")
-                   if (value := _meta_value(field.meta, key)) is not None},
-    }
-    for key in ("inputs", "reference", "deformed", "image_width", "image_height", "image_shape", "scale"):
-        if key in field.meta:
-            meta["source"][key] = field.meta[key]
+    meta = _strain_meta(field, method, window, measure)
     return StrainField(
         x=np.asarray(field.x, dtype=np.float64).copy(),
         y=np.asarray(field.y, dtype=np.float64).copy(),

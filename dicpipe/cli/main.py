@@ -24,6 +24,7 @@ COMMANDS = {
     "maps": "maps",
     "extensometer": "extensometer",
     "profile": "profile",
+    "inspect": "inspect",
 }
 
 app = typer.Typer(

@@ -52,8 +52,31 @@ def _warn_nothing_measured(state: GuessState) -> None:
                   f"{worst[1]} (are the images of the same specimen?){hint}.", stacklevel=4)
 
 
+def _choose_shape_per_point(state: GuessState, valid: np.ndarray) -> None:
+    """``--shape-function auto``: the quadratic subset where the affine solution is curved (in ``state``).
+
+    :func:`dicpipe.correlate.autochoice.refine_curved_points` refines those points again;
+    ``state.params`` then has 12 parameters per point, the second derivatives NaN at the
+    points left affine (the choice per point), and ``state.info["shape_function"]`` says why.
+    """
+    from dicpipe.correlate.autochoice import refine_curved_points  # SciPy deferred, as for the curvature below
+
+    tick = time.perf_counter()
+    solver = state.solver
+    chosen = refine_curved_points(solver.prepared if solver.prepared is not None else solver.reference,
+                                  state.reference, state.deformed, solver.interpolant, state.grid.x, state.grid.y,
+                                  state.params, state.zncc, state.status, state.iterations,
+                                  icgn_options=solver.icgn_options, zncc_threshold=state.options.zncc_threshold)
+    state.params, state.zncc = chosen["params"], chosen["zncc"]
+    state.iterations = np.asarray(chosen["iterations"]).astype(state.iterations.dtype)
+    state.info["shape_function"] = chosen["info"]
+    state.timings["shape_function"] = time.perf_counter() - tick
+
+
 def _fields(state: GuessState, valid: np.ndarray, curvature_window: int | None):
     """u, v, the gradients, the extras and ``meta["curvature_correction"]``."""
+    if state.extended and state.options.shape_function == "auto" and valid.any():
+        _choose_shape_per_point(state, valid)
     params = state.params
     u = np.where(valid, params[:, :, 0], np.nan)
     v = np.where(valid, params[:, :, 1], np.nan)
@@ -61,7 +84,7 @@ def _fields(state: GuessState, valid: np.ndarray, curvature_window: int | None):
     extras: dict[str, np.ndarray] = {}
     if state.extended:
         gradients = {name: np.where(valid, params[:, :, 2 + k], np.nan) for k, name in enumerate(GRADIENT_NAMES)}
-        if state.options.shape_function == "quadratic":
+        if params.shape[-1] == 12:  # quadratic, or auto (NaN at its affine points)
             extras = {name: np.where(valid, params[:, :, 6 + k], np.nan)
                       for k, name in enumerate(SECOND_DERIVATIVE_NAMES)}
     if not (state.options.curvature_correction and valid.any()):
@@ -95,6 +118,7 @@ def assemble_field(state: GuessState, *, strategy: str, checks: PointChecks, bac
     if not valid.any():
         _warn_nothing_measured(state)
     u, v, gradients, extras, curvature_info = _fields(state, valid, resolved["curvature_window"])
+    iterations = state.iterations  # a per-point shape-function choice adds the quadratic's iterations
     zncc = np.where(np.isfinite(state.zncc), state.zncc, np.nan)
     total = time.perf_counter() - started
     timings["total"] = total
@@ -122,6 +146,8 @@ def assemble_field(state: GuessState, *, strategy: str, checks: PointChecks, bac
         "dynamic_range": checks.dynamic_range,
         "mask": state.mask is not None,
         "curvature_correction": curvature_info,
+        "prefilter": state.info.get("prefilter"),
+        "shape_function": state.info.get("shape_function"),
         "versions": versions(),
         "timings": timings,
     }

@@ -63,8 +63,10 @@ from dicpipe.fields import Status
 from dicpipe.io.images import check_image_array
 from dicpipe.settings import CORRELATE, DEFAULT_TOLERANCE
 
-SHAPE_FUNCTIONS = CORRELATE["shape_function"].choices
 N_PARAMS = {"affine": 6, "quadratic": 12}
+# the refinement's own shape functions; "auto" is chosen per point by the pipeline
+# (dicpipe.correlate.autochoice.refine_curved_points), which refines with these
+SHAPE_FUNCTIONS = tuple(name for name in CORRELATE["shape_function"].choices if name in N_PARAMS)
 PARAM_NAMES = (
     "u", "v", "dudx", "dudy", "dvdx", "dvdy",
     "d2udx2", "d2udxdy", "d2udy2", "d2vdx2", "d2vdxdy", "d2vdy2",
@@ -135,6 +137,9 @@ class IcgnOptions:
         if self.tolerance is None:
             object.__setattr__(self, "tolerance", DEFAULT_TOLERANCE)
         # the settings' checks (dicpipe.settings.CORRELATE), naming them as in Python
+        if self.shape_function not in N_PARAMS:  # the refinement's own; the pipeline resolves "auto"
+            msg = f"shape_function must be {' or '.join(N_PARAMS)}, not {self.shape_function!r}."
+            raise ParameterError(msg)
         CORRELATE.check({name: getattr(self, name) for name in ("subset_size", "shape_function", "max_iterations",
                                                                "tolerance")}, style="name")
         chunk = self.chunk_points

@@ -49,6 +49,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from dicpipe.correlate.assemble import assemble_field
+from dicpipe.correlate.autochoice import resolve_prefilter
 from dicpipe.correlate.grid import (PointChecks, background_warning, check_points, find_background, flag_background,
                                     make_grid, prefilter_images, prefilter_radius)
 from dicpipe.correlate.guesses import features, initial_field as initial_field_guess, search, seeded
@@ -110,7 +111,9 @@ def prepare_guess_state(reference: np.ndarray, deformed: np.ndarray, options: Co
     grid = make_grid(reference.shape, subset_size=options.subset_size, step=options.step, roi=options.roi)
     status = np.where(grid.inside, int(Status.OK), int(Status.SUBSET_OUTSIDE_IMAGE)).astype(np.int8)
     tick = time.perf_counter()
-    reference, deformed, border = prefilter_images(reference, deformed, options.prefilter_sigma, grid, status)
+    x0, y0, x1, y1 = grid.roi
+    prefilter = resolve_prefilter(options.prefilter_sigma, reference[y0:y1, x0:x1])  # a number, or "auto" decided
+    reference, deformed, border = prefilter_images(reference, deformed, prefilter["sigma"], grid, status)
     timings["prefilter"], tick = time.perf_counter() - tick, time.perf_counter()
     checks = check_points(reference, grid, status, mask=mask, subset_size=options.subset_size,
                           min_mask_fraction=options.min_mask_fraction, texture_threshold=options.texture_threshold)
@@ -128,6 +131,7 @@ def prepare_guess_state(reference: np.ndarray, deformed: np.ndarray, options: Co
                        texture=checks.texture, options=options, resolved=resolved, solver=solver, mask=mask,
                        progress=Progress(progress, int(np.count_nonzero(candidates)), 2), status=status,
                        work=empty_work(len(background["probes"])), timings=timings)
+    state.info["prefilter"] = prefilter
     return state, checks, background
 
 

@@ -77,7 +77,9 @@ class ExtendedSolver:
         from dicpipe.correlate.interp import build_interpolant
 
         self._prepare_reference, self._refine_points = prepare_reference, refine_points
-        self.icgn_options = IcgnOptions(subset_size=options.subset_size, shape_function=options.shape_function,
+        # "auto": affine first, then quadratic where the field is curved (autochoice.refine_curved_points)
+        shape = "affine" if options.shape_function == "auto" else options.shape_function
+        self.icgn_options = IcgnOptions(subset_size=options.subset_size, shape_function=shape,
                                         max_iterations=options.max_iterations, tolerance=resolved["tolerance"])
         self.n_params = self.icgn_options.n_params
         self.reference, self.flat_x, self.flat_y = reference, flat_x, flat_y

@@ -66,7 +66,8 @@ def test_icgn_camera_and_speckle_defaults_come_from_the_registry():
     icgn = IcgnOptions(subset_size=21)
     assert (icgn.shape_function, icgn.max_iterations, icgn.tolerance) == (
         CORRELATE.default("shape_function"), CORRELATE.default("max_iterations"), DEFAULT_TOLERANCE)
-    assert SHAPE_FUNCTIONS == CORRELATE["shape_function"].choices
+    assert SHAPE_FUNCTIONS == ("affine", "quadratic")  # the refinement's; "auto" chooses between them per point
+    assert set(SHAPE_FUNCTIONS) < set(CORRELATE["shape_function"].choices)
     from dicpipe.correlate.guesses.seeded import SEED_MIN_ZNCC
     from dicpipe.settings import DEFAULT_SEED_ZNCC
 
