@@ -418,7 +418,8 @@ class _Progress:
 def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: CorrelateOptions | None = None,
                    *, mask: np.ndarray | None = None,
                    initial_field: DisplacementField | Sequence[DisplacementField] | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> DisplacementField:
+                   progress: Callable[[int, int], None] | None = None,
+                   refiner: Callable | None = None) -> DisplacementField:
     """Measure the displacement field between two images (Basic or Extended DIC).
 
     Parameters
@@ -445,6 +446,12 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         image is measured exactly as without ``initial_field``.
     progress : callable, optional
         ``progress(done, total)``, called as the work advances.
+    refiner : callable, optional
+        Extended DIC: ``refiner(reference, deformed, interpolation, border)``, called once
+        with the (prefiltered) float32 images, returns a function with the signature of
+        :func:`~dicpipe.correlate.icgn.refine_points` used in its place, e.g. one that
+        refines the points in chunks on a cluster (:mod:`dicpipe.cluster`). Since each
+        point's refinement is independent of the others, the result is the same.
 
     Returns
     -------
@@ -590,6 +597,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         tick = time.perf_counter()
         interpolant = build_interpolant(deformed, resolved["interpolation"]).without_border(border)
         timings["interpolant"] = time.perf_counter() - tick
+        refine = refine_points if refiner is None else refiner(reference, deformed, resolved["interpolation"], border)
 
         # Propagation refines in many waves: the reference gradients are then computed once
         # for the whole image (PreparedReference) instead of once per call. When the ROI covers
@@ -602,7 +610,7 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
             timings["reference_gradients"] = time.perf_counter() - tick
 
         def solve(index: np.ndarray, initial: np.ndarray, report=None):
-            result = refine_points(prepared.get("reference", reference), interpolant, flat_x[index], flat_y[index], initial,
+            result = refine(prepared.get("reference", reference), interpolant, flat_x[index], flat_y[index], initial,
                                    icgn_options, progress=report)
             code = np.asarray(result.status, dtype=np.int8).copy()
             code[(code == Status.OK) & ~(result.zncc >= options.zncc_threshold)] = Status.LOW_CORRELATION

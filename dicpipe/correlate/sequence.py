@@ -424,7 +424,8 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
                        reference_mode: str = "fixed", mask: np.ndarray | None = None, jobs: int = 1,
                        on_result: Callable[[FrameResult], None] | None = None,
                        progress: Callable[[int, int], None] | None = None,
-                       completed: dict[int, DisplacementField] | None = None) -> list[FrameResult]:
+                       completed: dict[int, DisplacementField] | None = None,
+                       refiner: Callable | None = None) -> list[FrameResult]:
     """Measure a sequence of images against a reference (fixed, incremental or every:N).
 
     Parameters
@@ -458,6 +459,10 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
         measured again, nor passed to ``on_result``, but seed their successors exactly as
         in the run that measured them, so a resumed sequence gives the same fields as one
         that was never interrupted.
+    refiner : callable, optional
+        Passed to :func:`~dicpipe.correlate.pipeline.correlate_pair` for the images measured
+        one after another (e.g. to refine each image's points in chunks on a cluster,
+        :mod:`dicpipe.cluster`).
 
     Returns
     -------
@@ -569,7 +574,7 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 relative = correlate_pair(current_image, image, frame_options, mask=frame_mask,
-                                          progress=frame_progress(index), initial_field=guess)
+                                          progress=frame_progress(index), initial_field=guess, refiner=refiner)
             field = relative if current_total is None else accumulate(current_total, relative)
         except DicpipeError as exc:
             emit(FrameResult(index=index, field=None, error=str(exc).rstrip("."), reference=current_index,

@@ -1,0 +1,528 @@
+"""Running dicpipe on a Dask cluster: sequences, large pairs and batches of command lines.
+
+``dicpipe correlate ... --scheduler local|tcp://HOST:PORT`` and ``dicpipe batch CASES.txt
+--scheduler ...`` run their work on `Dask distributed <https://distributed.dask.org>`_
+(docs/cluster.md): a ``LocalCluster`` of ``--jobs`` worker processes, or a scheduler with
+workers on other machines that see the same files.
+
+What runs where:
+
+- ``fixed`` and ``every:N`` sequences: one task per image (:func:`measure_frame`); the
+  workers read the images themselves, by path. The client receives the fields, writes the
+  result files atomically in frame order as they arrive and rewrites ``sequence.json``
+  after each one, so an interrupted run leaves complete files and a summary of what is
+  done (``--resume`` then measures the rest, fixed mode). In ``every:N`` mode the images
+  measured against one reference run at the same time; the next reference's total field
+  (:func:`~dicpipe.correlate.sequence.accumulate`) is composed on the client.
+- ``incremental`` sequences and single pairs: each image depends on the previous one, so
+  the points of one pair are split into chunks instead (:class:`ChunkRefiner`): every
+  large IC-GN refinement of :func:`~dicpipe.correlate.pipeline.correlate_pair` becomes one
+  task per chunk of points, with the two images and the options. The IC-GN result of a
+  point does not depend on the other points of its call (:mod:`dicpipe.correlate.icgn`), so
+  the fields are identical to a serial run.
+- Frames distributed are measured as with ``--jobs N``: none is seeded by its predecessor
+  (the seed is used only where the search around zero fails, docs/failures.md).
+
+A worker that dies is replaced (a ``LocalCluster``'s nanny restarts it) and the scheduler
+runs its tasks again elsewhere; a task that kills workers repeatedly fails only its frame.
+
+``dask`` and ``distributed`` are imported inside the functions on purpose: ``--help`` and
+usage errors stay fast without them (tests/unit/test_startup.py), and the extra
+``dicpipe[cluster]`` is needed only to run on a cluster.
+
+References
+----------
+M. Rocklin, "Dask: Parallel computation with blocked algorithms and task scheduling",
+Proceedings of the 14th Python in Science Conference (2015) 126-132,
+doi:10.25080/Majora-7b98e3ed-013.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import shlex
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections import OrderedDict
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+import numpy as np
+
+from dicpipe.errors import DicpipeError, ParameterError
+
+#: Seconds the client waits for a scheduler to answer before it gives up.
+CONNECT_TIMEOUT_SECONDS = 5.0
+#: A refinement call with fewer points than twice this runs on the client; a chunk has at least this many.
+MIN_CHUNK_POINTS = 256
+#: Chunks per worker of one refinement call (a few, so that a slow or lost worker delays little).
+CHUNKS_PER_WORKER = 4
+
+SCHEDULER_HELP = ("local (a cluster of --jobs worker processes on this machine, --threads threads each) or "
+                  "tcp://HOST:PORT of a running Dask scheduler (docs/cluster.md)")
+_ADDRESS = re.compile(r"^(tcp|tls)://[A-Za-z0-9_.\-\[\]:]+:\d{1,5}$")
+
+
+class ClusterError(DicpipeError):
+    """The cluster cannot be used (no scheduler answers, dask is not installed)."""
+
+
+def check_scheduler(text: str) -> str:
+    """``local`` or a scheduler address ``tcp://HOST:PORT``, else :class:`ParameterError`."""
+    value = str(text).strip()
+    if value == "local" or _ADDRESS.match(value):
+        return value
+    msg = f"--scheduler must be {SCHEDULER_HELP}, not {text!r}."
+    raise ParameterError(msg)
+
+
+def _import_distributed():
+    try:
+        import distributed
+    except ImportError:
+        msg = ("--scheduler needs Dask distributed, which is not installed; install it with "
+               "pip install 'dicpipe[cluster]'.")
+        raise ClusterError(msg) from None
+    return distributed
+
+
+def _worker_budget(threads: int) -> None:
+    """Set a worker process's thread budget (run on each worker; see dicpipe.threads)."""
+    from dicpipe import threads as thread_budgets
+
+    if thread_budgets.budget() != threads:
+        thread_budgets.set_thread_budget(threads)
+
+
+@contextlib.contextmanager
+def connect(scheduler: str, *, jobs: int = 1, threads: int | None = None,
+            report: Callable[[str], None] | None = None) -> Iterator[object]:
+    """A ``distributed.Client`` on a new ``LocalCluster`` or on a running scheduler.
+
+    Parameters
+    ----------
+    scheduler : str
+        ``local`` or ``tcp://HOST:PORT``.
+    jobs : int
+        ``local``: worker processes.
+    threads : int, optional
+        Thread budget of each worker (:func:`dicpipe.threads.set_thread_budget`); None:
+        ``local`` gives each worker ``max(1, cores // jobs)``, a running cluster keeps its own.
+    report : callable, optional
+        Called with one line (the dashboard address) once connected.
+
+    Raises
+    ------
+    ClusterError
+        When the scheduler does not answer within ``CONNECT_TIMEOUT_SECONDS``.
+    """
+    from dicpipe import threads as thread_budgets
+
+    address = check_scheduler(scheduler)
+    jobs = thread_budgets.check_threads(jobs, "--jobs")
+    distributed = _import_distributed()
+    import logging
+
+    with contextlib.ExitStack() as stack:
+        if address == "local":
+            per_worker = threads if threads is not None else max(1, thread_budgets.available_cores() // jobs)
+            # one task at a time per worker process; its libraries get the thread budget
+            cluster = stack.enter_context(distributed.LocalCluster(
+                n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0",
+                silence_logs=logging.ERROR))
+            client = stack.enter_context(distributed.Client(cluster, timeout=CONNECT_TIMEOUT_SECONDS))
+        else:
+            per_worker = threads
+            try:
+                client = distributed.Client(address, timeout=CONNECT_TIMEOUT_SECONDS)
+            except (OSError, TimeoutError) as exc:
+                reason = str(exc).splitlines()[0].rstrip(".") if str(exc) else type(exc).__name__
+                msg = (f"No Dask scheduler answers at {address} within {CONNECT_TIMEOUT_SECONDS:g} s ({reason}); "
+                       f"start one with 'dask scheduler' and workers with 'dask worker {address}', or use "
+                       f"--scheduler local.")
+                raise ClusterError(msg) from None
+            stack.enter_context(client)
+        if per_worker is not None:
+            client.register_worker_callbacks(setup=_budget_setup(per_worker))
+        if report is not None:
+            report(f"Dask dashboard: {_dashboard(client)}")
+        yield client
+
+
+def _budget_setup(threads: int):
+    import functools
+
+    return functools.partial(_worker_budget, threads)
+
+
+def _dashboard(client) -> str:
+    services = (client.scheduler_info().get("services") or {})
+    if "dashboard" not in services:
+        return "not served (install bokeh to get it)"
+    return str(client.dashboard_link)
+
+
+# --------------------------------------------------------------------------- frames as tasks
+
+_worker_images: OrderedDict = OrderedDict()
+_worker_lock = threading.Lock()
+_CACHED_IMAGES = 2
+
+
+def _cached_image(path: str) -> np.ndarray:
+    """An image read by a worker, kept while the same reference serves several frames."""
+    from dicpipe.io.images import read_image
+
+    stamp = os.stat(path).st_mtime_ns
+    with _worker_lock:
+        if (path, stamp) in _worker_images:
+            _worker_images.move_to_end((path, stamp))
+            return _worker_images[(path, stamp)]
+    data = read_image(path).data
+    with _worker_lock:
+        _worker_images[(path, stamp)] = data
+        while len(_worker_images) > _CACHED_IMAGES:
+            _worker_images.popitem(last=False)
+    return data
+
+
+@dataclass
+class PathLoader:
+    """Reads one image by path when called (on whichever process calls it)."""
+
+    path: str
+
+    def __call__(self) -> np.ndarray:
+        from dicpipe.io.images import read_image
+
+        return read_image(self.path).data
+
+
+def measure_frame(reference_path: str, frame_path: str, options, mask) -> tuple:
+    """One frame's task on a worker: ``(field, error, seconds)``, as for ``--jobs``.
+
+    The worker reads both images; ``mask`` is an array or None.
+    """
+    from dicpipe.correlate.sequence import _fixed_worker
+
+    try:
+        reference = _cached_image(reference_path)
+    except (DicpipeError, OSError) as exc:
+        return None, f"its reference {reference_path} cannot be read ({str(exc).rstrip('.')})", 0.0
+    return _fixed_worker(reference, PathLoader(frame_path), options, mask)
+
+
+def _task_error(exc: BaseException) -> str:
+    name = type(exc).__name__
+    text = str(exc).splitlines()[0].rstrip(".") if str(exc) else ""
+    return f"its task failed on the cluster ({name}{': ' + text if text else ''})"
+
+
+def _accumulated(current_total, relative):
+    """The total field of a frame measured against a later reference, with the first reference's counts in meta."""
+    from dicpipe.correlate.sequence import accumulate
+    from dicpipe.fields import Status
+
+    field = accumulate(current_total, relative)
+    meta = field.meta
+    meta["n_valid"] = int(np.count_nonzero(field.valid))
+    meta["status_counts"] = {Status(code).name: int(np.count_nonzero(field.status == code)) for code in Status}
+    meta["mean_iterations"] = float(np.mean(field.iterations[field.valid])) if field.valid.any() else 0.0
+    meta["accumulation"] = {"method": "bilinear", "increment_roi": list(relative.meta["roi"]),
+                            "increment_grid_shape": relative.meta["grid_shape"],
+                            "increment_n_measurable": relative.meta["n_measurable"],
+                            "increment_n_valid": relative.meta["n_valid"],
+                            "increment_initial_guess_strategy": relative.meta["initial_guess_strategy"],
+                            "increment_material_mask": True}
+    meta["n_points"] = int(field.valid.size)
+    meta["n_measurable"] = int(current_total.meta["n_measurable"])
+    meta["grid_shape"] = [int(n) for n in field.shape]
+    meta["roi"] = list(current_total.meta.get("roi", meta["roi"]))
+    meta["options"] = dict(current_total.meta.get("options", meta["options"]))
+    meta["mask"] = bool(current_total.meta.get("mask", False))
+    return field
+
+
+class _Reference:
+    """The current reference of a sequence on the cluster: its image path, total field and mask."""
+
+    def __init__(self, path: str, options, mask, shape):
+        self.path, self.options, self.mask, self.shape = path, options, mask, shape
+        self.index = -1
+        self.total = None
+
+    def refresh(self, index: int, path: str, total, first_options) -> None:
+        from dicpipe.correlate.sequence import _displaced_roi, _material_mask
+
+        self.index, self.path, self.total = index, path, total
+        roi = _displaced_roi(total, self.shape, subset_size=first_options.subset_size, step=first_options.step)
+        self.options = None if roi is None else replace(first_options, roi=roi, seed_point=None)
+        self.mask = _material_mask(total, self.shape, subset_size=first_options.subset_size)
+
+
+def correlate_frames(client, reference_path: str, reference: np.ndarray, frame_paths: Sequence[str], options=None,
+                     *, reference_mode: str = "fixed", mask: np.ndarray | None = None,
+                     on_result: Callable | None = None, progress: Callable[[int, int], None] | None = None,
+                     completed: dict | None = None) -> list:
+    """Measure a fixed or every:N sequence with one task per frame on a Dask cluster.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    reference_path : str
+        The first reference image, read by the workers.
+    reference : ndarray
+        The same image, read by the client (its shape checks the frames).
+    frame_paths : sequence of str
+        The deformed images, read by the workers.
+    options : CorrelateOptions, optional
+    reference_mode : str
+        ``fixed`` or ``every:N`` with N >= 2 (incremental: :func:`correlate_sequence_on`).
+    mask : ndarray, optional
+        Mask of the first reference.
+    on_result : callable, optional
+        Called with each :class:`~dicpipe.correlate.sequence.FrameResult`, in frame order.
+    progress : callable, optional
+        ``progress(done, total)`` in frames.
+    completed : dict, optional
+        Fixed mode: ``{index: field}`` kept from an earlier run (not measured, not passed to
+        ``on_result``).
+
+    Returns
+    -------
+    list of FrameResult
+        In frame order, as :func:`~dicpipe.correlate.sequence.correlate_sequence`.
+    """
+    from dicpipe.correlate.pipeline import CorrelateOptions
+    from dicpipe.correlate.sequence import FrameResult, _report_background, parse_reference_mode
+
+    options = CorrelateOptions() if options is None else options
+    refresh = parse_reference_mode(reference_mode)
+    if refresh == 1:
+        msg = "Incremental sequences run with the points of each pair split into chunks (correlate_sequence_on)."
+        raise ParameterError(msg)
+    completed = dict(completed or {})
+    if completed and refresh is not None:
+        msg = f"Completed images can be kept only in fixed mode, not in {reference_mode} mode."
+        raise ParameterError(msg)
+    n_frames = len(frame_paths)
+    if n_frames == 0:
+        msg = "The sequence has no deformed image."
+        raise ParameterError(msg)
+    mask_future = None if mask is None else client.scatter(np.asarray(mask), broadcast=True, hash=False)
+    current = _Reference(str(reference_path), options, mask_future, np.asarray(reference).shape)
+    results: list = []
+    futures: dict[int, object] = {}
+    arrived: dict[int, tuple] = {}
+    state = {"background": False, "since_refresh": 0, "frontier": 0}
+    to_measure = [index for index in range(n_frames) if index not in completed]
+
+    def submit(index: int) -> None:
+        if current.options is None:
+            futures[index] = None
+            return
+        futures[index] = client.submit(measure_frame, current.path, str(frame_paths[index]), current.options,
+                                       current.mask, key=f"dicpipe-frame-{index}-{uuid.uuid4().hex}",
+                                       retries=1)
+
+    def outcome(index: int) -> tuple:
+        future = futures[index]
+        if future is None:
+            return None, "no valid point of the reference grid is left to follow", 0.0
+        try:
+            return future.result()
+        except KeyboardInterrupt:
+            raise
+        except Exception as exc:  # a worker lost too often, a bug: that frame fails, the others go on
+            return None, _task_error(exc), 0.0
+
+    def emit(index: int, field, error, seconds) -> None:
+        if field is not None and current.total is not None:
+            field = _accumulated(current.total, field)
+        if field is not None:
+            field.meta["sequence"] = {"index": index, "reference_mode": reference_mode, "reference": current.index,
+                                      "seeded_from_previous": False, "seed_used": False}
+            state["background"] = _report_background(field, index, state["background"])
+        result = FrameResult(index=index, field=field, error=error, reference=current.index, seconds=seconds)
+        results.append(result)
+        if on_result is not None:
+            on_result(result)
+        if field is not None and refresh is not None:
+            state["since_refresh"] += 1
+            if state["since_refresh"] >= refresh:
+                image_path = str(frame_paths[index])
+                current.refresh(index, image_path, field, options)
+                if current.mask is not None:
+                    current.mask = client.scatter(current.mask, broadcast=True, hash=False)
+                state["since_refresh"] = 0
+
+    if refresh is None:
+        from distributed import as_completed
+
+        for index in to_measure:
+            submit(index)
+        next_index = 0
+        done = len(completed)
+        index_of = {futures[index].key: index for index in to_measure}
+        for future in as_completed([futures[index] for index in to_measure]):
+            index = index_of[future.key]
+            arrived[index] = outcome(index)
+            done += 1
+            if progress is not None:
+                progress(done, n_frames)
+            while next_index < n_frames and (next_index in completed or next_index in arrived):
+                if next_index in completed:
+                    results.append(FrameResult(index=next_index, field=completed[next_index], error=None,
+                                               reference=-1, seconds=0.0))
+                else:
+                    emit(next_index, *arrived.pop(next_index))
+                next_index += 1
+        while next_index < n_frames:  # trailing completed frames
+            results.append(FrameResult(index=next_index, field=completed[next_index], error=None, reference=-1,
+                                       seconds=0.0))
+            next_index += 1
+        return results
+    for index in range(n_frames):
+        # the frames still to measure against the current reference run together
+        while state["frontier"] < n_frames and state["frontier"] < index + refresh - state["since_refresh"]:
+            submit(state["frontier"])
+            state["frontier"] += 1
+        emit(index, *outcome(index))
+        if progress is not None:
+            progress(index + 1, n_frames)
+    return results
+
+
+# --------------------------------------------------------------------------- the points of one pair in chunks
+
+_worker_pairs: OrderedDict = OrderedDict()
+_CACHED_PAIRS = 2
+
+
+def _worker_pair(token: str, reference: np.ndarray, deformed: np.ndarray, interpolation: str, border: int):
+    """The prepared reference and the deformed image's interpolant of one pair, built once per worker."""
+    from dicpipe.correlate.icgn import prepare_reference
+    from dicpipe.correlate.interp import build_interpolant
+
+    with _worker_lock:
+        if token in _worker_pairs:
+            return _worker_pairs[token]
+    pair = (prepare_reference(reference), build_interpolant(deformed, interpolation).without_border(border))
+    with _worker_lock:
+        _worker_pairs[token] = pair
+        while len(_worker_pairs) > _CACHED_PAIRS:
+            _worker_pairs.popitem(last=False)
+    return pair
+
+
+def refine_chunk(token: str, reference: np.ndarray, deformed: np.ndarray, interpolation: str, border: int,
+                 x: np.ndarray, y: np.ndarray, initial: np.ndarray, options):
+    """One chunk's task on a worker: :func:`~dicpipe.correlate.icgn.refine_points` of its points."""
+    from dicpipe.correlate.icgn import refine_points
+
+    prepared, interpolant = _worker_pair(token, reference, deformed, interpolation, border)
+    return refine_points(prepared, interpolant, x, y, initial, options)
+
+
+def _keep(array: np.ndarray) -> np.ndarray:
+    return array
+
+
+class ChunkRefiner:
+    """A ``refiner`` for :func:`~dicpipe.correlate.pipeline.correlate_pair`: IC-GN in chunks on a cluster.
+
+    Each refinement call of at least ``2 * min_points`` points whose reference gradients
+    cover the whole image (a ``PreparedReference``, as in propagation and for an ROI of a
+    quarter of the image or more) is split into chunks, one task each; a worker builds
+    the pair's interpolant and reference gradients once, from the two images, with the
+    same functions as the client. Smaller calls run on the client. The result is that of
+    :func:`~dicpipe.correlate.icgn.refine_points` on all the points at once.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    points_per_chunk : int, optional
+        Points per task; None: the call split into ``CHUNKS_PER_WORKER`` tasks per worker,
+        each at least ``min_points``.
+    min_points : int
+        See above.
+    on_chunk : callable, optional
+        Called with ``(chunks_done, chunks_submitted)`` as chunks finish (a progress count).
+    """
+
+    def __init__(self, client, *, points_per_chunk: int | None = None, min_points: int = MIN_CHUNK_POINTS,
+                 on_chunk: Callable[[int, int], None] | None = None):
+        self.client = client
+        self.points_per_chunk = points_per_chunk
+        self.min_points = int(min_points)
+        self.on_chunk = on_chunk
+        self.chunks_submitted = 0
+        self.chunks_done = 0
+
+    def __call__(self, reference: np.ndarray, deformed: np.ndarray, interpolation: str, border: int):
+        pair: dict = {"token": uuid.uuid4().hex}
+
+        def refine(reference_or_prepared, interpolant, x, y, initial, options, *, progress=None):
+            return self._refine(pair, reference, deformed, interpolation, border, reference_or_prepared,
+                                interpolant, x, y, initial, options, progress)
+
+        return refine
+
+    def _chunk_size(self, n_points: int) -> int:
+        if self.points_per_chunk is not None:
+            return max(1, int(self.points_per_chunk))
+        workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        return max(self.min_points, -(-n_points // (CHUNKS_PER_WORKER * workers)))
+
+    def _refine(self, pair, reference, deformed, interpolation, border, reference_or_prepared, interpolant,
+                x, y, initial, options, progress):
+        from distributed import as_completed
+
+        from dicpipe.correlate.icgn import IcgnResult, PreparedReference, refine_points
+
+        n_points = int(np.size(x))
+        small = n_points < 2 * self.min_points and self.points_per_chunk is None
+        if small or not isinstance(reference_or_prepared, PreparedReference):
+            return refine_points(reference_or_prepared, interpolant, x, y, initial, options, progress=progress)
+        if "images" not in pair:
+            # the images travel in the task graph, so a replaced worker can rebuild them
+            pair["images"] = (self.client.submit(_keep, reference, key=f"dicpipe-reference-{pair['token']}"),
+                              self.client.submit(_keep, deformed, key=f"dicpipe-deformed-{pair['token']}"))
+        reference_future, deformed_future = pair["images"]
+        size = self._chunk_size(n_points)
+        x, y, initial = np.asarray(x), np.asarray(y), np.asarray(initial)
+        starts = list(range(0, n_points, size))
+        submitted = []
+        for start in starts:
+            part = slice(start, start + size)
+            future = self.client.submit(refine_chunk, pair["token"], reference_future, deformed_future,
+                                        interpolation, border, x[part], y[part], initial[part], options,
+                                        key=f"dicpipe-chunk-{uuid.uuid4().hex}", retries=1)
+            submitted.append((future, part))
+        parts = {future.key: part for future, part in submitted}
+        self.chunks_submitted += len(starts)
+        n_params = options.n_params
+        params = np.full((n_points, n_params), np.nan)
+        zncc = np.full(n_points, np.nan)
+        iterations = np.zeros(n_points, dtype=np.int64)
+        status = np.zeros(n_points, dtype=np.int8)
+        done_points = 0
+        for future in as_completed([future for future, _ in submitted]):
+            part = parts[future.key]
+            chunk = future.result()
+            params[part], zncc[part], iterations[part], status[part] = (chunk.params, chunk.zncc, chunk.iterations,
+                                                                        chunk.status)
+            done_points += int(chunk.zncc.size)
+            self.chunks_done += 1
+            if progress is not None:
+                progress(done_points, n_points)
+            if self.on_chunk is not None:
+                self.on_chunk(self.chunks_done, self.chunks_submitted)
+        return IcgnResult(params, zncc, iterations, status)
+
