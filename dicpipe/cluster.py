@@ -58,7 +58,7 @@ import numpy as np
 from dicpipe.errors import DicpipeError, ParameterError
 
 #: Seconds the client waits for a scheduler to answer before it gives up.
-CONNECT_TIMEOUT_SECONDS = 5.0
+CONNECT_TIMEOUT_SECONDS = 3.0
 #: A refinement call with fewer points than twice this runs on the client; a chunk has at least this many.
 MIN_CHUNK_POINTS = 256
 #: Chunks per worker of one refinement call (a few, so that a slow or lost worker delays little).
@@ -141,9 +141,8 @@ def connect(scheduler: str, *, jobs: int = 1, threads: int | None = None,
             per_worker = threads
             try:
                 client = distributed.Client(address, timeout=CONNECT_TIMEOUT_SECONDS)
-            except (OSError, TimeoutError) as exc:
-                reason = str(exc).splitlines()[0].rstrip(".") if str(exc) else type(exc).__name__
-                msg = (f"No Dask scheduler answers at {address} within {CONNECT_TIMEOUT_SECONDS:g} s ({reason}); "
+            except (OSError, TimeoutError):
+                msg = (f"No Dask scheduler answers at {address} within {CONNECT_TIMEOUT_SECONDS:g} s; "
                        f"start one with 'dask scheduler' and workers with 'dask worker {address}', or use "
                        f"--scheduler local.")
                 raise ClusterError(msg) from None
@@ -526,3 +525,143 @@ class ChunkRefiner:
                 self.on_chunk(self.chunks_done, self.chunks_submitted)
         return IcgnResult(params, zncc, iterations, status)
 
+
+
+# --------------------------------------------------------------------------- batches of command lines
+
+
+@dataclass
+class CommandLine:
+    """One row of a batch file: its line number and the dicpipe arguments (without ``dicpipe``)."""
+
+    line: int
+    args: list[str]
+
+    @property
+    def text(self) -> str:
+        return shlex.join(["dicpipe", *self.args])
+
+
+@dataclass
+class CommandResult:
+    """What one command line of a batch did: exit status, its stdout, the last line of its stderr."""
+
+    row: CommandLine
+    returncode: int
+    stdout: str
+    error: str
+    seconds: float
+
+
+def read_command_lines(path: str | os.PathLike, commands: Sequence[str]) -> list[CommandLine]:
+    """The command lines of a batch file: one dicpipe command line per row.
+
+    A row may start with ``dicpipe``; blank rows and rows starting with ``#`` are skipped;
+    arguments are split as a POSIX shell splits them (quotes, no expansion).
+
+    Raises
+    ------
+    ParameterError
+        For a row that cannot be split, whose command is not one of ``commands``, or a
+        file without any command line.
+    """
+    rows: list[CommandLine] = []
+    text = Path(path).read_text(encoding="utf-8", errors="replace")
+    for number, raw in enumerate(text.splitlines(), start=1):
+        stripped = raw.strip()
+        if not stripped or stripped.startswith("#"):
+            continue
+        try:
+            args = shlex.split(stripped)
+        except ValueError as exc:
+            msg = f"{path}, line {number}: the command line cannot be split ({exc})."
+            raise ParameterError(msg) from None
+        if args and args[0] == "dicpipe":
+            args = args[1:]
+        if not args or args[0] not in commands:
+            what = repr(args[0]) if args else "nothing"
+            msg = (f"{path}, line {number}: {what} is not a dicpipe command to run in a batch "
+                   f"(one of {', '.join(commands)}).")
+            raise ParameterError(msg)
+        rows.append(CommandLine(number, args))
+    if not rows:
+        msg = f"{path} holds no command line (one dicpipe command line per row; # starts a comment)."
+        raise ParameterError(msg)
+    return rows
+
+
+def run_command_line(args: Sequence[str], cwd: str) -> tuple[int, str, str, float]:
+    """Run ``dicpipe ARGS`` in a new process of this Python in ``cwd``: ``(status, stdout, stderr, seconds)``.
+
+    A task of :func:`run_command_lines` (on a worker, whose files are those of the client).
+    """
+    started = time.perf_counter()
+    outcome = subprocess.run([sys.executable, "-m", "dicpipe.cli.main", *args], cwd=cwd, capture_output=True,
+                             text=True, check=False)
+    return outcome.returncode, outcome.stdout, outcome.stderr, time.perf_counter() - started
+
+
+def _last_line(text: str) -> str:
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    return lines[-1] if lines else ""
+
+
+def run_command_lines(rows: Sequence[CommandLine], *, client=None, cwd: str | None = None,
+                      on_result: Callable[[CommandResult], None] | None = None,
+                      progress: Callable[[int, int], None] | None = None) -> list[CommandResult]:
+    """Run command lines one after another, or as tasks on a Dask cluster.
+
+    Parameters
+    ----------
+    rows : sequence of CommandLine
+    client : distributed.Client, optional
+        None: the rows run here in order. Otherwise one task per row, as many at once as
+        the cluster has worker threads.
+    cwd : str, optional
+        The folder the command lines run in (default: this process's).
+    on_result : callable, optional
+        Called with each :class:`CommandResult`, in row order.
+    progress : callable, optional
+        ``progress(done, total)`` in rows finished.
+
+    Returns
+    -------
+    list of CommandResult
+        In row order.
+    """
+    cwd = os.getcwd() if cwd is None else cwd
+    results: list[CommandResult] = []
+
+    def finish(row: CommandLine, returncode: int, stdout: str, stderr: str, seconds: float) -> None:
+        error = "" if returncode == 0 else (_last_line(stderr) or f"exit status {returncode}")
+        result = CommandResult(row, returncode, stdout, error, seconds)
+        results.append(result)
+        if on_result is not None:
+            on_result(result)
+
+    if client is None:
+        for done, row in enumerate(rows, start=1):
+            finish(row, *run_command_line(row.args, cwd))
+            if progress is not None:
+                progress(done, len(rows))
+        return results
+    from distributed import as_completed
+
+    futures = [client.submit(run_command_line, row.args, cwd, key=f"dicpipe-batch-{row.line}-{uuid.uuid4().hex}",
+                             retries=1) for row in rows]
+    position = {future.key: index for index, future in enumerate(futures)}
+    arrived: dict[int, tuple] = {}
+    next_index = 0
+    for done, future in enumerate(as_completed(futures), start=1):
+        try:
+            arrived[position[future.key]] = future.result()
+        except KeyboardInterrupt:
+            raise
+        except Exception as exc:  # the worker was lost too often
+            arrived[position[future.key]] = (1, "", _task_error(exc), 0.0)
+        if progress is not None:
+            progress(done, len(rows))
+        while next_index in arrived:
+            finish(rows[next_index], *arrived.pop(next_index))
+            next_index += 1
+    return results

@@ -164,6 +164,12 @@ def command(
     threads: ThreadsOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
+    scheduler: Annotated[Optional[str], typer.Option(
+        metavar="local|tcp://HOST:PORT",
+        help="Run on a Dask cluster (pip install 'dicpipe[cluster]'; docs/cluster.md): local starts --jobs "
+             "worker processes of --threads threads each, tcp://HOST:PORT uses a running scheduler. Sequences: "
+             "one task per image (fixed, every:N); incremental sequences and single pairs: the points in "
+             "chunks.")] = None,
 ) -> None:
     from dicpipe.io.inputs import check_input_file
 
@@ -184,6 +190,13 @@ def command(
         curvature_correction=curvature_correction, curvature_window=curvature_window)
     check_tolerance(options.tolerance)
     images, pattern_given = expand_images(list(deformed))
+    if scheduler is not None:  # the same outputs, the work on a Dask cluster (dicpipe/cli/_cluster.py)
+        from dicpipe.cli._cluster import correlate as correlate_on_cluster
+
+        correlate_on_cluster(reference, images, pattern_given, output, options, mask=mask,
+                             reference_mode=reference_mode, jobs=jobs, threads=threads, overwrite=overwrite,
+                             quiet=quiet, resume=resume, scheduler=scheduler)
+        return
     if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
         if resume:
             msg = "--resume continues a sequence (several deformed images and an -o folder), not one pair."

@@ -19,6 +19,7 @@ COMMANDS = {
     "score": "score",
     "export": "export",
     "plot": "plot",
+    "batch": "batch",
 }
 
 app = typer.Typer(

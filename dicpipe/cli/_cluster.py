@@ -1,0 +1,217 @@
+"""``dicpipe correlate ... --scheduler``: the pair or sequence run on a Dask cluster (dicpipe.cluster).
+
+The same checks, files and messages as without ``--scheduler`` (dicpipe/cli/correlate.py),
+except that ``sequence.json`` is rewritten after each frame written (``"complete": false``
+until the end), so that an interrupted run says which frames are done. Imported only when
+``--scheduler`` is given.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import typer
+
+from dicpipe.cli._common import fail, progress_bar, stderr_console
+from dicpipe.errors import ParameterError
+
+
+def correlate(reference: Path, images: list[Path], pattern_given: bool, output: Path, options, *,
+              mask: Path | None, reference_mode: str, jobs: int, threads: int | None, overwrite: bool,
+              quiet: bool, resume: bool, scheduler: str) -> None:
+    """Run ``dicpipe correlate`` with ``--scheduler`` (the arguments as the command got them)."""
+    from dicpipe.cluster import check_scheduler
+    from dicpipe.io.atomic import FILE_SUFFIXES
+
+    check_scheduler(scheduler)
+    if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
+        if resume:
+            msg = "--resume continues a sequence (several deformed images and an -o folder), not one pair."
+            raise ParameterError(msg)
+        _pair(reference, images[0], output, options, mask=mask, jobs=jobs, threads=threads, overwrite=overwrite,
+              quiet=quiet, scheduler=scheduler)
+        return
+    if len(images) == 1 and not pattern_given and not output.is_dir() and output.suffix.lower() in FILE_SUFFIXES:
+        msg = f"With one deformed image -o is the result file, named .npz, not {output}."
+        raise ParameterError(msg)
+    if output.suffix.lower() == ".npz":
+        msg = (f"With {len(images)} deformed images -o must be a folder (one <image stem>.npz per image), "
+               f"not the file name {output}.")
+        raise ParameterError(msg)
+    _sequence(reference, images, output, options, mask=mask, reference_mode=reference_mode, jobs=jobs,
+              threads=threads, overwrite=overwrite, quiet=quiet, resume=resume, scheduler=scheduler)
+
+
+def _report(quiet: bool):
+    import sys
+
+    def line(text: str) -> None:
+        if not quiet:
+            sys.stderr.write(text + "\n")
+            sys.stderr.flush()
+
+    return line
+
+
+def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path | None, jobs: int,
+          threads: int | None, overwrite: bool, quiet: bool, scheduler: str) -> None:
+    from dicpipe.cli.correlate import _read_mask
+    from dicpipe.cluster import ChunkRefiner, connect
+    from dicpipe.correlate.checks import check_seed_point
+    from dicpipe.correlate.pipeline import correlate_pair
+    from dicpipe.io.atomic import check_outputs
+    from dicpipe.io.fieldfiles import save_result
+    from dicpipe.io.images import read_image
+    from dicpipe.threads import budget
+
+    check_outputs([output], overwrite=overwrite, inputs=[reference, deformed, mask])
+    reference_image = read_image(reference)
+    deformed_image = read_image(deformed)
+    if reference_image.shape != deformed_image.shape:
+        msg = (f"Images {reference} ({reference_image.shape[1]} x {reference_image.shape[0]} px) and "
+               f"{deformed} ({deformed_image.shape[1]} x {deformed_image.shape[0]} px) differ in size; "
+               f"they must be the same.")
+        raise ParameterError(msg)
+    check_seed_point(options.seed_point, options.roi, reference_image.shape)
+    mask_image = _read_mask(mask, reference_image.shape)
+    with connect(scheduler, jobs=jobs, threads=threads, report=_report(quiet)) as client:
+        refiner = ChunkRefiner(client)
+        with progress_bar(f"correlate ({options.method}, points in chunks on the cluster)", quiet=quiet) as callback:
+            field = correlate_pair(reference_image.data, deformed_image.data, options,
+                                   mask=None if mask_image is None else mask_image.data, progress=callback,
+                                   refiner=refiner)
+    field.meta["inputs"] = {
+        "reference": {"path": str(reference), "sha256": reference_image.sha256, "bit_depth": reference_image.bit_depth},
+        "deformed": {"path": str(deformed), "sha256": deformed_image.sha256, "bit_depth": deformed_image.bit_depth},
+        "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
+    }
+    field.meta["threads"] = budget()
+    field.meta["cluster"] = {"scheduler": scheduler, "chunks": refiner.chunks_done}
+    save_result(output, field)
+    typer.echo(str(output))
+    if not quiet:
+        meta = field.meta
+        stderr_console().print(
+            f"{output}: {meta['method']} DIC, {meta['n_valid']} of {meta['n_points']} points valid "
+            f"({meta['n_measurable']} measurable, {refiner.chunks_done} chunks on the cluster), "
+            f"{meta['timings']['total']:.2f} s")
+
+
+def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mask: Path | None,
+              reference_mode: str, jobs: int, threads: int | None, overwrite: bool, quiet: bool, resume: bool,
+              scheduler: str) -> None:
+    from dicpipe.cli.correlate import SUMMARY_NAME, _read_mask, sys_stderr
+    from dicpipe.cluster import ChunkRefiner, PathLoader, connect, correlate_frames
+    from dicpipe.correlate.checks import check_seed_point
+    from dicpipe.correlate.sequence import correlate_sequence, parse_reference_mode
+    from dicpipe.io.atomic import atomic_outputs, check_output_folder, check_outputs
+    from dicpipe.io.fieldfiles import save_result
+    from dicpipe.io.images import read_image, sha256_file
+    from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
+    from dicpipe.threads import budget
+
+    refresh = parse_reference_mode(reference_mode)
+    if refresh is not None and resume:
+        msg = (f"--resume continues only --reference-mode fixed sequences; in {reference_mode} mode each image "
+               f"depends on the one before, so run it again from the start.")
+        raise ParameterError(msg)
+    if folder.exists() and not folder.is_dir():
+        msg = f"Output {folder} is a file; with several deformed images -o must be a folder."
+        raise ParameterError(msg)
+    check_output_folder(folder)
+    outputs = [folder / f"{image.stem}.npz" for image in images]
+    seen: dict[Path, Path] = {}
+    for image, output in zip(images, outputs):
+        if output in seen:
+            msg = (f"Images {seen[output]} and {image} would both be written to {output}; "
+                   f"give images with different names.")
+            raise ParameterError(msg)
+        seen[output] = image
+    summary_path = folder / SUMMARY_NAME
+    check_outputs([*outputs, summary_path], overwrite=overwrite or resume, inputs=[reference, *images, mask])
+    reference_image = read_image(reference)
+    check_seed_point(options.seed_point, options.roi, reference_image.shape)
+    mask_image = _read_mask(mask, reference_image.shape)
+
+    def key(deformed_sha256: str | None) -> str:
+        return frame_key(reference_sha256=reference_image.sha256, deformed_sha256=deformed_sha256,
+                         mask_sha256=None if mask_image is None else mask_image.sha256, options=options,
+                         reference_mode=reference_mode)
+
+    done = completed_frames(outputs, [key(sha256_file(image)) for image in images],
+                            overwrite=overwrite) if resume else {}
+    console = None if quiet else stderr_console()
+    rows: dict[int, dict] = {index: summary_row(field, images[index], outputs[index], reference)
+                             for index, field in done.items()}
+    failures: list[str] = []
+    started = time.perf_counter()
+    if done and console is not None:
+        console.print(f"resume: {len(done)} of {len(images)} results are complete and kept")
+
+    def summary(complete: bool) -> dict:
+        return {"reference": str(reference), "reference_mode": reference_mode, "jobs": jobs, "threads": budget(),
+                "scheduler": scheduler, "n_images": len(images), "n_done": len(rows), "complete": complete,
+                "n_failed": len(failures), "n_resumed": len(done), "seconds": round(time.perf_counter() - started, 3),
+                "images": [rows[k] for k in sorted(rows)]}
+
+    def write_summary(complete: bool) -> None:
+        with atomic_outputs([summary_path]) as (temporary,):
+            temporary.write_text(json.dumps(summary(complete), indent=2) + "\n")
+
+    def write(result) -> None:
+        frame = result.index
+        image, output = images[frame], outputs[frame]
+        row = {"image": str(image), "file": str(output), "reference": (str(reference) if result.reference < 0
+                                                                       else str(images[result.reference])),
+               "seconds": round(result.seconds, 4)}
+        if result.field is None:
+            row.update(status="error", error=result.error, n_valid=0, n_points=0, mean_iterations=None)
+            failures.append(str(image))
+            sys_stderr(f"{image}: {result.error}.")
+        else:
+            field = result.field
+            try:
+                digest = sha256_file(image)
+            except OSError:
+                digest = None
+            field.meta["inputs"] = {
+                "reference": {"path": str(reference), "sha256": reference_image.sha256,
+                              "bit_depth": reference_image.bit_depth},
+                "deformed": {"path": str(image), "sha256": digest},
+                "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
+            }
+            field.meta[RESUME_KEY] = key(digest)
+            field.meta["cluster"] = {"scheduler": scheduler}
+            save_result(output, field)
+            typer.echo(str(output))
+            n_valid = int(field.meta["n_valid"])
+            row.update(status="ok", n_valid=n_valid, n_points=int(field.valid.size),
+                       mean_iterations=round(float(field.meta.get("mean_iterations", 0.0)), 3),
+                       strategy=field.meta.get("initial_guess_strategy"))
+            if console is not None:
+                console.print(f"{output}: {n_valid} of {field.valid.size} points valid, {result.seconds:.2f} s")
+        rows[frame] = row
+        write_summary(complete=False)
+
+    mask_data = None if mask_image is None else mask_image.data
+    if len(done) < len(images):
+        with connect(scheduler, jobs=jobs, threads=threads, report=_report(quiet)) as client:
+            if refresh == 1:
+                label = f"correlate ({options.method}, {len(images)} images, points in chunks on the cluster)"
+                with progress_bar(label, quiet=quiet) as callback:
+                    correlate_sequence(reference_image.data, [PathLoader(str(path)) for path in images], options,
+                                       reference_mode=reference_mode, mask=mask_data, on_result=write,
+                                       progress=callback, refiner=ChunkRefiner(client))
+            else:
+                label = f"correlate ({options.method}, {len(images) - len(done)} images on the cluster)"
+                with progress_bar(label, quiet=quiet) as callback:
+                    correlate_frames(client, str(reference), reference_image.data, [str(path) for path in images],
+                                     options, reference_mode=reference_mode, mask=mask_data, on_result=write,
+                                     progress=callback, completed=done)
+    write_summary(complete=True)
+    typer.echo(str(summary_path))
+    if failures:
+        fail(f"{len(failures)} of {len(images)} images could not be measured (listed above); "
+             f"the other results are in {folder}.")
