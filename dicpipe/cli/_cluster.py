@@ -8,6 +8,7 @@ until the end), so that an interrupted run says which frames are done. Imported 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -99,6 +100,36 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
             f"{meta['timings']['total']:.2f} s")
 
 
+def _replace_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` by a temporary file renamed onto it.
+
+    Unlike :func:`dicpipe.io.atomic.atomic_outputs`, this writes also after an interrupt, so
+    that the running summary of an interrupted sequence says what was done.
+    """
+    import os
+    import tempfile
+
+    from dicpipe.io.atomic import _current_umask
+
+    descriptor, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(descriptor, "w", encoding="utf-8") as handle:
+            handle.write(text)
+        os.chmod(name, 0o666 & ~_current_umask())
+        os.replace(name, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(name)
+        raise
+
+
+def _ok_row(row: dict, field) -> dict:
+    """The ``sequence.json`` row of a frame measured (as dicpipe/cli/correlate.py writes it)."""
+    return {**row, "status": "ok", "n_valid": int(field.meta["n_valid"]), "n_points": int(field.valid.size),
+            "mean_iterations": round(float(field.meta.get("mean_iterations", 0.0)), 3),
+            "strategy": field.meta.get("initial_guess_strategy")}
+
+
 def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mask: Path | None,
               reference_mode: str, jobs: int, threads: int | None, overwrite: bool, quiet: bool, resume: bool,
               scheduler: str) -> None:
@@ -106,7 +137,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
     from dicpipe.cluster import ChunkRefiner, PathLoader, connect, correlate_frames
     from dicpipe.correlate.checks import check_seed_point
     from dicpipe.correlate.sequence import correlate_sequence, parse_reference_mode
-    from dicpipe.io.atomic import atomic_outputs, check_output_folder, check_outputs
+    from dicpipe.io.atomic import atomic_outputs, check_output_folder, check_outputs, written_outputs
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image, sha256_file
     from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
@@ -183,27 +214,33 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
                 "mask": None if mask_image is None else {"path": str(mask), "sha256": mask_image.sha256},
             }
             field.meta[RESUME_KEY] = key(digest)
-            field.meta["cluster"] = {"scheduler": scheduler}
-            save_result(output, field)
+            field.meta["cluster"] = {"scheduler": scheduler, "chunks_so_far": refiner.chunks_done}
+            try:
+                save_result(output, field)
+            finally:
+                # also when interrupted: the summary lists the frame exactly when its file was written
+                if output in written_outputs():
+                    rows[frame] = _ok_row(row, field)
+                _replace_text(summary_path, json.dumps(summary(complete=False), indent=2) + "\n")
             typer.echo(str(output))
-            n_valid = int(field.meta["n_valid"])
-            row.update(status="ok", n_valid=n_valid, n_points=int(field.valid.size),
-                       mean_iterations=round(float(field.meta.get("mean_iterations", 0.0)), 3),
-                       strategy=field.meta.get("initial_guess_strategy"))
             if console is not None:
-                console.print(f"{output}: {n_valid} of {field.valid.size} points valid, {result.seconds:.2f} s")
+                console.print(f"{output}: {rows[frame]['n_valid']} of {field.valid.size} points valid, "
+                              f"{result.seconds:.2f} s")
+            return
         rows[frame] = row
-        write_summary(complete=False)
+        _replace_text(summary_path, json.dumps(summary(complete=False), indent=2) + "\n")
 
     mask_data = None if mask_image is None else mask_image.data
+    refiner = ChunkRefiner(None)
     if len(done) < len(images):
         with connect(scheduler, jobs=jobs, threads=threads, report=_report(quiet)) as client:
+            refiner.client = client
             if refresh == 1:
                 label = f"correlate ({options.method}, {len(images)} images, points in chunks on the cluster)"
                 with progress_bar(label, quiet=quiet) as callback:
                     correlate_sequence(reference_image.data, [PathLoader(str(path)) for path in images], options,
                                        reference_mode=reference_mode, mask=mask_data, on_result=write,
-                                       progress=callback, refiner=ChunkRefiner(client))
+                                       progress=callback, refiner=refiner)
             else:
                 label = f"correlate ({options.method}, {len(images) - len(done)} images on the cluster)"
                 with progress_bar(label, quiet=quiet) as callback:
