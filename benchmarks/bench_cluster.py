@@ -8,7 +8,9 @@ tables on stdout (needs ``pip install 'dicpipe[cluster]'``):
   ``--threads 1``) and on a LocalCluster of 2 workers x 1 thread (:func:`correlate_frames`,
   as ``--scheduler local --jobs 2 --threads 1``), side by side in one run, after one
   warm-up pair in each process (the compiled kernels load once per process); frames per
-  second and their ratio; the fields must be identical.
+  second and their ratio, the cores each run got (its CPU seconds over its wall time: on a
+  shared machine two workers can get less than two cores) and the mean time per frame; the
+  fields must be identical.
 - ``overhead``: scheduling cost of empty tasks on the same cluster: one task at a time
   (submit, wait for its result: the latency a frame pays) and many at once (the amortised
   cost per task).
@@ -77,6 +79,11 @@ def _current_rss_mb() -> float:
         return int(handle.read().split()[1]) * resource.getpagesize() / 2**20
 
 
+def _cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 def _nothing(value=None):
     return value
 
@@ -114,13 +121,15 @@ def main() -> None:
             resident = client.run(_current_rss_mb)
             with threads.thread_budget(1):
                 correlate_sequence(reference, [PathLoader(str(warmup_path))], options)
-                tick = time.perf_counter()
+                tick, cpu = time.perf_counter(), _cpu_seconds()
                 serial = correlate_sequence(reference, [PathLoader(str(p)) for p in frame_paths], options)
                 serial_seconds = time.perf_counter() - tick
-            tick = time.perf_counter()
+                serial_cores = (_cpu_seconds() - cpu) / serial_seconds
+            tick, cpu = time.perf_counter(), sum(client.run(_cpu_seconds).values())
             on_cluster = correlate_frames(client, str(reference_path), reference, [str(p) for p in frame_paths],
                                           options)
             cluster_seconds = time.perf_counter() - tick
+            cluster_cores = (sum(client.run(_cpu_seconds).values()) - cpu) / cluster_seconds
             identical = all(np.array_equal(a.field.u, b.field.u, equal_nan=True)
                             and np.array_equal(a.field.v, b.field.v, equal_nan=True)
                             for a, b in zip(serial, on_cluster))
@@ -129,10 +138,13 @@ def main() -> None:
         n_points = int(serial[0].field.valid.size)
         table(f"throughput: {args.frames} frames of {args.size} x {args.size} px, fixed mode, subset 31, step 5 "
               f"({n_points} points per frame)",
-              ["run", "seconds", "frames per second", "ratio to serial", "fields identical"],
-              [["serial, --threads 1", serial_seconds, args.frames / serial_seconds, 1.0, "-"],
+              ["run", "seconds", "frames per second", "ratio to serial", "cores used (CPU s / wall s)",
+               "mean s per frame", "fields identical"],
+              [["serial, --threads 1", serial_seconds, args.frames / serial_seconds, 1.0, serial_cores,
+                _mean_frame_seconds(serial), "-"],
                ["LocalCluster 2 workers x 1 thread", cluster_seconds, args.frames / cluster_seconds,
-                serial_seconds / cluster_seconds, "yes" if identical else "NO"]])
+                serial_seconds / cluster_seconds, cluster_cores, _mean_frame_seconds(on_cluster),
+                "yes" if identical else "NO"]])
         table("overhead: empty tasks on the same cluster", ["how", "tasks", "ms per task"], overhead)
         need = _pair_bytes(reference, options)
         pair_mb = sum(need.values()) / 2**20
@@ -142,6 +154,10 @@ def main() -> None:
                                           "peak - warm-up", "one pair: images + interpolant + gradients"], rows)
         print(f"\none pair: images {need['images'] / 2**20:.1f} MB, interpolant {need['interpolant'] / 2**20:.1f} MB "
               f"({options.resolved()['interpolation']}), reference gradients {need['gradients'] / 2**20:.1f} MB")
+
+
+def _mean_frame_seconds(results) -> float:
+    return float(np.mean([result.seconds for result in results]))
 
 
 def _budget_of_one() -> None:
