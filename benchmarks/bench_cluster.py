@@ -10,7 +10,8 @@ tables on stdout (needs ``pip install 'dicpipe[cluster]'``):
   warm-up pair in each process (the compiled kernels load once per process); frames per
   second and their ratio, the cores each run got (its CPU seconds over its wall time: on a
   shared machine two workers can get less than two cores) and the mean time per frame; the
-  fields must be identical.
+  fields must be identical. For comparison, the same frames with the ``--jobs 2`` process
+  pool (two processes without Dask, the pool's start and kernel loading included).
 - ``overhead``: scheduling cost of empty tasks on the same cluster: one task at a time
   (submit, wait for its result: the latency a frame pays) and many at once (the amortised
   cost per task).
@@ -125,6 +126,11 @@ def main() -> None:
                 serial = correlate_sequence(reference, [PathLoader(str(p)) for p in frame_paths], options)
                 serial_seconds = time.perf_counter() - tick
                 serial_cores = (_cpu_seconds() - cpu) / serial_seconds
+            # the process pool of --jobs 2 (no Dask): what two processes get on this machine
+            tick = time.perf_counter()
+            with threads.thread_budget(2):
+                pool = correlate_sequence(reference, [PathLoader(str(p)) for p in frame_paths], options, jobs=2)
+            pool_seconds = time.perf_counter() - tick
             tick, cpu = time.perf_counter(), sum(client.run(_cpu_seconds).values())
             on_cluster = correlate_frames(client, str(reference_path), reference, [str(p) for p in frame_paths],
                                           options)
@@ -142,6 +148,8 @@ def main() -> None:
                "mean s per frame", "fields identical"],
               [["serial, --threads 1", serial_seconds, args.frames / serial_seconds, 1.0, serial_cores,
                 _mean_frame_seconds(serial), "-"],
+               ["--jobs 2 process pool, 1 thread each (no Dask; its start included)", pool_seconds,
+                args.frames / pool_seconds, serial_seconds / pool_seconds, "-", _mean_frame_seconds(pool), "-"],
                ["LocalCluster 2 workers x 1 thread", cluster_seconds, args.frames / cluster_seconds,
                 serial_seconds / cluster_seconds, cluster_cores, _mean_frame_seconds(on_cluster),
                 "yes" if identical else "NO"]])

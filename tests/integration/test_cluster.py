@@ -214,3 +214,30 @@ def test_a_worker_killed_during_a_run_changes_nothing(frames, client):
         assert_identical(a.field, b.field)
     client.wait_for_workers(2)
     assert killed[0] not in client.run(os.getpid).values()  # the nanny started a new worker
+
+
+@pytest.mark.slow
+def test_the_paper_study_on_a_cluster_gives_the_same_table(tmp_path):
+    import csv
+    import shutil
+
+    if shutil.which("sh") is None:
+        pytest.skip("needs a POSIX sh")
+    env = dict(os.environ)
+    env["PATH"] = os.path.dirname(sys.executable) + os.pathsep + env.get("PATH", "")
+    env.pop("DICPIPE", None)
+    tables = {}
+    for name, extra in (("serial", []), ("cluster", ["--scheduler", "local", "--jobs", "2"])):
+        outcome = subprocess.run(["sh", str(REPO / "examples" / "paper_study.sh"), "--quick", "--no-figures",
+                                  "--variants", "basic extended", "--work", str(tmp_path / name), *extra],
+                                 capture_output=True, text=True, env=env, cwd=REPO, check=False)
+        assert outcome.returncode == 0, outcome.stderr[-3000:]
+        with open(tmp_path / name / "study.csv", newline="", encoding="utf-8") as handle:
+            tables[name] = list(csv.DictReader(handle))
+    assert (tmp_path / "cluster" / "batch-score.txt").read_text().count("\n") == 4  # 2 variants x 2 subsets
+    assert len(tables["serial"]) == len(tables["cluster"]) == 4
+    for serial, cluster in zip(tables["serial"], tables["cluster"]):
+        assert serial.keys() == cluster.keys()
+        timing = {key for key in serial if key in ("cost.seconds_per_subset", "cost.total_seconds")}
+        assert {k: v for k, v in serial.items() if k not in timing} == {k: v for k, v in cluster.items()
+                                                                         if k not in timing}
