@@ -23,6 +23,7 @@ nav:
       - score: commands/score.md
       - export and plot: commands/export-plot.md
       - demo: commands/demo.md
+      - batch: commands/batch.md
   - Methods:
       - Extended DIC: extended-dic.md
       - Backgrounds and seeds: failures.md
@@ -33,5 +34,6 @@ nav:
   - Running it:
       - Performance: performance.md
       - Threads and start-up: threads.md
+      - On a cluster (Dask): cluster.md
       - Bad input and faults: faults.md
       - Dependencies: dependencies.md

@@ -36,6 +36,10 @@
 #          (used by tests/integration/test_paper_study.py).
 # --variants "NAME ...": run (and tabulate) only these variants, e.g. --variants "basic extended".
 # --no-figures: skip dicpipe plot (it needs matplotlib: pip install 'dicpipe[plot]').
+# --scheduler local|tcp://HOST:PORT: run the cases' commands on a Dask cluster (pip install
+#          'dicpipe[cluster]'; docs/cluster.md) with dicpipe batch, in three rounds (correlate, strain,
+#          score; the files of each round in DIR/batch-*.txt); the same cases and the same table as a
+#          serial run. --jobs N: the worker processes of --scheduler local (default 2).
 # DICPIPE=path/to/dicpipe overrides the command. Exit status 1 if any case failed (the others are kept).
 set -eu
 
@@ -43,10 +47,18 @@ quick=0
 figures=1
 only_variants=""
 work=study-work
+scheduler=""
+jobs=2
 while [ $# -gt 0 ]; do
     case "$1" in
         --quick) quick=1 ;;
         --no-figures) figures=0 ;;
+        --scheduler)
+            [ $# -ge 2 ] || { echo "Error: --scheduler needs local or tcp://HOST:PORT." >&2; exit 2; }
+            shift; scheduler="$1" ;;
+        --jobs)
+            [ $# -ge 2 ] || { echo "Error: --jobs needs a number of worker processes." >&2; exit 2; }
+            shift; jobs="$1" ;;
         --variants)
             [ $# -ge 2 ] || { echo "Error: --variants needs a list of variant names." >&2; exit 2; }
             shift; only_variants=$(echo "$1" | tr ',' ' ') ;;
@@ -54,7 +66,7 @@ while [ $# -gt 0 ]; do
             [ $# -ge 2 ] || { echo "Error: --work needs a folder." >&2; exit 2; }
             shift; work="$1" ;;
         -h|--help) awk 'NR == 1 { next } /^#/ { sub(/^# ?/, ""); print; next } { exit }' "$0"; exit 0 ;;
-        *) echo "Error: unknown option $1 (use --quick, --work DIR, --variants LIST or --no-figures)." >&2; exit 2 ;;
+        *) echo "Error: unknown option $1 (use --quick, --work DIR, --variants LIST, --no-figures, --scheduler ADDRESS or --jobs N)." >&2; exit 2 ;;
     esac
     shift
 done
@@ -137,6 +149,15 @@ log="$work/cases.log"
 failed=0
 start=$(date +%s)
 
+# With --scheduler the cases' command lines are collected into one batch file per round and run by
+# dicpipe batch (the rounds in order: each needs the files of the one before).
+queued=""
+if [ -n "$scheduler" ]; then
+    for round in correlate strain score; do : > "$work/batch-$round.txt"; done
+fi
+# quote ARG: ARG in single quotes for a batch row (split as a shell splits it)
+quote() { printf "'%s'" "$(printf '%s' "$1" | sed "s/'/'\\\\''/g")"; }
+
 # images_for SIZE VARIANT: the folder of the image set (simulated on first use); the *-8bit variants
 # use the same pattern and field quantised to 8 bits (256 grey levels, as the paper's images)
 images_for() {
@@ -160,6 +181,29 @@ for size in $sizes; do
             case_id="$size-s$step-$subset-$variant"
             base="$work/results/$case_id"
             [ -f "$base.csv" ] && continue
+            if [ -n "$scheduler" ]; then
+                # the same command lines as below, queued for dicpipe batch
+                if [ ! -f "$base.npz" ]; then
+                    echo "correlate $(quote "$images/reference.tif") $(quote "$images/deformed.tif")" \
+                        "-o $(quote "$base.npz") $(options_for "$variant") --subset-size $subset --step $step" \
+                        "--search-radius $radius --overwrite --quiet" >> "$work/batch-correlate.txt"
+                fi
+                strain_opts=""
+                for strain_method in $(strain_methods_for "$size" "$variant"); do
+                    strain_file="$base-$strain_method.npz"
+                    if [ ! -f "$strain_file" ]; then
+                        echo "strain $(quote "$base.npz") -o $(quote "$strain_file") --method $strain_method" \
+                            "--overwrite --quiet" >> "$work/batch-strain.txt"
+                    fi
+                    strain_opts="$strain_opts --strain $(quote "$strain_file")"
+                done
+                rm -f "$base.csv.part"
+                echo "score $(quote "$base.npz") --truth $(quote "$images/truth.json")$strain_opts --label $variant" \
+                    "-o $(quote "$base.json") --append $(quote "$base.csv.part") --overwrite --quiet" \
+                    >> "$work/batch-score.txt"
+                queued="$queued $case_id"
+                continue
+            fi
             case_start=$(date +%s)
             ok=1
             if [ ! -f "$base.npz" ]; then
@@ -194,6 +238,23 @@ for size in $sizes; do
         done
     done
 done
+if [ -n "$scheduler" ] && [ -n "$queued" ]; then
+    for round in correlate strain score; do
+        [ -s "$work/batch-$round.txt" ] || continue
+        # a failed row is reported by dicpipe batch; its case is found missing below
+        "$DICPIPE" batch "$work/batch-$round.txt" --scheduler "$scheduler" --jobs "$jobs" --quiet >/dev/null || true
+    done
+    for case_id in $queued; do
+        base="$work/results/$case_id"
+        if [ -f "$base.csv.part" ]; then
+            mv "$base.csv.part" "$base.csv"
+            echo "$case_id batch" >> "$log"
+        else
+            echo "case $case_id failed (see the message above); the other cases go on." >&2
+            failed=1
+        fi
+    done
+fi
 end=$(date +%s)
 echo "cases done in $((end - start)) s (this run; seconds per case in $log)" >&2
 

@@ -238,6 +238,6 @@ def test_the_paper_study_on_a_cluster_gives_the_same_table(tmp_path):
     assert len(tables["serial"]) == len(tables["cluster"]) == 4
     for serial, cluster in zip(tables["serial"], tables["cluster"]):
         assert serial.keys() == cluster.keys()
-        timing = {key for key in serial if key in ("cost.seconds_per_subset", "cost.total_seconds")}
+        timing = {key for key in serial if key.startswith("cost.") and "second" in key}
         assert {k: v for k, v in serial.items() if k not in timing} == {k: v for k, v in cluster.items()
                                                                          if k not in timing}
