@@ -137,7 +137,8 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
     from dicpipe.cluster import ChunkRefiner, PathLoader, connect, correlate_frames
     from dicpipe.correlate.checks import check_seed_point
     from dicpipe.correlate.sequence import correlate_sequence, parse_reference_mode
-    from dicpipe.io.atomic import atomic_outputs, check_output_folder, check_outputs, written_outputs
+    from dicpipe.io.atomic import (atomic_outputs, check_output_folder, check_outputs, raise_recorded_interrupt,
+                                   written_outputs)
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image, sha256_file
     from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
@@ -217,6 +218,10 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
             field.meta["cluster"] = {"scheduler": scheduler, "chunks_so_far": refiner.chunks_done}
             try:
                 save_result(output, field)
+            except Exception:
+                # a signal that broke the write (e.g. inside the zip writer) is reported as what it is
+                raise_recorded_interrupt()
+                raise
             finally:
                 # also when interrupted: the summary lists the frame exactly when its file was written
                 if output in written_outputs():
