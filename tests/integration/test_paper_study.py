@@ -143,7 +143,8 @@ def test_rerun_skips_finished_cases(quick_run):
 def test_unknown_option_is_one_sentence(tmp_path):
     outcome = _run("--fast", "--work", str(tmp_path / "w"))
     assert outcome.returncode == 2
-    assert outcome.stderr.strip() == "Error: unknown option --fast (use --quick, --work DIR, --variants LIST or --no-figures)."
+    assert outcome.stderr.strip() == ("Error: unknown option --fast (use --quick, --work DIR, --variants LIST, "
+                                     "--no-figures, --scheduler ADDRESS or --jobs N).")
     assert not (tmp_path / "w").exists()
 
 
