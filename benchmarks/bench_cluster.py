@@ -1,6 +1,6 @@
 """Benchmark of dicpipe on a Dask cluster (dicpipe.cluster, ``--scheduler``).
 
-Run ``python benchmarks/bench_cluster.py [--frames 12] [--size 1000]``; it prints three
+Run ``python benchmarks/bench_cluster.py [--frames 12] [--size 1000]``; it prints four
 tables on stdout (needs ``pip install 'dicpipe[cluster]'``):
 
 - ``throughput``: a fixed-mode sequence of synthetic speckle frames (subset 31, step 5),
@@ -15,6 +15,8 @@ tables on stdout (needs ``pip install 'dicpipe[cluster]'``):
 - ``overhead``: scheduling cost of empty tasks on the same cluster: one task at a time
   (submit, wait for its result: the latency a frame pays) and many at once (the amortised
   cost per task).
+- ``cores``: a pure-Python loop alone and in two processes at once: the throughput ratio
+  two processes can reach on this machine at this moment, whatever dicpipe does.
 - ``memory``: each worker's peak resident memory after the sequence, against what one
   frame pair needs (the two images, the deformed image's interpolant and the reference
   gradients) and the worker's resident memory after its warm-up pair.
@@ -106,8 +108,9 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=12)
     parser.add_argument("--size", type=int, default=1000)
     parser.add_argument("--tasks", type=int, default=400, help="empty tasks for the overhead table")
+    parser.add_argument("--interpolation", default=None, help="of the deformed image (default: dicpipe's)")
     args = parser.parse_args()
-    options = CorrelateOptions(subset_size=31, step=5)
+    options = CorrelateOptions(subset_size=31, step=5, interpolation=args.interpolation)
     with tempfile.TemporaryDirectory() as scratch:
         reference_path, frame_paths = write_frames(Path(scratch), args.size, args.frames + 1)
         warmup_path, frame_paths = frame_paths[-1], frame_paths[:-1]
@@ -142,8 +145,8 @@ def main() -> None:
             peaks = client.run(_peak_rss_mb)
             overhead = _overhead(client, args.tasks)
         n_points = int(serial[0].field.valid.size)
-        table(f"throughput: {args.frames} frames of {args.size} x {args.size} px, fixed mode, subset 31, step 5 "
-              f"({n_points} points per frame)",
+        table(f"throughput: {args.frames} frames of {args.size} x {args.size} px, fixed mode, subset 31, step 5, "
+              f"{options.resolved()['interpolation']} ({n_points} points per frame)",
               ["run", "seconds", "frames per second", "ratio to serial", "cores used (CPU s / wall s)",
                "mean s per frame", "fields identical"],
               [["serial, --threads 1", serial_seconds, args.frames / serial_seconds, 1.0, serial_cores,
@@ -154,6 +157,8 @@ def main() -> None:
                 serial_seconds / cluster_seconds, cluster_cores, _mean_frame_seconds(on_cluster),
                 "yes" if identical else "NO"]])
         table("overhead: empty tasks on the same cluster", ["how", "tasks", "ms per task"], overhead)
+        table("cores this machine gives this run: the same pure-Python loop (no dicpipe, no Dask)",
+              ["run", "seconds", "throughput ratio"], _cores_available())
         need = _pair_bytes(reference, options)
         pair_mb = sum(need.values()) / 2**20
         rows = [[address.rsplit(":", 1)[-1], resident[address], peaks[address], peaks[address] - resident[address],
@@ -166,6 +171,27 @@ def main() -> None:
 
 def _mean_frame_seconds(results) -> float:
     return float(np.mean([result.seconds for result in results]))
+
+
+def _spin(_=None) -> float:
+    tick = time.perf_counter()
+    total = 0
+    for k in range(20_000_000):
+        total += k
+    return time.perf_counter() - tick
+
+
+def _cores_available() -> list[list]:
+    """A pure-Python loop alone and in two processes at once: the throughput two processes get here."""
+    import multiprocessing
+
+    alone = _spin()
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.map(_spin, [0, 1])  # start both processes first
+        tick = time.perf_counter()
+        pool.map(_spin, [0, 1], chunksize=1)
+        both = time.perf_counter() - tick
+    return [["one loop alone", alone, 1.0], ["two loops in two processes at once", both, 2 * alone / both]]
 
 
 def _budget_of_one() -> None:
