@@ -28,6 +28,7 @@ nav:
       - extensometer: commands/extensometer.md
       - profile: commands/profile.md
       - demo: commands/demo.md
+      - batch: commands/batch.md
   - Methods:
       - Extended DIC: extended-dic.md
       - Backgrounds and seeds: failures.md
@@ -39,5 +40,6 @@ nav:
   - Running it:
       - Performance: performance.md
       - Threads and start-up: threads.md
+      - On a cluster (Dask): cluster.md
       - Bad input and faults: faults.md
       - Dependencies: dependencies.md

@@ -504,6 +504,10 @@ CORRELATE = Registry("correlate", (
     Setting("roi_polygon", str, None, scope=COMMAND, metavar="'X,Y X,Y ...'",
             help="Measure only inside this polygon (at least 3 vertices, px, pixel centres at whole numbers): a "
                  "pixel is in it when its centre is inside or on the boundary."),
+    Setting("scheduler", str, None, scope=COMMAND, metavar="local|tcp://HOST:PORT",
+            help="Run on a Dask cluster (pip install 'dicpipe[cluster]'; docs/cluster.md): local starts --jobs worker "
+                 "processes of --threads threads each, tcp://HOST:PORT uses a running scheduler. Sequences: one task "
+                 "per image (fixed, every:N); incremental sequences and single pairs: the points in chunks."),
     Setting("scale", Path, None, scope=COMMAND, metavar="SCALE.json",
             help="Scale from dicpipe calibrate, recorded in the result's meta (export, maps, score and the gauges "
                  "then give lengths in its unit)."),

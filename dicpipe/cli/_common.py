@@ -107,6 +107,15 @@ def with_settings(registry) -> Callable[[Callable], Callable]:
     return decorate
 
 
+SUMMARY_NAME = "sequence.json"  # a sequence's summary in its -o folder (correlate, and on a cluster)
+
+
+def sys_stderr(line: str) -> None:
+    """One line on stderr, flushed (a failed frame's ``path: reason``)."""
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+
+
 def stderr_console():
     """A rich console on stderr (stdout stays clean for data)."""
     from rich.console import Console

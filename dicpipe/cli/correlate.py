@@ -27,12 +27,11 @@ from typing import Annotated, Optional
 
 import typer
 
-from dicpipe.cli._common import (OverwriteOption, QuietOption, ThreadsOption, handle_errors, progress_bar,
-                                 stderr_console, with_settings, with_thread_budget)
+from dicpipe.cli._common import (SUMMARY_NAME, OverwriteOption, QuietOption, ThreadsOption, handle_errors,
+                                 progress_bar, stderr_console, sys_stderr, with_settings, with_thread_budget)
 from dicpipe.errors import ParameterError
 from dicpipe.settings import CORRELATE
 
-SUMMARY_NAME = "sequence.json"
 _GLOB_CHARACTERS = re.compile(r"[*?\[]")
 
 
@@ -87,6 +86,7 @@ def command(
     from dicpipe.units import resolve_scale
 
     image_scale = resolve_scale(settings["scale"], settings["pixel_size"])
+    scheduler = settings["scheduler"]
     # a mistyped path is the commonest error: refused before NumPy and OpenCV load
     check_input_file(reference)
     if settings["mask"] is not None:
@@ -106,6 +106,10 @@ def command(
     from dicpipe.io.frames import expand_inputs
 
     reference, images, from_container = expand_inputs(reference, images, reference_index=reference_index)
+    if scheduler is not None:  # the same outputs, the work on a Dask cluster (dicpipe/cli/_cluster.py)
+        _on_cluster(reference, images, pattern_given, output, options, settings, from_container=from_container,
+                    image_scale=image_scale, threads=threads, overwrite=overwrite, quiet=quiet, scheduler=scheduler)
+        return
     pattern_given = pattern_given or from_container
     mask = MaskSpec.from_options(mask, roi_polygon, auto_mask)
     if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
@@ -124,6 +128,25 @@ def command(
         raise ParameterError(msg)
     _sequence(reference, images, output, options, mask=mask, reference_mode=reference_mode, jobs=jobs,
               overwrite=overwrite, quiet=quiet, resume=resume, image_scale=image_scale)
+
+
+def _on_cluster(reference, images, pattern_given: bool, output: Path, options, settings: dict, *,
+                from_container: bool, image_scale, threads, overwrite: bool, quiet: bool, scheduler: str) -> None:
+    """``--scheduler``: image files (and a --mask file) measured on a Dask cluster."""
+    unsupported = [name for name, given in (("a video or stack", from_container),
+                                            ("--roi-polygon", settings["roi_polygon"] is not None),
+                                            ("--auto-mask", settings["auto_mask"]),
+                                            ("--scale/--pixel-size", image_scale is not None)) if given]
+    if unsupported:
+        msg = (f"--scheduler runs image files with --mask or --roi; {' and '.join(unsupported)} "
+               f"run without --scheduler.")
+        raise ParameterError(msg)
+    from dicpipe.cli._cluster import correlate as correlate_on_cluster
+
+    correlate_on_cluster(reference.path, [image.path for image in images], pattern_given, output, options,
+                         mask=settings["mask"], reference_mode=settings["reference_mode"], jobs=settings["jobs"],
+                         threads=threads, overwrite=overwrite, quiet=quiet, resume=settings["resume"],
+                         scheduler=scheduler)
 
 
 def _pair(reference: Path, deformed: Path, output: Path, options, *, mask, overwrite: bool,
@@ -281,8 +304,3 @@ def _sequence(reference, images: list, folder: Path, options, *, mask,
              f"the other results are in {folder}.")
 
 
-def sys_stderr(line: str) -> None:
-    import sys
-
-    sys.stderr.write(line + "\n")
-    sys.stderr.flush()

@@ -25,6 +25,7 @@ COMMANDS = {
     "extensometer": "extensometer",
     "profile": "profile",
     "inspect": "inspect",
+    "batch": "batch",
 }
 
 app = typer.Typer(

@@ -91,8 +91,8 @@ def _check_inputs(reference, deformed, mask) -> tuple[np.ndarray, np.ndarray, np
 
 
 def prepare_guess_state(reference: np.ndarray, deformed: np.ndarray, options: CorrelateOptions | None = None, *,
-                        mask: np.ndarray | None = None, progress: Callable[[int, int], None] | None = None
-                        ) -> tuple[GuessState, PointChecks, dict]:
+                        mask: np.ndarray | None = None, progress: Callable[[int, int], None] | None = None,
+                        refiner: Callable | None = None) -> tuple[GuessState, PointChecks, dict]:
     """Everything before the initial guesses: checks, grid, prefilter, point checks, solver.
 
     Returns the :class:`~dicpipe.correlate.guesses.state.GuessState` (the candidates with
@@ -124,7 +124,7 @@ def prepare_guess_state(reference: np.ndarray, deformed: np.ndarray, options: Co
     candidates = status == Status.OK
     if options.method == "extended":
         solver = ExtendedSolver(reference, deformed, grid.x.ravel(), grid.y.ravel(), border=border, roi=grid.roi,
-                                options=options, resolved=resolved, timings=timings)
+                                options=options, resolved=resolved, timings=timings, refiner=refiner)
     else:
         solver = BasicSolver(reference, deformed, grid.x.ravel(), grid.y.ravel(), border=border, options=options)
     state = GuessState(reference=reference, deformed=deformed, border=border, grid=grid, candidates=candidates,
@@ -163,7 +163,8 @@ def _start(state: GuessState, initial_field) -> str:
 def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: CorrelateOptions | None = None,
                    *, mask: np.ndarray | None = None,
                    initial_field: DisplacementField | Sequence[DisplacementField] | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> DisplacementField:
+                   progress: Callable[[int, int], None] | None = None,
+                   refiner: Callable | None = None) -> DisplacementField:
     """Measure the displacement field between two images (Basic or Extended DIC).
 
     Parameters
@@ -183,6 +184,12 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         when too few guesses hold (:mod:`dicpipe.correlate.guesses.initial_field`).
     progress : callable, optional
         ``progress(done, total)``, called as the work advances.
+    refiner : callable, optional
+        Extended DIC: ``refiner(reference, deformed, interpolation, border)``, called once
+        with the (prefiltered) float32 images, returns a function with the signature of
+        :func:`~dicpipe.correlate.icgn.refine_points` used in its place, e.g. one that
+        refines the points in chunks on a cluster (:mod:`dicpipe.cluster`). Since each
+        point's refinement is independent of the others, the result is the same.
 
     Returns
     -------
@@ -210,7 +217,8 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
     (-1.0, 2.0)
     """
     started = time.perf_counter()
-    state, checks, background = prepare_guess_state(reference, deformed, options, mask=mask, progress=progress)
+    state, checks, background = prepare_guess_state(reference, deformed, options, mask=mask, progress=progress,
+                                                    refiner=refiner)
     strategy = _start(state, initial_field)
     state.waves += state.propagate_from_solved()
     if strategy == "seeded":

@@ -286,7 +286,8 @@ def _load(loader: FrameLoader, shape: tuple[int, int]) -> np.ndarray:
 
 
 def correlate_frame(reference: np.ndarray, image: np.ndarray, options, *, mask: np.ndarray | None = None,
-                    initial_field=None, progress: Callable[[int, int], None] | None = None) -> DisplacementField:
+                    initial_field=None, progress: Callable[[int, int], None] | None = None,
+                    refiner: Callable | None = None) -> DisplacementField:
     """One image of a sequence against its reference: :func:`~dicpipe.correlate.pipeline.correlate_pair`.
 
     The image's own warnings are silenced (the sequence reports a background once). A plain
@@ -294,7 +295,8 @@ def correlate_frame(reference: np.ndarray, image: np.ndarray, options, *, mask: 
     """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return correlate_pair(reference, image, options, mask=mask, progress=progress, initial_field=initial_field)
+        return correlate_pair(reference, image, options, mask=mask, progress=progress, initial_field=initial_field,
+                              refiner=refiner)
 
 
 def _fixed_worker(reference: np.ndarray, loader: FrameLoader, options, mask) -> tuple:
@@ -448,11 +450,12 @@ def _accumulated_meta(field: DisplacementField, relative: DisplacementField, fir
     meta["accumulation"]["increment_material_mask"] = True
 
 
-def _measure(references: _References, image: np.ndarray, index: int, options, mask, progress: _Progress):
+def _measure(references: _References, image: np.ndarray, index: int, options, mask, progress: _Progress,
+             refiner: Callable | None = None):
     """Image ``index`` against the current reference: ``(total field, relative field, guess)``."""
     frame_options, frame_mask, guess = references.frame_inputs(options, mask, image.shape)
     relative = correlate_frame(references.image, image, frame_options, mask=frame_mask, initial_field=guess,
-                               progress=progress.frame(index))
+                               progress=progress.frame(index), refiner=refiner)
     field = relative if references.total is None else accumulate(references.total, relative)
     return field, relative, guess
 
@@ -461,7 +464,8 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
                        reference_mode: str = "fixed", mask: np.ndarray | None = None, jobs: int = 1,
                        on_result: Callable[[FrameResult], None] | None = None,
                        progress: Callable[[int, int], None] | None = None,
-                       completed: dict[int, DisplacementField] | None = None) -> list[FrameResult]:
+                       completed: dict[int, DisplacementField] | None = None,
+                       refiner: Callable | None = None) -> list[FrameResult]:
     """Measure a sequence of images against a reference (fixed, incremental or every:N).
 
     Parameters
@@ -495,6 +499,10 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
         measured again, nor passed to ``on_result``, but seed their successors exactly as
         in the run that measured them, so a resumed sequence gives the same fields as one
         that was never interrupted.
+    refiner : callable, optional
+        Passed to :func:`~dicpipe.correlate.pipeline.correlate_pair` for the images measured
+        one after another (e.g. to refine each image's points in chunks on a cluster,
+        :mod:`dicpipe.cluster`).
 
     Returns
     -------
@@ -536,7 +544,7 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
         started = time.perf_counter()
         try:
             image = _load(loader, reference.shape)
-            field, relative, guess = _measure(references, image, index, options, mask, tracker)
+            field, relative, guess = _measure(references, image, index, options, mask, tracker, refiner)
         except DicpipeError as exc:
             emit(FrameResult(index=index, field=None, error=str(exc).rstrip("."), reference=references.index,
                              seconds=time.perf_counter() - started))

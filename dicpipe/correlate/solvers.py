@@ -70,7 +70,8 @@ class ExtendedSolver:
     extended = True
 
     def __init__(self, reference: np.ndarray, deformed: np.ndarray, flat_x: np.ndarray, flat_y: np.ndarray, *,
-                 border: int, roi: tuple[int, int, int, int], options, resolved: dict, timings: dict) -> None:
+                 border: int, roi: tuple[int, int, int, int], options, resolved: dict, timings: dict,
+                 refiner: Callable | None = None) -> None:
         # IC-GN and its interpolants load OpenCV, SciPy and numba: deferred so that the CLI's
         # --help and usage errors, which import the pipeline, load no numerical library
         from dicpipe.correlate.icgn import IcgnOptions, prepare_reference, refine_points
@@ -87,6 +88,8 @@ class ExtendedSolver:
         tick = time.perf_counter()
         self.interpolant = build_interpolant(deformed, resolved["interpolation"]).without_border(border)
         timings["interpolant"] = time.perf_counter() - tick
+        if refiner is not None:  # e.g. IC-GN in chunks on a cluster (correlate_pair's refiner)
+            self._refine_points = refiner(reference, deformed, resolved["interpolation"], border)
         # Propagation refines in many waves: the reference gradients are then computed once
         # for the whole image (PreparedReference) instead of once per call. When the ROI covers
         # most of the image they are computed once here, for the first refinement too (which
