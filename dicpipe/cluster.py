@@ -299,7 +299,7 @@ def correlate_frames(client, reference_path: str, reference: np.ndarray, frame_p
         In frame order, as :func:`~dicpipe.correlate.sequence.correlate_sequence`.
     """
     from dicpipe.correlate.pipeline import CorrelateOptions
-    from dicpipe.correlate.sequence import FrameResult, _report_background, parse_reference_mode
+    from dicpipe.correlate.sequence import parse_reference_mode
 
     options = CorrelateOptions() if options is None else options
     refresh = parse_reference_mode(reference_mode)
@@ -310,28 +310,40 @@ def correlate_frames(client, reference_path: str, reference: np.ndarray, frame_p
     if completed and refresh is not None:
         msg = f"Completed images can be kept only in fixed mode, not in {reference_mode} mode."
         raise ParameterError(msg)
-    n_frames = len(frame_paths)
-    if n_frames == 0:
+    if len(frame_paths) == 0:
         msg = "The sequence has no deformed image."
         raise ParameterError(msg)
     mask_future = None if mask is None else client.scatter(np.asarray(mask), broadcast=True, hash=False)
     current = _Reference(str(reference_path), options, mask_future, np.asarray(reference).shape)
-    results: list = []
-    futures: dict[int, object] = {}
-    arrived: dict[int, tuple] = {}
-    state = {"background": False, "since_refresh": 0, "frontier": 0}
-    to_measure = [index for index in range(n_frames) if index not in completed]
+    run = _FrameRun(client, current, frame_paths, options, reference_mode, refresh, on_result, progress)
+    return run.fixed(completed) if refresh is None else run.every()
 
-    def submit(index: int) -> None:
+
+class _FrameRun:
+    """One :func:`correlate_frames` run: the frames' tasks, and their results emitted in frame order."""
+
+    def __init__(self, client, current, frame_paths, options, reference_mode: str, refresh, on_result, progress):
+        self.client, self.current, self.frame_paths, self.options = client, current, frame_paths, options
+        self.reference_mode, self.refresh = reference_mode, refresh
+        self.on_result, self.progress = on_result, progress
+        self.n_frames = len(frame_paths)
+        self.results: list = []
+        self.futures: dict[int, object] = {}
+        self.background = False
+        self.since_refresh = 0
+        self.frontier = 0
+
+    def submit(self, index: int) -> None:
+        current = self.current
         if current.options is None:
-            futures[index] = None
+            self.futures[index] = None
             return
-        futures[index] = client.submit(measure_frame, current.path, str(frame_paths[index]), current.options,
-                                       current.mask, key=f"dicpipe-frame-{index}-{uuid.uuid4().hex}",
-                                       retries=1)
+        self.futures[index] = self.client.submit(measure_frame, current.path, str(self.frame_paths[index]),
+                                                 current.options, current.mask,
+                                                 key=f"dicpipe-frame-{index}-{uuid.uuid4().hex}", retries=1)
 
-    def outcome(index: int) -> tuple:
-        future = futures[index]
+    def outcome(self, index: int) -> tuple:
+        future = self.futures[index]
         if future is None:
             return None, "no valid point of the reference grid is left to follow", 0.0
         try:
@@ -341,61 +353,70 @@ def correlate_frames(client, reference_path: str, reference: np.ndarray, frame_p
         except Exception as exc:  # a worker lost too often, a bug: that frame fails, the others go on
             return None, _task_error(exc), 0.0
 
-    def emit(index: int, field, error, seconds) -> None:
+    def emit(self, index: int, field, error, seconds) -> None:
+        from dicpipe.correlate.sequence import FrameResult, _report_background
+
+        current = self.current
         if field is not None and current.total is not None:
             field = _accumulated(current.total, field)
         if field is not None:
-            field.meta["sequence"] = {"index": index, "reference_mode": reference_mode, "reference": current.index,
-                                      "seeded_from_previous": False, "seed_used": False}
-            state["background"] = _report_background(field, index, state["background"])
+            field.meta["sequence"] = {"index": index, "reference_mode": self.reference_mode,
+                                      "reference": current.index, "seeded_from_previous": False, "seed_used": False}
+            self.background = _report_background(field, index, self.background)
         result = FrameResult(index=index, field=field, error=error, reference=current.index, seconds=seconds)
-        results.append(result)
-        if on_result is not None:
-            on_result(result)
-        if field is not None and refresh is not None:
-            state["since_refresh"] += 1
-            if state["since_refresh"] >= refresh:
-                image_path = str(frame_paths[index])
-                current.refresh(index, image_path, field, options)
+        self.results.append(result)
+        if self.on_result is not None:
+            self.on_result(result)
+        if field is not None and self.refresh is not None:
+            self.since_refresh += 1
+            if self.since_refresh >= self.refresh:
+                current.refresh(index, str(self.frame_paths[index]), field, self.options)
                 if current.mask is not None:
-                    current.mask = client.scatter(current.mask, broadcast=True, hash=False)
-                state["since_refresh"] = 0
+                    current.mask = self.client.scatter(current.mask, broadcast=True, hash=False)
+                self.since_refresh = 0
 
-    if refresh is None:
+    def keep(self, index: int, field) -> None:
+        """A frame kept from an earlier run (``--resume``): listed, not measured, not passed to ``on_result``."""
+        from dicpipe.correlate.sequence import FrameResult
+
+        self.results.append(FrameResult(index=index, field=field, error=None, reference=-1, seconds=0.0))
+
+    def fixed(self, completed: dict) -> list:
+        """Fixed mode: every frame's task at once; results emitted in frame order as they arrive."""
         from distributed import as_completed
 
+        to_measure = [index for index in range(self.n_frames) if index not in completed]
         for index in to_measure:
-            submit(index)
-        next_index = 0
-        done = len(completed)
-        index_of = {futures[index].key: index for index in to_measure}
-        for future in as_completed([futures[index] for index in to_measure]):
+            self.submit(index)
+        arrived: dict[int, tuple] = {}
+        next_index, done = 0, len(completed)
+        index_of = {self.futures[index].key: index for index in to_measure}
+        for future in as_completed([self.futures[index] for index in to_measure]):
             index = index_of[future.key]
-            arrived[index] = outcome(index)
+            arrived[index] = self.outcome(index)
             done += 1
-            if progress is not None:
-                progress(done, n_frames)
-            while next_index < n_frames and (next_index in completed or next_index in arrived):
+            if self.progress is not None:
+                self.progress(done, self.n_frames)
+            while next_index < self.n_frames and (next_index in completed or next_index in arrived):
                 if next_index in completed:
-                    results.append(FrameResult(index=next_index, field=completed[next_index], error=None,
-                                               reference=-1, seconds=0.0))
+                    self.keep(next_index, completed[next_index])
                 else:
-                    emit(next_index, *arrived.pop(next_index))
+                    self.emit(next_index, *arrived.pop(next_index))
                 next_index += 1
-        while next_index < n_frames:  # trailing completed frames
-            results.append(FrameResult(index=next_index, field=completed[next_index], error=None, reference=-1,
-                                       seconds=0.0))
-            next_index += 1
-        return results
-    for index in range(n_frames):
-        # the frames still to measure against the current reference run together
-        while state["frontier"] < n_frames and state["frontier"] < index + refresh - state["since_refresh"]:
-            submit(state["frontier"])
-            state["frontier"] += 1
-        emit(index, *outcome(index))
-        if progress is not None:
-            progress(index + 1, n_frames)
-    return results
+        for index in range(next_index, self.n_frames):  # trailing completed frames
+            self.keep(index, completed[index])
+        return self.results
+
+    def every(self) -> list:
+        """every:N: the frames still to measure against the current reference run together."""
+        for index in range(self.n_frames):
+            while self.frontier < self.n_frames and self.frontier < index + self.refresh - self.since_refresh:
+                self.submit(self.frontier)
+                self.frontier += 1
+            self.emit(index, *self.outcome(index))
+            if self.progress is not None:
+                self.progress(index + 1, self.n_frames)
+        return self.results
 
 
 # --------------------------------------------------------------------------- the points of one pair in chunks

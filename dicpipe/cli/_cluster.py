@@ -130,22 +130,10 @@ def _ok_row(row: dict, field) -> dict:
             "strategy": field.meta.get("initial_guess_strategy")}
 
 
-def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mask: Path | None,
-              reference_mode: str, jobs: int, threads: int | None, overwrite: bool, quiet: bool, resume: bool,
-              scheduler: str) -> None:
-    from dicpipe.cli._common import SUMMARY_NAME, sys_stderr
-    from dicpipe.correlate.roi import read_mask_file
-    from dicpipe.cluster import ChunkRefiner, PathLoader, connect, correlate_frames
-    from dicpipe.correlate.checks import check_seed_point
-    from dicpipe.correlate.sequence import correlate_sequence, parse_reference_mode
-    from dicpipe.io.atomic import (atomic_outputs, check_output_folder, check_outputs, raise_recorded_interrupt,
-                                   written_outputs)
-    from dicpipe.io.fieldfiles import save_result
-    from dicpipe.io.images import read_image, sha256_file
-    from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
-    from dicpipe.threads import budget
+def _frame_outputs(folder: Path, images: list[Path], reference_mode: str, refresh, resume: bool) -> list[Path]:
+    """The result file of each image (``folder/<stem>.npz``), after the checks of the folder and names."""
+    from dicpipe.io.atomic import check_output_folder
 
-    refresh = parse_reference_mode(reference_mode)
     if refresh is not None and resume:
         msg = (f"--resume continues only --reference-mode fixed sequences; in {reference_mode} mode each image "
                f"depends on the one before, so run it again from the start.")
@@ -162,6 +150,45 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
                    f"give images with different names.")
             raise ParameterError(msg)
         seen[output] = image
+    return outputs
+
+
+def _measure_frames(client, refiner, reference: Path, reference_data, images: list[Path], options, *,
+                    reference_mode: str, mask, write, done: dict, quiet: bool) -> None:
+    """The frames on the cluster: incremental with each pair's points in chunks, else one task per frame."""
+    from dicpipe.cluster import PathLoader, correlate_frames
+    from dicpipe.correlate.sequence import correlate_sequence, parse_reference_mode
+
+    if parse_reference_mode(reference_mode) == 1:
+        label = f"correlate ({options.method}, {len(images)} images, points in chunks on the cluster)"
+        with progress_bar(label, quiet=quiet) as callback:
+            correlate_sequence(reference_data, [PathLoader(str(path)) for path in images], options,
+                               reference_mode=reference_mode, mask=mask, on_result=write, progress=callback,
+                               refiner=refiner)
+        return
+    label = f"correlate ({options.method}, {len(images) - len(done)} images on the cluster)"
+    with progress_bar(label, quiet=quiet) as callback:
+        correlate_frames(client, str(reference), reference_data, [str(path) for path in images], options,
+                         reference_mode=reference_mode, mask=mask, on_result=write, progress=callback,
+                         completed=done)
+
+
+def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mask: Path | None,
+              reference_mode: str, jobs: int, threads: int | None, overwrite: bool, quiet: bool, resume: bool,
+              scheduler: str) -> None:
+    from dicpipe.cli._common import SUMMARY_NAME, sys_stderr
+    from dicpipe.correlate.roi import read_mask_file
+    from dicpipe.cluster import ChunkRefiner, connect
+    from dicpipe.correlate.checks import check_seed_point
+    from dicpipe.correlate.sequence import parse_reference_mode
+    from dicpipe.io.atomic import atomic_outputs, check_outputs, raise_recorded_interrupt, written_outputs
+    from dicpipe.io.fieldfiles import save_result
+    from dicpipe.io.images import read_image, sha256_file
+    from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
+    from dicpipe.threads import budget
+
+    refresh = parse_reference_mode(reference_mode)
+    outputs = _frame_outputs(folder, images, reference_mode, refresh, resume)
     summary_path = folder / SUMMARY_NAME
     check_outputs([*outputs, summary_path], overwrite=overwrite or resume, inputs=[reference, *images, mask])
     reference_image = read_image(reference)
@@ -188,10 +215,6 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
                 "scheduler": scheduler, "n_images": len(images), "n_done": len(rows), "complete": complete,
                 "n_failed": len(failures), "n_resumed": len(done), "seconds": round(time.perf_counter() - started, 3),
                 "images": [rows[k] for k in sorted(rows)]}
-
-    def write_summary(complete: bool) -> None:
-        with atomic_outputs([summary_path]) as (temporary,):
-            temporary.write_text(json.dumps(summary(complete), indent=2) + "\n")
 
     def write(result) -> None:
         frame = result.index
@@ -236,24 +259,15 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
         rows[frame] = row
         _replace_text(summary_path, json.dumps(summary(complete=False), indent=2) + "\n")
 
-    mask_data = None if mask_image is None else mask_image.data
     refiner = ChunkRefiner(None)
     if len(done) < len(images):
         with connect(scheduler, jobs=jobs, threads=threads, report=_report(quiet)) as client:
             refiner.client = client
-            if refresh == 1:
-                label = f"correlate ({options.method}, {len(images)} images, points in chunks on the cluster)"
-                with progress_bar(label, quiet=quiet) as callback:
-                    correlate_sequence(reference_image.data, [PathLoader(str(path)) for path in images], options,
-                                       reference_mode=reference_mode, mask=mask_data, on_result=write,
-                                       progress=callback, refiner=refiner)
-            else:
-                label = f"correlate ({options.method}, {len(images) - len(done)} images on the cluster)"
-                with progress_bar(label, quiet=quiet) as callback:
-                    correlate_frames(client, str(reference), reference_image.data, [str(path) for path in images],
-                                     options, reference_mode=reference_mode, mask=mask_data, on_result=write,
-                                     progress=callback, completed=done)
-    write_summary(complete=True)
+            _measure_frames(client, refiner, reference, reference_image.data, images, options,
+                            reference_mode=reference_mode, mask=None if mask_image is None else mask_image.data,
+                            write=write, done=done, quiet=quiet)
+    with atomic_outputs([summary_path]) as (temporary,):
+        temporary.write_text(json.dumps(summary(complete=True), indent=2) + "\n")
     typer.echo(str(summary_path))
     if failures:
         fail(f"{len(failures)} of {len(images)} images could not be measured (listed above); "

@@ -501,8 +501,7 @@ def correlate_sequence(reference: np.ndarray, frames: Sequence[FrameLoader], opt
         that was never interrupted.
     refiner : callable, optional
         Passed to :func:`~dicpipe.correlate.pipeline.correlate_pair` for the images measured
-        one after another (e.g. to refine each image's points in chunks on a cluster,
-        :mod:`dicpipe.cluster`).
+        one after another (each image's points in chunks on a cluster, :mod:`dicpipe.cluster`).
 
     Returns
     -------
