@@ -2,9 +2,10 @@
 
 Run ``python benchmarks/bench_startup.py [--repeat N] [--against COMMIT]``. Each case is
 a fresh ``python -c`` process running the console script's ``main()``; the last cases are
-whole ``correlate`` commands on a 128 x 128 pair (400 points): process start to exit with
-almost no work, i.e. a command's fixed cost (imports, loading the cached kernels, reading,
-writing), each run once untimed first so that numba's on-disk cache is filled; the table gives
+whole ``correlate`` commands on a 128 x 128 pair (400 points: process start to exit with
+almost no work, i.e. a command's fixed cost: imports, loading the cached kernels, reading,
+writing) and on ``bench_correlate.py --section speed``'s 1000 x 1000 pair (37,636 points,
+the whole command), each run once untimed first so that numba's on-disk cache is filled; the table gives
 the median and the fastest of N runs (wall clock), next to two fixed reference
 workloads measured in the same run: a bare interpreter, and an interpreter that imports
 what the command line used to import eagerly (SciPy's ndimage, OpenCV, typer).
@@ -38,9 +39,13 @@ CASES = [
     ("strain: missing result", ["strain", "missing.npz", "-o", "strain.npz"]),
 ]
 TINY_PAIR = ["tiny/reference.tif", "tiny/deformed.tif", "-o", "tiny.npz", "--overwrite", "--quiet", "--threads", "2"]
+SPEED_PAIR = ["speed/reference.tif", "speed/deformed.tif", "-o", "speed.npz", "--overwrite", "--quiet", "--threads", "2",
+              "--subset-size", "31", "--step", "5"]
 WORK_CASES = [
     ("correlate: Extended DIC, tiny pair (fixed cost)", ["correlate", *TINY_PAIR]),
     ("correlate: Basic DIC, tiny pair (fixed cost)", ["correlate", *TINY_PAIR, "--method", "basic"]),
+    ("correlate: Extended DIC, 1000 x 1000, 37,636 points", ["correlate", *SPEED_PAIR]),
+    ("correlate: Basic DIC, 1000 x 1000, 37,636 points", ["correlate", *SPEED_PAIR, "--method", "basic"]),
 ]
 REFERENCES = [
     ("reference: python -c pass", "pass"),
@@ -71,10 +76,12 @@ def _export(commit: str, folder: Path) -> Path:
     return folder
 
 
-def _make_tiny_pair(folder: Path) -> None:
-    argv = ["simulate", "-o", "tiny", "--size", "128", "--field", "translation", "--param", "u=0.37",
-            "--param", "v=-0.21", "--blur-sigma", "0.9", "--seed", "1", "--quiet"]
-    subprocess.run(_command_line(None, argv), cwd=folder, check=True, stdout=subprocess.DEVNULL)
+def _make_pairs(folder: Path) -> None:
+    """The tiny pair (128 px) and the speed section's pair of bench_correlate (1000 px)."""
+    for name, size in (("tiny", "128"), ("speed", "1000")):
+        argv = ["simulate", "-o", name, "--size", size, "--field", "translation", "--param", "u=0.37",
+                "--param", "v=-0.21", "--blur-sigma", "0.9", "--seed", "1", "--quiet"]
+        subprocess.run(_command_line(None, argv), cwd=folder, check=True, stdout=subprocess.DEVNULL)
 
 
 def _alternating(new: list[str], old: list[str] | None, repeat: int, folder: Path) -> tuple[list, list]:
@@ -100,7 +107,7 @@ def main() -> None:
         for label, code in REFERENCES:
             times = _seconds([sys.executable, "-c", code], args.repeat, folder / "run")
             rows.append([label, statistics.median(times), min(times), "", "", ""])
-        _make_tiny_pair(folder / "run")
+        _make_pairs(folder / "run")
         for label, argv in CASES + WORK_CASES:
             new_line = _command_line(None, argv)
             old_line = _command_line(old, argv) if old is not None else None

@@ -130,29 +130,6 @@ def _ok_row(row: dict, field) -> dict:
             "strategy": field.meta.get("initial_guess_strategy")}
 
 
-def _frame_outputs(folder: Path, images: list[Path], reference_mode: str, refresh, resume: bool) -> list[Path]:
-    """The result file of each image (``folder/<stem>.npz``), after the checks of the folder and names."""
-    from dicpipe.io.atomic import check_output_folder
-
-    if refresh is not None and resume:
-        msg = (f"--resume continues only --reference-mode fixed sequences; in {reference_mode} mode each image "
-               f"depends on the one before, so run it again from the start.")
-        raise ParameterError(msg)
-    if folder.exists() and not folder.is_dir():
-        msg = f"Output {folder} is a file; with several deformed images -o must be a folder."
-        raise ParameterError(msg)
-    check_output_folder(folder)
-    outputs = [folder / f"{image.stem}.npz" for image in images]
-    seen: dict[Path, Path] = {}
-    for image, output in zip(images, outputs):
-        if output in seen:
-            msg = (f"Images {seen[output]} and {image} would both be written to {output}; "
-                   f"give images with different names.")
-            raise ParameterError(msg)
-        seen[output] = image
-    return outputs
-
-
 def _measure_frames(client, refiner, reference: Path, reference_data, images: list[Path], options, *,
                     reference_mode: str, mask, write, done: dict, quiet: bool) -> None:
     """The frames on the cluster: incremental with each pair's points in chunks, else one task per frame."""
@@ -176,19 +153,17 @@ def _measure_frames(client, refiner, reference: Path, reference_data, images: li
 def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mask: Path | None,
               reference_mode: str, jobs: int, threads: int | None, overwrite: bool, quiet: bool, resume: bool,
               scheduler: str) -> None:
-    from dicpipe.cli._common import SUMMARY_NAME, sys_stderr
+    from dicpipe.cli._common import SUMMARY_NAME, frame_outputs, sys_stderr
     from dicpipe.correlate.roi import read_mask_file
     from dicpipe.cluster import ChunkRefiner, connect
     from dicpipe.correlate.checks import check_seed_point
-    from dicpipe.correlate.sequence import parse_reference_mode
     from dicpipe.io.atomic import atomic_outputs, check_outputs, raise_recorded_interrupt, written_outputs
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image, sha256_file
     from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
     from dicpipe.threads import budget
 
-    refresh = parse_reference_mode(reference_mode)
-    outputs = _frame_outputs(folder, images, reference_mode, refresh, resume)
+    outputs = frame_outputs(folder, images, reference_mode, resume)
     summary_path = folder / SUMMARY_NAME
     check_outputs([*outputs, summary_path], overwrite=overwrite or resume, inputs=[reference, *images, mask])
     reference_image = read_image(reference)

@@ -12,18 +12,23 @@ import functools
 import inspect
 import sys
 import warnings
+from pathlib import Path
 from typing import Annotated, Callable, Iterator, List, NoReturn, Optional
 
 import typer
 from typer.core import TyperCommand
 
-from dicpipe.errors import DicpipeError
+from dicpipe.errors import DicpipeError, ParameterError
 
 EXIT_USER_ERROR = 2
 
 OverwriteOption = Annotated[bool, typer.Option("--overwrite", help="Replace existing output files.")]
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or table on stderr.")]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print the report as JSON on stdout.")]
+ScaleOption = Annotated[Optional[Path], typer.Option(
+    "--scale", metavar="SCALE.json", help="Scale from dicpipe calibrate, for results made without one.")]
+PixelSizeOption = Annotated[Optional[str], typer.Option(
+    "--pixel-size", metavar="LENGTH", help="Or the length of one pixel, e.g. 0.0125mm (units mm, um, m, in).")]
 ThreadsOption = Annotated[Optional[int], typer.Option(
     "--threads", metavar="N", help="Threads of OpenCV, BLAS and numba together (see dicpipe.threads); with --jobs, "
                       "divided among the workers. Default: the cores this process may use. Give 1 when "
@@ -114,6 +119,30 @@ def sys_stderr(line: str) -> None:
     """One line on stderr, flushed (a failed frame's ``path: reason``)."""
     sys.stderr.write(line + "\n")
     sys.stderr.flush()
+
+
+def frame_outputs(folder: Path, images: list, reference_mode: str, resume: bool) -> list[Path]:
+    """A sequence's result file per image (``folder/<stem>.npz``), after the checks of the folder and names."""
+    from dicpipe.correlate.sequence import parse_reference_mode
+    from dicpipe.io.atomic import check_output_folder
+
+    if parse_reference_mode(reference_mode) is not None and resume:
+        msg = (f"--resume continues only --reference-mode fixed sequences; in {reference_mode} mode each image "
+               f"depends on the one before, so run it again from the start.")
+        raise ParameterError(msg)
+    if folder.exists() and not folder.is_dir():
+        msg = f"Output {folder} is a file; with several deformed images -o must be a folder."
+        raise ParameterError(msg)
+    check_output_folder(folder)
+    outputs = [folder / f"{image.stem}.npz" for image in images]
+    seen: dict[Path, Path] = {}
+    for image, output in zip(images, outputs):
+        if output in seen:
+            msg = (f"Images {seen[output]} and {image} would both be written to {output}; "
+                   f"give images with different names.")
+            raise ParameterError(msg)
+        seen[output] = image
+    return outputs
 
 
 def stderr_console():

@@ -27,8 +27,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from dicpipe.cli._common import (SUMMARY_NAME, OverwriteOption, QuietOption, ThreadsOption, handle_errors,
-                                 progress_bar, stderr_console, sys_stderr, with_settings, with_thread_budget)
+from dicpipe.cli._common import (SUMMARY_NAME, OverwriteOption, QuietOption, ThreadsOption, frame_outputs,
+                                 handle_errors, progress_bar, stderr_console, sys_stderr, with_settings,
+                                 with_thread_budget)
 from dicpipe.errors import ParameterError
 from dicpipe.settings import CORRELATE
 
@@ -208,28 +209,13 @@ def _sequence(reference, images: list, folder: Path, options, *, mask,
               image_scale: dict | None = None) -> None:
     from dicpipe.cli._common import fail
     from dicpipe.correlate.checks import check_seed_point
-    from dicpipe.correlate.sequence import correlate_sequence, parse_reference_mode
-    from dicpipe.io.atomic import atomic_outputs, check_output_folder, check_outputs
+    from dicpipe.correlate.sequence import correlate_sequence
+    from dicpipe.io.atomic import atomic_outputs, check_outputs
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
     from dicpipe.threads import budget
 
-    if parse_reference_mode(reference_mode) is not None and resume:
-        msg = (f"--resume continues only --reference-mode fixed sequences; in {reference_mode} mode each image "
-               f"depends on the one before, so run it again from the start.")
-        raise ParameterError(msg)
-    if folder.exists() and not folder.is_dir():
-        msg = f"Output {folder} is a file; with several deformed images -o must be a folder."
-        raise ParameterError(msg)
-    check_output_folder(folder)
-    outputs = [folder / f"{image.stem}.npz" for image in images]
-    seen: dict[Path, Path] = {}
-    for image, output in zip(images, outputs):
-        if output in seen:
-            msg = (f"Images {seen[output]} and {image} would both be written to {output}; "
-                   f"give images with different names.")
-            raise ParameterError(msg)
-        seen[output] = image
+    outputs = frame_outputs(folder, images, reference_mode, resume)
     summary_path = folder / SUMMARY_NAME
     check_outputs([*outputs, summary_path], overwrite=overwrite or resume,
                   inputs=[reference.path, *(image.path for image in images), mask and mask.file])

@@ -15,7 +15,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, stderr_console
+from dicpipe.cli._common import (OverwriteOption, PixelSizeOption, QuietOption, ScaleOption, handle_errors,
+                                 stderr_console)
 from dicpipe.cli.calibrate import parse_numbers
 
 
@@ -28,10 +29,8 @@ def command(
     output: Annotated[Path, typer.Option("--output", "-o", help="Table to write (.csv).")],
     plot: Annotated[Optional[Path], typer.Option("--plot", metavar="PNG",
                                                  help="Also draw strain against frame (needs matplotlib).")] = None,
-    scale: Annotated[Optional[Path], typer.Option(
-        "--scale", metavar="SCALE.json", help="Scale from dicpipe calibrate, for results made without one.")] = None,
-    pixel_size: Annotated[Optional[str], typer.Option(
-        "--pixel-size", metavar="LENGTH", help="Or the length of one pixel, e.g. 0.0125mm.")] = None,
+    scale: ScaleOption = None,
+    pixel_size: PixelSizeOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:

@@ -15,7 +15,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from dicpipe.cli._common import OverwriteOption, QuietOption, handle_errors, stderr_console
+from dicpipe.cli._common import (OverwriteOption, PixelSizeOption, QuietOption, ScaleOption, handle_errors,
+                                 stderr_console)
 
 
 def _load(path: Path, strain_path: Path | None):
@@ -59,10 +60,8 @@ def command(
                                          "image with --on deformed, from the result's meta).")] = None,
     strain: Annotated[Optional[Path], typer.Option(
         "--strain", "-s", metavar="STRAIN", help="With a result: its strain file, to draw as well.")] = None,
-    scale: Annotated[Optional[Path], typer.Option(
-        "--scale", metavar="SCALE.json", help="Scale from dicpipe calibrate, for results made without one.")] = None,
-    pixel_size: Annotated[Optional[str], typer.Option(
-        "--pixel-size", metavar="LENGTH", help="Or the length of one pixel, e.g. 0.0125mm.")] = None,
+    scale: ScaleOption = None,
+    pixel_size: PixelSizeOption = None,
     overwrite: OverwriteOption = False,
     quiet: QuietOption = False,
 ) -> None:

@@ -56,17 +56,14 @@ from dicpipe.errors import ParameterError
 # full window's spread (variance of the offsets), and not lie along a line, for a plane.
 MIN_SPREAD_FRACTION = 0.25
 MAX_OFFSET_CORRELATION = 0.9
-# The default window (px), as a multiple of the subset size: 3 subsets, chosen with
-# benchmarks/bench_correlate.py --section curvature: on the paper-500 cantilever and a
-# parabolic field, 1 subset leaves 20-40 % more error than 3, 2 subsets 2-6 % more, 4 the
-# same (within 1 %); at 3 subsets it adds 1.6-2.3 % to the random error of a noisy translation.
+# The default window (px), as a multiple of the subset size: the smallest whose error on curved
+# fields is as low as larger windows' at a small cost in random error
+# (benchmarks/bench_correlate.py --section curvature; figures in docs/extended-dic.md).
 DEFAULT_WINDOW_FACTOR = 3.0
 # How the second derivatives are fitted to the gradients: "quadratic" surfaces, whose slope is
 # taken at the point, or "plane"s, whose slope is that of the window's centroid (biased where
-# the window is one-sided, at the edge of the measured area). Measured (bench_correlate.py
-# --section curvature, "quadratic surfaces or planes", paper-500 with a 1 px prefilter, step 6):
-# quadratic 0.0008 px against 0.0027 at subset 101, 0.0014 against 0.0014 at 61, 0.0020 against
-# 0.0020 at 41; it adds 1.6-2.3 % to the random error of a noisy translation (planes 0.5-0.8 %).
+# the window is one-sided, at the edge of the measured area); compared in
+# benchmarks/bench_correlate.py --section curvature ("quadratic surfaces or planes").
 FITS = ("quadratic", "plane")
 DEFAULT_FIT = "quadratic"
 

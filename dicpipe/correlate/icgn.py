@@ -80,8 +80,8 @@ PARAM_NAMES = (
 # of the correlation coefficient below 1e-8.
 PAPER_PARAMETER_CHANGE = 0.5e-8
 PAPER_CORRELATION_CHANGE = 1e-8
-# Those thresholds lie below what float32 sampling can resolve (increments stop shrinking at
-# about 1e-5 px, measured): in "paper" mode a point whose increment is below
+# Those thresholds lie below what float32 sampling can resolve (increments stop shrinking near
+# 1e-5 px: benchmarks/bench_icgn.py, tolerance sweep): in "paper" mode a point whose increment is below
 # PAPER_FLOOR_START px and no longer shrinks (ratio to the previous one above PAPER_STALL_RATIO)
 # has reached the precision floor and counts as converged.
 PAPER_FLOOR_START = 1e-4
@@ -478,10 +478,9 @@ def _refine_points(reference, deformed, x, y, initial, options, progress, contex
 
 
 # The NumPy path (kept for the benchmark's ratio). OpenBLAS runs a matrix product above
-# about 1e6 multiply-adds on several threads; on a loaded 2-core machine that made the
-# (points x terms) @ (terms x samples) product of the warp 100 times slower (measured:
-# 32 ms instead of 0.04 ms for 256 x 6 @ 6 x 961). Products are therefore split into row
-# blocks below that size, which stay single-threaded.
+# about 1e6 multiply-adds on several threads, which on a loaded machine made the
+# (points x terms) @ (terms x samples) product of the warp far slower (docs/performance.md).
+# Products are therefore split into row blocks below that size, which stay single-threaded.
 _BLAS_BLOCK = 600_000
 
 
@@ -626,9 +625,8 @@ class _Context:
         rows = 3 if self.quadratic else 0
         # Offsets from the point (small numbers, precise in float32), then the point's
         # position, then the interpolant's grid transform. (Folding the position and the
-        # transform into the product's constant term was measured to raise the float32
-        # noise floor of the increments: at tolerance 1e-5 px 35 % of the points instead
-        # of 0.1 % did not converge.)
+        # transform into the product's constant term raised the float32 noise floor of the
+        # increments, so that many more points failed to converge at a tight tolerance.)
         map_x = _product_in_blocks(matrices[:, rows + 0, :].astype(np.float32), self.basis)
         map_y = _product_in_blocks(matrices[:, rows + 1, :].astype(np.float32), self.basis)
         map_x += x.astype(np.float32)[:, None]

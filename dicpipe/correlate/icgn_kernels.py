@@ -38,8 +38,8 @@ from __future__ import annotations
 import os
 
 # numba's OpenMP thread pool (GNU libgomp) spins by default after each parallel loop; between
-# two kernels the cv2.remap threads then compete with spinning threads for the cores (measured:
-# the muDIC dog-bone command 41 s instead of 11 s on 2 cores, docs/performance.md). Passive
+# two kernels the cv2.remap threads then compete with spinning threads for the cores, several
+# times slower on the muDIC dog-bone (docs/performance.md). Passive
 # waiting is requested unless the user chose otherwise; libgomp reads it when numba first
 # starts its threads.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")

@@ -27,7 +27,6 @@ install it when it is missing.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
