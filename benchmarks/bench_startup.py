@@ -17,6 +17,7 @@ one run on a machine whose load changes from minute to minute.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -47,6 +48,10 @@ WORK_CASES = [
     ("correlate: Extended DIC, 1000 x 1000, 37,636 points", ["correlate", *SPEED_PAIR]),
     ("correlate: Basic DIC, 1000 x 1000, 37,636 points", ["correlate", *SPEED_PAIR, "--method", "basic"]),
 ]
+# Bytecode is cached as on a user's machine (a sandbox may set PYTHONDONTWRITEBYTECODE, and then
+# every run compiles every module again, more so for the side with more code); the untimed
+# first runs write the caches of both sides.
+CHILD_ENVIRONMENT = {name: value for name, value in os.environ.items() if name != "PYTHONDONTWRITEBYTECODE"}
 REFERENCES = [
     ("reference: python -c pass", "pass"),
     ("reference: import scipy.ndimage, cv2, typer", "import scipy.ndimage, cv2, typer"),
@@ -63,7 +68,8 @@ def _seconds(command: list[str], repeat: int, folder: Path) -> list[float]:
     times = []
     for _ in range(repeat):
         started = time.perf_counter()
-        subprocess.run(command, cwd=folder, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False)
+        subprocess.run(command, cwd=folder, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False,
+                       env=CHILD_ENVIRONMENT)
         times.append(time.perf_counter() - started)
     return times
 
@@ -111,8 +117,8 @@ def main() -> None:
         for label, argv in CASES + WORK_CASES:
             new_line = _command_line(None, argv)
             old_line = _command_line(old, argv) if old is not None else None
-            if (label, argv) in WORK_CASES:  # untimed first runs: numba's cache, the page cache
-                _alternating(new_line, old_line, 1, folder / "run")
+            # untimed first runs: the bytecode caches, numba's cache, the page cache
+            _alternating(new_line, old_line, 1, folder / "run")
             times, before = _alternating(new_line, old_line, args.repeat, folder / "run")
             row = [label, statistics.median(times), min(times)]
             if old is not None:
