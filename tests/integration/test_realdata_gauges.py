@@ -78,6 +78,20 @@ def test_mudic_extensometer_reproduces_the_gauge_strain(mudic, tmp_path):
     assert float(rows[2]["elongation_mm"]) == pytest.approx(0.05 * 650 * strain[2] / 100, rel=1e-9)
 
 
+def test_calibrate_on_the_dogbone_gives_the_scale_the_sequence_was_run_with(realdata_dir, mudic, tmp_path):
+    # the gauge of the test above, 650 px, taken as 32.5 mm: the 0.05 mm/px the fixture gave correlate
+    scale = tmp_path / "scale.json"
+    run("calibrate", realdata_dir / "mudic_tensile_dogbone" / "ut_151.tif", "--points", "420,300,420,950",
+        "--distance", "32.5mm", "-o", scale, "--plot", tmp_path / "marks.png")
+    written = json.loads(scale.read_text())
+    assert (written["pixel_size"], written["unit"], written["distance_px"]) == (0.05, "mm", 650.0)
+    assert written["image_size"] == [871, 2050] and (tmp_path / "marks.png").stat().st_size > 0
+    assert load_result(mudic / "ut_190.npz").meta["scale"]["pixel_size"] == pytest.approx(written["pixel_size"])
+    table = tmp_path / "ext.csv"
+    run("extensometer", mudic, "--from", "420,300", "--to", "420,950", "-o", table, "--scale", scale)
+    assert float(list(csv.DictReader(table.open()))[0]["length_mm"]) == pytest.approx(32.5)
+
+
 def test_mudic_maps_in_mm_and_percent(mudic, tmp_path):
     strain = tmp_path / "s.npz"
     run("strain", mudic / "ut_190.npz", "-o", strain, "--method", "window", "--measure", "log")
