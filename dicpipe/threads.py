@@ -120,6 +120,19 @@ def _restore_environment(saved: dict[str, str | None]) -> None:
             os.environ[name] = value
 
 
+def _loaded_numba():
+    """numba if it is imported completely, else None.
+
+    A background thread may be importing it (:mod:`dicpipe.correlate.kernel_loader`): a
+    partly initialised module has no ``get_num_threads`` yet, and the thread that runs the
+    kernels applies the budget itself once they are loaded (:func:`apply_numba_budget`).
+    """
+    module = sys.modules.get("numba")
+    if module is None or getattr(getattr(module, "__spec__", None), "_initializing", False):
+        return None
+    return module if hasattr(module, "get_num_threads") and hasattr(module, "config") else None
+
+
 def _limit_loaded_libraries(threads: int) -> list[Callable[[], None]]:
     """Limit the libraries loaded now to ``threads``; return the calls that undo it."""
     from threadpoolctl import threadpool_limits
@@ -131,8 +144,8 @@ def _limit_loaded_libraries(threads: int) -> list[Callable[[], None]]:
         previous_cv2 = cv2.getNumThreads()
         cv2.setNumThreads(threads)
         undo.append(lambda: cv2.setNumThreads(previous_cv2))
-    if "numba" in sys.modules:
-        numba = sys.modules["numba"]
+    numba = _loaded_numba()
+    if numba is not None:
         previous_numba = numba.get_num_threads()
         # numba's pool has the NUMBA_NUM_THREADS threads it started with, no more
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
@@ -212,7 +225,7 @@ def apply_numba_budget() -> None:
     background loader) limited only that thread, so the thread that runs the kernels calls
     this before it does.
     """
-    numba = sys.modules.get("numba")
+    numba = _loaded_numba()
     if not _budgets or numba is None:
         return
     target = min(_budgets[-1].threads, numba.config.NUMBA_NUM_THREADS)

@@ -30,6 +30,7 @@ from dicpipe.correlate.seeds import SEED_MIN_PEAK_GAP, global_seed
 from dicpipe.correlate.zncc import image_noise_sigma, noise_texture_bound, subset_std
 from dicpipe.errors import ParameterError
 from dicpipe.fields import Status
+from dicpipe.settings import CORRELATE
 
 __all__ = ["BACKGROUND_MIN_FRACTION", "BACKGROUND_PROBES", "NOISE_TEXTURE_RATIO", "Grid", "PointChecks",
            "background_warning", "box_sums", "check_points", "check_subset_size", "find_background",
@@ -117,15 +118,9 @@ def resolve_roi(image_shape: tuple[int, int], roi: tuple[int, int, int, int] | N
 
 
 def check_subset_size(subset_size: int) -> int:
-    """Return ``subset_size`` as an int if it is odd and at least 5; raise otherwise."""
-    if isinstance(subset_size, bool) or int(subset_size) != subset_size:
-        msg = f"The subset size (--subset-size) must be an odd whole number of pixels, not {subset_size!r}."
-        raise ParameterError(msg)
-    subset_size = int(subset_size)
-    if subset_size < 5 or subset_size % 2 == 0:
-        msg = f"The subset size (--subset-size) must be odd and at least 5 px, not {subset_size}."
-        raise ParameterError(msg)
-    return subset_size
+    """``subset_size`` as an int, checked as the setting ``subset_size`` of :data:`dicpipe.settings.CORRELATE`."""
+    CORRELATE["subset_size"].check(subset_size, style="name")
+    return int(subset_size)
 
 
 def make_grid(image_shape: tuple[int, int], *, subset_size: int, step: int,

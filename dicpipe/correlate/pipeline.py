@@ -54,7 +54,7 @@ from dicpipe.correlate.grid import (PointChecks, background_warning, check_point
                                     make_grid, prefilter_images, prefilter_radius)
 from dicpipe.correlate.guesses import features, initial_field as initial_field_guess, search, seeded
 from dicpipe.correlate.guesses.state import GuessState, Progress, empty_work
-from dicpipe.correlate.kernel_loader import start_loading_kernels
+from dicpipe.correlate.kernel_loader import start_loading_kernels, wait_for_kernels
 from dicpipe.correlate.options import CorrelateOptions  # declared from dicpipe.settings; re-exported here
 from dicpipe.correlate.solvers import BasicSolver, ExtendedSolver
 from dicpipe.errors import ParameterError
@@ -100,13 +100,13 @@ def prepare_guess_state(reference: np.ndarray, deformed: np.ndarray, options: Co
     Arguments as for :func:`correlate_pair`.
     """
     options = CorrelateOptions() if options is None else options
+    reference, deformed, mask = _check_inputs(reference, deformed, mask)
+    resolved = options.resolved()
     if options.method == "extended":
         # OpenCV deferred (icgn imports it): the CLI's usage errors, which import the pipeline, load none
         from dicpipe.correlate.icgn import warm_up_kernels
 
         start_loading_kernels(warm_up_kernels)  # in the background while the images are prepared and searched
-    reference, deformed, mask = _check_inputs(reference, deformed, mask)
-    resolved = options.resolved()
     timings: dict[str, float] = {}
     grid = make_grid(reference.shape, subset_size=options.subset_size, step=options.step, roi=options.roi)
     status = np.where(grid.inside, int(Status.OK), int(Status.SUBSET_OUTSIDE_IMAGE)).astype(np.int8)
@@ -227,4 +227,8 @@ def correlate_pair(reference: np.ndarray, deformed: np.ndarray, options: Correla
         if state.options.initial_guess == "auto" and unsolved and features.fill(state):
             strategy = "features"
     state.progress.finish()
-    return assemble_field(state, strategy=strategy, checks=checks, background=background, started=started)
+    field = assemble_field(state, strategy=strategy, checks=checks, background=background, started=started)
+    # a run that refined nothing has not waited for the background kernel loader: it ends here,
+    # not in the middle of the next command (or of the interpreter's exit)
+    wait_for_kernels()
+    return field

@@ -174,3 +174,22 @@ def test_correlate_sequence_gives_each_worker_its_share(monkeypatch):
     assert started[0]["initializer"] is threads.set_thread_budget
     assert started[0]["initargs"] == (1,)
     assert started[0]["max_workers"] == 2
+
+
+def test_a_budget_leaves_a_numba_that_another_thread_is_still_importing(monkeypatch):
+    # the kernel loader imports numba in a background thread; a budget entered meanwhile (the next
+    # command in the same process) saw the partly initialised module and failed with AttributeError
+    import importlib.machinery
+    import sys
+    import types
+
+    from dicpipe import threads
+
+    partial = types.ModuleType("numba")
+    partial.__spec__ = importlib.machinery.ModuleSpec("numba", None)
+    partial.__spec__._initializing = True
+    monkeypatch.setitem(sys.modules, "numba", partial)
+    with threads.thread_budget(1):
+        threads.apply_budget()
+        threads.apply_numba_budget()
+    assert threads._loaded_numba() is None
