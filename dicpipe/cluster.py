@@ -225,26 +225,10 @@ def _task_error(exc: BaseException) -> str:
 
 def _accumulated(current_total, relative):
     """The total field of a frame measured against a later reference, with the first reference's counts in meta."""
-    from dicpipe.correlate.sequence import accumulate
-    from dicpipe.fields import Status
+    from dicpipe.correlate.sequence import _accumulated_meta, accumulate
 
     field = accumulate(current_total, relative)
-    meta = field.meta
-    meta["n_valid"] = int(np.count_nonzero(field.valid))
-    meta["status_counts"] = {Status(code).name: int(np.count_nonzero(field.status == code)) for code in Status}
-    meta["mean_iterations"] = float(np.mean(field.iterations[field.valid])) if field.valid.any() else 0.0
-    meta["accumulation"] = {"method": "bilinear", "increment_roi": list(relative.meta["roi"]),
-                            "increment_grid_shape": relative.meta["grid_shape"],
-                            "increment_n_measurable": relative.meta["n_measurable"],
-                            "increment_n_valid": relative.meta["n_valid"],
-                            "increment_initial_guess_strategy": relative.meta["initial_guess_strategy"],
-                            "increment_material_mask": True}
-    meta["n_points"] = int(field.valid.size)
-    meta["n_measurable"] = int(current_total.meta["n_measurable"])
-    meta["grid_shape"] = [int(n) for n in field.shape]
-    meta["roi"] = list(current_total.meta.get("roi", meta["roi"]))
-    meta["options"] = dict(current_total.meta.get("options", meta["options"]))
-    meta["mask"] = bool(current_total.meta.get("mask", False))
+    _accumulated_meta(field, relative, current_total)
     return field
 
 
