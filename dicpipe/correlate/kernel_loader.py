@@ -23,9 +23,9 @@ from __future__ import annotations
 import threading
 from typing import Callable
 
-_started = threading.Event()
-_thread: threading.Thread | None = None
+_thread: threading.Thread | None = None  # the loader, once started
 _lock = threading.Lock()
+
 
 def _load(warm_up: Callable[[], None]) -> None:
     try:
@@ -38,9 +38,8 @@ def start_loading_kernels(warm_up: Callable[[], None]) -> None:
     """Run ``warm_up`` (:func:`dicpipe.correlate.icgn.warm_up_kernels`) in a daemon thread, once per process."""
     global _thread
     with _lock:
-        if _started.is_set():
+        if _thread is not None:
             return
-        _started.set()
         _thread = threading.Thread(target=_load, args=(warm_up,), name="dicpipe-kernel-loader", daemon=True)
         _thread.start()
 
