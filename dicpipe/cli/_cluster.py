@@ -157,7 +157,8 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
     from dicpipe.correlate.roi import read_mask_file
     from dicpipe.cluster import ChunkRefiner, connect
     from dicpipe.correlate.checks import check_seed_point
-    from dicpipe.io.atomic import atomic_outputs, check_outputs, raise_recorded_interrupt, written_outputs
+    from dicpipe.io.atomic import (atomic_outputs, check_outputs, raise_recorded_interrupt, signals_deferred,
+                                   written_outputs)
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image, sha256_file
     from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
@@ -215,32 +216,48 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
             }
             field.meta[RESUME_KEY] = key(digest)
             field.meta["cluster"] = {"scheduler": scheduler, "chunks_so_far": refiner.chunks_done}
+            pending[frame] = (output, _ok_row(row, field))
             try:
                 save_result(output, field)
             except Exception:
                 # a signal that broke the write (e.g. inside the zip writer) is reported as what it is
                 raise_recorded_interrupt()
                 raise
-            finally:
-                # also when interrupted: the summary lists the frame exactly when its file was written
-                if output in written_outputs():
-                    rows[frame] = _ok_row(row, field)
-                _replace_text(summary_path, json.dumps(summary(complete=False), indent=2) + "\n")
+            with signals_deferred():
+                write_running_summary()
             typer.echo(str(output))
             if console is not None:
                 console.print(f"{output}: {rows[frame]['n_valid']} of {field.valid.size} points valid, "
                               f"{result.seconds:.2f} s")
             return
         rows[frame] = row
+        with signals_deferred():
+            write_running_summary()
+
+    def write_running_summary() -> None:
+        # the summary lists a frame exactly when its file was written, also when interrupted
+        for frame, (output, row) in list(pending.items()):
+            if output in written_outputs():
+                rows[frame] = row
+                del pending[frame]
         _replace_text(summary_path, json.dumps(summary(complete=False), indent=2) + "\n")
 
+    pending: dict[int, tuple[Path, dict]] = {}
     refiner = ChunkRefiner(None)
     if len(done) < len(images):
-        with connect(scheduler, jobs=jobs, threads=threads, report=_report(quiet)) as client:
-            refiner.client = client
-            _measure_frames(client, refiner, reference, reference_image.data, images, options,
-                            reference_mode=reference_mode, mask=None if mask_image is None else mask_image.data,
-                            write=write, done=done, quiet=quiet)
+        try:
+            with connect(scheduler, jobs=jobs, threads=threads, report=_report(quiet)) as client:
+                refiner.client = client
+                _measure_frames(client, refiner, reference, reference_image.data, images, options,
+                                reference_mode=reference_mode,
+                                mask=None if mask_image is None else mask_image.data, write=write, done=done,
+                                quiet=quiet)
+        except KeyboardInterrupt:
+            # a signal between a frame's rename and its summary line: the summary is still told
+            if (pending or rows) and summary_path.parent.is_dir():
+                with signals_deferred():
+                    write_running_summary()
+            raise
     with atomic_outputs([summary_path]) as (temporary,):
         temporary.write_text(json.dumps(summary(complete=True), indent=2) + "\n")
     typer.echo(str(summary_path))

@@ -128,7 +128,8 @@ def test_an_interrupted_run_resumes_to_the_same_result(cluster, tmp_path):
     out = tmp_path / "cluster"
     command = [sys.executable, "-m", "dicpipe.cli.main", "correlate", str(reference), *map(str, images), "-o",
                str(out), *OPTIONS, "--scheduler", cluster.scheduler_address, "--quiet"]
-    process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=_default_interrupt)
     while process.poll() is None and not (out / "f2.npz").exists():
         time.sleep(0.02)
     process.send_signal(signal.SIGINT)
@@ -149,6 +150,43 @@ def test_an_interrupted_run_resumes_to_the_same_result(cluster, tmp_path):
     summary = json.loads((out / "sequence.json").read_text())
     assert summary["complete"] and summary["n_done"] == 12 and summary["n_resumed"] >= 2
     assert_same_folders(tmp_path / "serial", out, [p.stem for p in images])
+
+
+def test_a_signal_while_the_running_summary_is_written_still_lists_the_frame(cluster, tmp_path, monkeypatch):
+    """SIGINT just after a frame's file is renamed, while sequence.json is being replaced.
+
+    The summary is written with signals held back, and the interrupt that arrives meanwhile
+    still finds the frame listed; before, the signal cut the summary write and the frame
+    whose file was on disk was missing from sequence.json (seen once in CI).
+    """
+    from dicpipe.cli import _cluster
+
+    reference, images = _write_frames(tmp_path / "frames", 3)
+    out = tmp_path / "cluster"
+    replace_text = _cluster._replace_text
+
+    def signal_then_replace(path, text):
+        if any(out.glob("f*.npz")):
+            signal.raise_signal(signal.SIGINT)
+        replace_text(path, text)
+
+    monkeypatch.setattr(_cluster, "_replace_text", signal_then_replace)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        res = invoke("correlate", reference, *images, "-o", out, *OPTIONS, "--scheduler",
+                     cluster.scheduler_address, "--quiet")
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert res.exit_code == 130, res.output
+    summary = json.loads((out / "sequence.json").read_text())
+    written = sorted(p.name for p in out.glob("f*.npz"))
+    assert written and sorted(Path(row["file"]).name for row in summary["images"]) == written
+    assert summary["n_done"] == len(written) and not summary["complete"]
+
+
+def _default_interrupt() -> None:
+    # a pytest started with SIGINT ignored (`pytest &` in a script) would pass the ignore on
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _closed_port() -> int:
