@@ -424,30 +424,15 @@ def reference_gradients(image: np.ndarray, *, order: int = 5) -> tuple[np.ndarra
         raise ParameterError(msg)
     coefficients = bspline_coefficients(image, order=order)
     if order == 3:
-        taps = {1: 0.5}
-        interp_taps = {0: 4.0 / 6.0, 1: 1.0 / 6.0}
+        derivative = np.array([-0.5, 0.0, 0.5])
+        sampling = np.array([1.0, 4.0, 1.0]) / 6.0
     else:
-        taps = {1: 5.0 / 12.0, 2: 1.0 / 24.0}
-        interp_taps = {0: 66.0 / 120.0, 1: 26.0 / 120.0, 2: 1.0 / 120.0}
-    pad = 2
-    ext = np.pad(coefficients, pad, mode="reflect")
+        derivative = np.array([-1.0 / 24.0, -5.0 / 12.0, 0.0, 5.0 / 12.0, 1.0 / 24.0])
+        sampling = np.array([1.0, 26.0, 66.0, 26.0, 1.0]) / 120.0
 
-    def shifted(dy: int, dx: int) -> np.ndarray:
-        h, w = coefficients.shape
-        return ext[pad + dy : pad + dy + h, pad + dx : pad + dx + w]
+    def along(kernel_x: np.ndarray, kernel_y: np.ndarray) -> np.ndarray:
+        # cv2 correlates: out[i] = sum_j kernel[j] c[i + j - half], mirrored (whole-sample) at the edges
+        return cv2.sepFilter2D(coefficients, cv2.CV_64F, kernel_x, kernel_y,
+                               borderType=cv2.BORDER_REFLECT_101).astype(np.float32)
 
-    def along(derivative_axis: int) -> np.ndarray:
-        # derivative along one axis, interpolation (sampling the spline) along the other
-        out = np.zeros_like(coefficients)
-        for d_other, w_other in interp_taps.items():
-            for sign_other in ((1,) if d_other == 0 else (1, -1)):
-                for d, w in taps.items():
-                    for sign in (1, -1):
-                        if derivative_axis == 1:
-                            term = shifted(sign_other * d_other, sign * d)
-                        else:
-                            term = shifted(sign * d, sign_other * d_other)
-                        out += sign * w * w_other * term
-        return out
-
-    return along(1).astype(np.float32), along(0).astype(np.float32)
+    return along(derivative, sampling), along(sampling, derivative)
