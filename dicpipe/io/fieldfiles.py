@@ -43,10 +43,18 @@ def meta_to_json(meta: dict) -> str:
     return json.dumps(meta, default=_json_default, sort_keys=True)
 
 
+# zlib level 1: a result is written a few times faster than at np.savez_compressed's
+# default level, for a file a few per cent larger (docs/performance.md has the figures)
+COMPRESS_LEVEL = 1
+
+
 def _write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
+    """An ``.npz`` that ``np.load`` reads, as ``np.savez_compressed`` writes it but at :data:`COMPRESS_LEVEL`."""
     with atomic_outputs([path]) as (tmp,):
-        with open(tmp, "wb") as handle:
-            np.savez_compressed(handle, **arrays)
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=COMPRESS_LEVEL) as archive:
+            for name, values in arrays.items():
+                with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
+                    np.lib.format.write_array(member, np.asanyarray(values), allow_pickle=False)
 
 
 _RESULT_REQUIRED = ("x", "y", "u", "v", "valid")
