@@ -165,7 +165,7 @@ def global_seed(reference: np.ndarray, deformed: np.ndarray, x: int, y: int, *, 
     return SeedResult(index=index, u=u, v=v, zncc=peak, ok=True, second_zncc=second, window_size=side)
 
 
-def _propagated_guess(params: np.ndarray, x: np.ndarray, y: np.ndarray, target: np.ndarray,
+def propagated_guess(params: np.ndarray, x: np.ndarray, y: np.ndarray, target: np.ndarray,
                       source: np.ndarray) -> np.ndarray:
     """Initial parameters at ``target`` points carried over from ``source`` neighbours."""
     initial = params[source].copy()
@@ -297,7 +297,7 @@ def propagate(x: np.ndarray, y: np.ndarray, *, candidates: np.ndarray, solved: n
         target = np.flatnonzero(frontier.ravel())
         source = source_of.ravel()[target]
         last_source[target] = source
-        initial = _propagated_guess(flat_params, flat_x, flat_y, target, source)
+        initial = propagated_guess(flat_params, flat_x, flat_y, target, source)
         new_params, new_zncc, new_status, new_iterations = solve(target, initial)
         ok = np.asarray(new_status) == Status.OK
         flat_params[target] = new_params

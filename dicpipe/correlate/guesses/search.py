@@ -21,6 +21,7 @@ import numpy as np
 
 from dicpipe.correlate.guesses.state import GuessState
 from dicpipe.correlate.nearest import nearest_marked
+from dicpipe.correlate.seeds import propagated_guess
 from dicpipe.correlate.zncc import basic_dic
 from dicpipe.fields import Status
 
@@ -64,25 +65,53 @@ def failed_fraction(state: GuessState, searched: np.ndarray, status: np.ndarray,
 
 
 def refine_from_nearest(state: GuessState, searched: np.ndarray, stride: int) -> None:
-    """Extended DIC: refine every candidate within ``stride`` grid steps of a searched point.
+    """Extended DIC: refine the searched points, then every candidate within ``stride`` grid steps of one.
 
-    Each starts from the nearest searched point's displacement (gradients zero).
+    The searched points start from their integer search's displacement (gradients zero).
+    The others start from the nearest refined searched point's warp, carried to them with
+    its gradients (:func:`~dicpipe.correlate.seeds.propagated_guess`, as in reliability-guided
+    propagation, Pan 2009): a start within a small fraction of a pixel, which needs fewer
+    iterations than the search's (docs/performance.md). A point that fails from it, or that
+    has no refined searched point within ``stride`` steps, starts from the nearest searched
+    point's search displacement instead.
     """
     found = searched[state.flat_status[searched] == Status.OK]
-    if stride == 1:
-        targets = sources = found
-    elif found.size:
-        found_grid = np.zeros(state.grid.shape, bool)
-        found_grid.ravel()[found] = True
-        nearest = nearest_marked(found_grid, stride)
-        targets = np.flatnonzero((state.candidates & (nearest >= 0)).ravel())
-        sources = nearest.ravel()[targets]
-    else:
-        targets = sources = np.zeros(0, np.int64)
+    if stride == 1 or not found.size:
+        _refine_from_search(state, found, found, state.flat_params[found, :2], state.progress.stage(1))
+        return
+    search_uv = state.flat_params[found, :2].copy()
+    near_found = _nearest(state, found, stride)
+    targets = np.flatnonzero(state.candidates.ravel() & (near_found >= 0))
+    targets = targets[near_found[targets] != targets]  # the searched points are refined first
+    share = found.size / (found.size + targets.size)
+    _refine_from_search(state, found, found, search_uv, state.progress.stage(1, 0.0, share))
+    refined = found[state.flat_status[found] == Status.OK]
+    near_refined = _nearest(state, refined, stride)[targets]
+    carried = near_refined >= 0
+    if np.any(carried):
+        index = targets[carried]
+        initial = propagated_guess(state.flat_params, state.flat_x, state.flat_y, index, near_refined[carried])
+        state.store(index, state.solve(index, initial, state.progress.stage(1, share, 1.0)))
+    retry = targets[~carried | (state.flat_status[targets] != Status.OK)]
+    if retry.size:
+        slot = np.searchsorted(found, near_found[retry])
+        _refine_from_search(state, retry, found[slot], search_uv[slot], None)
+
+
+def _nearest(state: GuessState, index: np.ndarray, stride: int) -> np.ndarray:
+    """Per flat grid index, the nearest of the points ``index`` within ``stride`` steps (-1: none)."""
+    marked = np.zeros(state.grid.shape, bool)
+    marked.ravel()[index] = True
+    return nearest_marked(marked, stride).ravel()
+
+
+def _refine_from_search(state: GuessState, targets: np.ndarray, sources: np.ndarray, source_uv: np.ndarray,
+                        report) -> None:
+    """Refine ``targets`` from the search displacement ``source_uv`` of their ``sources`` (gradients zero)."""
     if targets.size:
         initial = np.zeros((targets.size, state.n_params))
-        initial[:, :2] = state.flat_params[sources, :2]
-        state.store(targets, state.solve(targets, initial, state.progress.stage(1)))
+        initial[:, :2] = source_uv
+        state.store(targets, state.solve(targets, initial, report))
 
 
 def start(state: GuessState, shift_x: int = 0, shift_y: int = 0, *, force: bool) -> bool:

@@ -40,13 +40,14 @@ class Progress:
         self.total = self.n_points * stages
         self.offset = 0
 
-    def stage(self, index: int) -> Callable[[int, int], None] | None:
+    def stage(self, index: int, start: float = 0.0, stop: float = 1.0) -> Callable[[int, int], None] | None:
+        """The callback of stage ``index``, or of the part ``start .. stop`` (fractions) of it."""
         if self.callback is None:
             return None
         base = index * self.n_points
 
         def report(done: int, total: int) -> None:
-            fraction = done / total if total else 1.0
+            fraction = start + (stop - start) * (done / total if total else 1.0)
             # never move backwards (a later stage may restart its own count)
             self.offset = max(self.offset, min(base + int(round(fraction * self.n_points)), self.total))
             self.callback(self.offset, self.total)
