@@ -48,6 +48,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import functools
+import math
 
 import cv2
 import numpy as np
@@ -313,24 +314,41 @@ _BSPLINE_AT_INTEGERS = {3: (1.0 / 6.0, 4.0 / 6.0, 1.0 / 6.0),
 _INVERSE_HALF_LENGTH = {3: 30, 5: 48}
 
 
+
+
+def _pole(w: float) -> float:
+    """The root inside the unit circle of ``z + 1/z = w`` (w < -2), without cancellation."""
+    return 2.0 / (w - math.sqrt(w * w - 4.0))
+
+
+# The poles of the direct B-spline filter inside the unit circle (Unser 1999, table II): with
+# w = z + 1/z, the sampled cubic spline z + 4 + 1/z vanishes at w = -4, the quintic one
+# z^2 + 26 z + 66 + 26/z + 1/z^2 at w^2 + 26 w + 64 = 0.
+_POLES = {3: (_pole(-4.0),), 5: (_pole(-13.0 + math.sqrt(105.0)), _pole(-13.0 - math.sqrt(105.0)))}
+
+
 @functools.lru_cache(maxsize=None)
 def _inverse_bspline_filter(order: int) -> np.ndarray:
     """Taps ``-K .. K`` of the direct B-spline filter (the inverse of the sampled B-spline).
 
-    Solved once as the middle column of the inverse of the banded Toeplitz matrix of the
-    sampled B-spline on a line eight times longer than the kept taps, whose ends are then
-    far below double-precision resolution at the centre (Unser 1999, section III).
+    The impulse response of the filter's causal and anti-causal first-order recursions, one
+    pair per pole (Unser 1999, section III), run over a unit impulse in the middle of a line
+    eight times longer than the kept taps, whose ends are then far below double-precision
+    resolution at the centre. Plain loops over a few hundred samples: no LAPACK solve, whose
+    thread pool costs a command a large part of a second on a loaded machine.
     """
     half = _INVERSE_HALF_LENGTH[order]
-    kernel = np.asarray(_BSPLINE_AT_INTEGERS[order])
     n = 8 * half + 1
-    band = len(kernel) // 2
-    matrix = np.zeros((n, n))
-    for offset, weight in zip(range(-band, band + 1), kernel):
-        matrix += weight * np.eye(n, k=offset)
-    delta = np.zeros(n)
-    delta[n // 2] = 1.0
-    response = np.linalg.solve(matrix, delta)
+    response = [0.0] * n
+    response[n // 2] = 1.0
+    for pole in _POLES[order]:
+        gain = (1.0 - pole) * (1.0 - 1.0 / pole)
+        response = [gain * value for value in response]
+        for k in range(1, n):  # causal: c+[k] = s[k] + z c+[k-1]
+            response[k] += pole * response[k - 1]
+        response[n - 1] *= pole / (pole * pole - 1.0)
+        for k in range(n - 2, -1, -1):  # anti-causal: c-[k] = z (c-[k+1] - c+[k])
+            response[k] = pole * (response[k + 1] - response[k])
     return np.ascontiguousarray(response[n // 2 - half : n // 2 + half + 1])
 
 
