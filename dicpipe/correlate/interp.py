@@ -310,8 +310,9 @@ _BSPLINE_AT_INTEGERS = {3: (1.0 / 6.0, 4.0 / 6.0, 1.0 / 6.0),
                         5: (1.0 / 120.0, 26.0 / 120.0, 66.0 / 120.0, 26.0 / 120.0, 1.0 / 120.0)}
 # Half-length of the inverse filter kept: its taps decay as |z1|^k (z1 = sqrt(3) - 2 for the
 # cubic, -0.4306 for the quintic spline), so the first tap left out is below 1e-17 of the
-# centre one.
-_INVERSE_HALF_LENGTH = {3: 30, 5: 48}
+# centre one for double precision and below 1e-10 (float32 resolves 6e-8) for coefficients
+# that are stored as float32 (``single``).
+_INVERSE_HALF_LENGTH = {(3, False): 30, (5, False): 48, (3, True): 18, (5, True): 28}
 
 
 
@@ -328,7 +329,7 @@ _POLES = {3: (_pole(-4.0),), 5: (_pole(-13.0 + math.sqrt(105.0)), _pole(-13.0 - 
 
 
 @functools.lru_cache(maxsize=None)
-def _inverse_bspline_filter(order: int) -> np.ndarray:
+def _inverse_bspline_filter(order: int, single: bool = False) -> np.ndarray:
     """Taps ``-K .. K`` of the direct B-spline filter (the inverse of the sampled B-spline).
 
     The impulse response of the filter's causal and anti-causal first-order recursions, one
@@ -337,7 +338,7 @@ def _inverse_bspline_filter(order: int) -> np.ndarray:
     resolution at the centre. Plain loops over a few hundred samples: no LAPACK solve, whose
     thread pool costs a command a large part of a second on a loaded machine.
     """
-    half = _INVERSE_HALF_LENGTH[order]
+    half = _INVERSE_HALF_LENGTH[order, single]
     n = 8 * half + 1
     response = [0.0] * n
     response[n // 2] = 1.0
@@ -352,7 +353,7 @@ def _inverse_bspline_filter(order: int) -> np.ndarray:
     return np.ascontiguousarray(response[n // 2 - half : n // 2 + half + 1])
 
 
-def bspline_coefficients(image: np.ndarray, *, order: int = 5) -> np.ndarray:
+def bspline_coefficients(image: np.ndarray, *, order: int = 5, single: bool = False) -> np.ndarray:
     """B-spline coefficients of an image (mirror boundary), float64.
 
     The direct B-spline transform (Unser 1999, doi:10.1109/79.799930) applied along each
@@ -360,9 +361,12 @@ def bspline_coefficients(image: np.ndarray, *, order: int = 5) -> np.ndarray:
     extension of the image, which is the mirror-boundary recursive filter of
     ``scipy.ndimage.spline_filter(mode="mirror")`` to double precision
     (``tests/unit/test_interp.py``); done with ``cv2.sepFilter2D`` so that a command loads no
-    SciPy ndimage, a large part of its start-up (``benchmarks/bench_startup.py``).
+    SciPy ndimage, a large part of its start-up (``benchmarks/bench_startup.py``). With
+    ``single``, to about 1e-9 of the image's largest value only (white noise, the worst case),
+    by a filter 40 % shorter: for coefficients (or gradients) that are then stored as float32,
+    whose resolution is 6e-8.
     """
-    taps = _inverse_bspline_filter(order)
+    taps = _inverse_bspline_filter(order, single)
     half = taps.size // 2
     values = np.asarray(image, dtype=np.float64)
     # numpy's "reflect" is the whole-sample symmetric extension, repeated for short sides
@@ -402,7 +406,7 @@ def build_interpolant(image: np.ndarray, method: str = DEFAULT_INTERPOLATION) ->
         return Interpolant(method, shape, np.ascontiguousarray(array, dtype=np.float32))
     if method in ("bspline3", "bspline5"):
         order = 3 if method == "bspline3" else 5
-        coefficients = bspline_coefficients(array, order=order).astype(np.float32)
+        coefficients = bspline_coefficients(array, order=order, single=True).astype(np.float32)
         return Interpolant(method, shape, coefficients)
     factor = int(method.removeprefix("bspline5-up"))
     margin = _UPSAMPLE_MARGIN
@@ -413,7 +417,7 @@ def build_interpolant(image: np.ndarray, method: str = DEFAULT_INTERPOLATION) ->
             f"beyond OpenCV's 32767 px limit; use 'bspline3' or 'bspline5' for an image of {shape[0]} x {shape[1]}."
         )
         raise ParameterError(msg)
-    coefficients = bspline_coefficients(array, order=5).astype(np.float32)
+    coefficients = bspline_coefficients(array, order=5, single=True).astype(np.float32)
     rows_fine = _upsample_axis(coefficients, factor, margin, 1)  # (height, fine width)
     del coefficients
     fine = np.ascontiguousarray(_upsample_axis(rows_fine, factor, margin, 0))
@@ -440,7 +444,7 @@ def reference_gradients(image: np.ndarray, *, order: int = 5) -> tuple[np.ndarra
     if order not in (3, 5):
         msg = f"the B-spline order for gradients must be 3 or 5, got {order!r}."
         raise ParameterError(msg)
-    coefficients = bspline_coefficients(image, order=order)
+    coefficients = bspline_coefficients(image, order=order, single=True)  # the gradients are float32
     if order == 3:
         derivative = np.array([-0.5, 0.0, 0.5])
         sampling = np.array([1.0, 4.0, 1.0]) / 6.0

@@ -234,3 +234,14 @@ def test_bspline_coefficients_equal_scipys_mirror_spline_filter(order, shape):
     got = interp.bspline_coefficients(image, order=order)
     assert got.dtype == np.float64 and got.shape == shape
     assert np.max(np.abs(got - expected)) <= 2e-14 * np.max(np.abs(expected))
+
+
+@pytest.mark.parametrize("order", [3, 5])
+def test_single_precision_coefficients_are_within_float32_resolution(order):
+    # the shorter filter for float32 storage: measured at most 8.5e-10 of the largest value on
+    # white noise (the worst case for the cut tail), against float32's 6e-8
+    image = np.random.default_rng(5).uniform(0.0, 65535.0, (300, 257))
+    exact = interp.bspline_coefficients(image, order=order)
+    single = interp.bspline_coefficients(image, order=order, single=True)
+    assert interp._inverse_bspline_filter(order, True).size < interp._inverse_bspline_filter(order).size
+    assert np.max(np.abs(single - exact)) <= 2e-9 * np.max(np.abs(image))

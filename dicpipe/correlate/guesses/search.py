@@ -5,8 +5,8 @@ for a pair; the seed's displacement after a seeded start) and keeps the result u
 search fails (peak on the window's edge or ZNCC below the threshold) at more than
 ``fallback_fraction`` of the points whose whole window lies in the image: then the motion
 is larger than the window and the caller falls back to another strategy. Extended DIC
-searches every ``search_stride``-th point in x and y and refines every candidate within
-``stride`` grid steps from the nearest searched one.
+searches every ``search_stride``-th point in x and y, refines those, and refines every
+candidate within ``stride`` grid steps from the nearest refined one's warp.
 
 References
 ----------
