@@ -1,12 +1,14 @@
 """Extended DIC's initial guesses: the search's displacement against the refined neighbour's warp.
 
-Run ``python benchmarks/bench_carried_start.py [--repeat N] [--step S]``. Extended DIC
-searches every 3rd grid point (``dicpipe.correlate.guesses.search``); the other points used
+Run ``python benchmarks/bench_carried_start.py [--repeat N] [--step S] [--strides]``. Extended
+DIC searches a sparse subset of the grid (``dicpipe.correlate.guesses.search``: every 3rd point
+in x and y when the rules were compared, every 5th now); the other points used
 to start from the nearest searched point's integer-search displacement (gradients zero),
 and now start from the nearest *refined* searched point's warp carried to them with its
 gradients (``refine_from_nearest``). This script keeps the old rule callable
 (``_search_start_only``, a copy of the function as it was) and runs both on the same pairs,
-alternating, in one process: Gauss-Newton iterations, refinement seconds (best of
+alternating, in one process (``--strides``: the carried start with the search at every 3rd
+and at every 5th grid point instead): Gauss-Newton iterations, refinement seconds (best of
 ``--repeat``), valid points, the RMS error vector against the truth, and the largest
 change of (u, v) between the two.
 
@@ -33,6 +35,8 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from _table import table  # noqa: E402
 from bench_defaults import _real_pairs  # noqa: E402
+
+from dataclasses import replace  # noqa: E402
 
 from dicpipe.correlate.guesses import search  # noqa: E402
 from dicpipe.correlate.pipeline import CorrelateOptions, correlate_pair  # noqa: E402
@@ -66,7 +70,8 @@ def _search_start_only(state, searched, stride):
         state.store(targets, state.solve(targets, initial, state.progress.stage(1)))
 
 
-RULES = {"search start (before)": _search_start_only, "carried start (now)": search.refine_from_nearest}
+RULES = {"search start (before)": (_search_start_only, 3), "carried start (now)": (search.refine_from_nearest, 3)}
+STRIDES = {"carried, stride 3": (search.refine_from_nearest, 3), "carried, stride 5 (default)": (search.refine_from_nearest, 5)}
 
 
 def _simulated(folder: Path):
@@ -94,14 +99,15 @@ def _simulated(folder: Path):
     return pairs
 
 
-def _measure(reference, deformed, options, repeat):
-    """Each rule's field and best refinement seconds, the rules alternating (the same load on both)."""
-    fields, seconds, cpu = {}, {name: np.inf for name in RULES}, {name: np.inf for name in RULES}
+def _measure(reference, deformed, options, variants, repeat):
+    """Each variant's field, best refinement seconds and CPU seconds, the variants alternating
+    (the same load on all). A variant is a rule (``refine_from_nearest``) and a search stride."""
+    fields, seconds, cpu = {}, {name: np.inf for name in variants}, {name: np.inf for name in variants}
     for _ in range(repeat):
-        for name, rule in RULES.items():
+        for name, (rule, stride) in variants.items():
             search.refine_from_nearest = rule
             started = time.process_time()
-            fields[name] = correlate_pair(reference, deformed, options)
+            fields[name] = correlate_pair(reference, deformed, replace(options, search_stride=stride))
             cpu[name] = min(cpu[name], time.process_time() - started)
             seconds[name] = min(seconds[name], fields[name].meta["timings"]["refinement"])
     return fields, seconds, cpu
@@ -111,7 +117,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--step", type=int, default=5)
+    parser.add_argument("--strides", action="store_true",
+                        help="compare search strides 3 and 5 (both with the carried start) instead of the two rules")
     args = parser.parse_args()
+    variants = STRIDES if args.strides else RULES
     original = search.refine_from_nearest
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
@@ -120,15 +129,15 @@ def main() -> None:
             reference = read_image(ref_path).data.astype(np.float32)
             deformed = read_image(def_path).data.astype(np.float32)
             options = CorrelateOptions(subset_size=subset, step=args.step)
-            fields, seconds, cpu = _measure(reference, deformed, options, args.repeat)
+            fields, seconds, cpu = _measure(reference, deformed, options, variants, args.repeat)
             search.refine_from_nearest = original
             old, new = fields.values()
             both = old.valid & new.valid
             row = [label, search_mode(new)]
             for field in (old, new):
                 row.append(field.meta["work"]["iterations"])
-            row += [f"{seconds[n]:.2f}" for n in RULES]
-            row += [f"{cpu[n]:.2f}" for n in RULES]
+            row += [f"{seconds[n]:.2f}" for n in variants]
+            row += [f"{cpu[n]:.2f}" for n in variants]
             row += [int(old.valid.sum()), int(new.valid.sum())]
             for field in (old, new):
                 chosen = field.valid & (field.x >= 1000 if label.startswith("Star") else True)
@@ -139,7 +148,8 @@ def main() -> None:
             rows.append(row)
             print(row, flush=True)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    table(f"Extended DIC, subset 31, step {args.step}: the search's start against the carried start "
+    before, now = variants
+    table(f"Extended DIC, subset 31, step {args.step}: {before} (before) against {now} (now) "
           f"(refinement wall s and the whole correlate_pair's CPU s of all threads: best of {args.repeat}; load average {load:.2f})",
           ["pair", "strategy", "iterations before", "iterations now", "refine s before", "refine s now",
            "CPU s before", "CPU s now",

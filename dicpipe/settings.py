@@ -475,8 +475,8 @@ CORRELATE = Registry("correlate", (
             help="Search radius around a neighbour's displacement during propagation (Basic DIC), px."),
     Setting("search_stride", int, None, minimum=1, scope=LIBRARY,
             help="Extended DIC: the integer search runs at every N-th grid point in x and y; the others start "
-                 "from the nearest searched point. Default: 3 (1 when fewer than 50 points would be "
-                 "searched)."),  # benchmarks/bench_correlate.py
+                 "from the nearest refined searched point's warp. Default: 5 (1 when fewer than 50 points "
+                 "would be searched)."),  # benchmarks/bench_carried_start.py
     Setting("propagation_layers", int, None, minimum=1, scope=LIBRARY,
             help="Rings of grid points solved per propagation wave. Default: 3 for Extended DIC, 1 for "
                  "Basic DIC."),

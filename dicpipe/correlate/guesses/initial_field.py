@@ -4,7 +4,7 @@ Each field is sampled bilinearly at the candidates (:func:`~dicpipe.correlate.sa
 and each guess is checked cheaply at the new image before it is refined
 (:meth:`~dicpipe.correlate.guesses.state.GuessState.check_guesses`): the fields in order,
 the next one only where the previous one's guess was rejected. A sample is checked first
-(every 3rd point in x and y, as the search); when most of it is rejected (e.g. another
+(every ``SAMPLE_STRIDE``-th point in x and y); when most of it is rejected (e.g. another
 load case) the rest is not checked. The start is kept when at least
 ``INITIAL_FIELD_MIN_FRACTION`` of the points with a guess have a confirmed one and at least
 that fraction of those are solved from it; otherwise the image is measured as a pair.
@@ -21,11 +21,13 @@ from typing import Sequence
 
 import numpy as np
 
-from dicpipe.correlate.guesses.search import DEFAULT_EXTENDED_SEARCH_STRIDE, MIN_SPARSE_POINTS, sparse_sample
+from dicpipe.correlate.guesses.search import MIN_SPARSE_POINTS, sparse_sample
 from dicpipe.correlate.guesses.state import GuessState
 from dicpipe.correlate.sampling import sample_field
 from dicpipe.fields import DisplacementField, Status
 
+# The guesses checked first: every 3rd point in x and y (the search's stride when this was measured).
+SAMPLE_STRIDE = 3
 # An initial field (the previous image's solution) is kept when at least this fraction of
 # the points it gives a guess for are solved from it; otherwise the normal strategy runs.
 INITIAL_FIELD_MIN_FRACTION = 0.5
@@ -70,7 +72,7 @@ def start(state: GuessState, initial_field: DisplacementField | Sequence[Displac
     kept no solution from it is left in the arrays (the next strategy starts afresh).
     """
     fields = [initial_field] if isinstance(initial_field, DisplacementField) else list(initial_field)
-    sample = sparse_sample(state.candidate_index, state.grid.shape[1], DEFAULT_EXTENDED_SEARCH_STRIDE)
+    sample = sparse_sample(state.candidate_index, state.grid.shape[1], SAMPLE_STRIDE)
     if np.count_nonzero(sample) < MIN_SPARSE_POINTS:
         sample = np.ones(state.candidate_index.size, bool)
     guessed, confirmed, chosen, confirmed_by = choose_guesses(state, fields, sample)

@@ -25,8 +25,9 @@ from dicpipe.correlate.seeds import propagated_guess
 from dicpipe.correlate.zncc import basic_dic
 from dicpipe.fields import Status
 
-# Extended DIC searches every 3rd point in x and y for its initial guesses (benchmarks/bench_correlate.py).
-DEFAULT_EXTENDED_SEARCH_STRIDE = 3
+# Extended DIC searches every 5th point in x and y for its initial guesses; the others start from a
+# refined searched point's warp, which holds over that distance (benchmarks/bench_carried_start.py --strides).
+DEFAULT_EXTENDED_SEARCH_STRIDE = 5
 # Fewer sparse points than this: the search runs at every point.
 MIN_SPARSE_POINTS = 50
 
