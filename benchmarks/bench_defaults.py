@@ -1,7 +1,7 @@
 """The correlator's defaults beside the recipes, on the same pairs (issue 15's figures).
 
 Run: ``python benchmarks/bench_defaults.py [--sections synthetic paper noisy interp strained-filter shape
-real] [--step 10]``.
+hole sample12 shape-cost real] [--step 10]``.
 
 Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
 
@@ -24,10 +24,17 @@ Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
 - ``shape``: the analytic pairs, noise-free and with the noise, correlated with
   ``--shape-function affine``, ``quadratic`` and ``auto`` (quadratic at the points whose affine
   solution is curved, :func:`dicpipe.correlate.autochoice.refine_curved_points`).
+- ``hole``: a plate with a hole (Kirsch's field around a 51 px hole, dark hole and static dark
+  background beside the plate, as DIC Challenge Sample 12), affine, auto and quadratic, with and
+  without the plate's mask: the errors where ``auto`` switches, on the plate and on the edges.
+- ``sample12``: Sample 12 itself (no truth): where ``auto`` switches, and the distance of affine
+  and auto there from an affine 17 px subset (0.30 of the model error).
+- ``shape-cost``: the seconds of ``auto`` against ``affine`` on ``bench_correlate.py``'s speed pair
+  (1000 x 1000 translation, subset 31, step 5), alternated, best of 5.
 - ``real``: external sets in ../shared/realdata (skipped when absent): DIC Challenge 1.0
   Sample 3 (0.3 px shift), Sample 14 (L5), Sample 12 (no truth: the change against the
-  defaults), DIC Challenge 2.0 Star 1 and Star 3 (RMS over the valid points at x >= 1000 px,
-  periods of 80 px and more), OpenCorr Pattern 1
+  defaults), DIC Challenge 2.0 Star 1, Star 3, and the noisy Star 2 (with its noise-floor image) and
+  Star 4 (RMS over the valid points at x >= 1000 px, periods of 80 px and more), OpenCorr Pattern 1
   translation and tension.
 
 Each recipe column is the defaults plus the options it names. Every pair also prints what ``--prefilter-sigma auto`` decided (the share of the reference's
@@ -45,6 +52,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -271,6 +279,186 @@ def section_shape(args):
                                                           "quadratic", "auto", "s affine", "s quadratic", "s auto"], rows)
 
 
+# The plate with a hole (section ``hole``): DIC Challenge 1.0 Sample 12's geometry on a 400 px
+# square (hole radius 51 px, dark background beyond x = 40 and x = 360, as that set's images).
+HOLE_SIZE, HOLE_RADIUS, HOLE_CENTRE = 400, 51.0, 200.0
+PLATE_LEFT, PLATE_RIGHT = 40.0, 360.0
+BACKGROUND = 8.0  # grey level of the hole and the background
+
+
+class KirschField:
+    """Plane-stress displacement around a circular hole in a plate under uniaxial tension along y.
+
+    Kirsch's solution as given by M. H. Sadd, "Elasticity: Theory, Applications, and
+    Numerics", Academic Press (2005), section 8.4.8 (tension along the x axis there; here the
+    load axis is y), with E = 1 so that ``strain`` is the far-field normal strain along y,
+    Poisson's ratio ``nu``, plus a rigid ``shift`` (px). Inside the hole the field is that of
+    the hole's edge along the same ray (the hole is background there, its value unused).
+    """
+
+    def __init__(self, strain: float, shift: tuple[float, float], *, nu: float = 0.3) -> None:
+        self.strain, self.shift, self.nu = strain, shift, nu
+
+    def evaluate(self, x, y):
+        a, nu = HOLE_RADIUS, self.nu
+        kappa = (3.0 - nu) / (1.0 + nu)
+        dx, dy = np.asarray(x, np.float64) - HOLE_CENTRE, np.asarray(y, np.float64) - HOLE_CENTRE
+        r = np.maximum(np.hypot(dx, dy), a)
+        theta = np.arctan2(dx, dy)  # from the load axis
+        scale = self.strain * a * (1.0 + nu) / 4.0  # S a / (8 mu) with mu = 1 / (2 (1 + nu))
+        u_r = scale * ((r / a) * (kappa - 1.0) + 2.0 * a / r
+                       + (2.0 * r / a + 2.0 * (kappa + 1.0) * a / r - 2.0 * a ** 3 / r ** 3) * np.cos(2.0 * theta))
+        u_theta = -scale * (2.0 * r / a + 2.0 * (kappa - 1.0) * a / r + 2.0 * a ** 3 / r ** 3) * np.sin(2.0 * theta)
+        u = u_r * np.sin(theta) + u_theta * np.cos(theta) + self.shift[0]
+        v = u_r * np.cos(theta) - u_theta * np.sin(theta) + self.shift[1]
+        return SimpleNamespace(u=u, v=v)
+
+
+def kirsch_edge_tractions(model: KirschField, step: float = 1e-4) -> float:
+    """The largest traction on the hole's edge (strain units; 0 for Kirsch's field), by central differences."""
+    theta = np.linspace(0.05, np.pi - 0.05, 25)
+    radius = HOLE_RADIUS + 10 * step  # the differences stay outside the hole
+    x = HOLE_CENTRE + radius * np.sin(theta)
+    y = HOLE_CENTRE + radius * np.cos(theta)
+    ux = (model.evaluate(x + step, y).u - model.evaluate(x - step, y).u) / (2 * step)
+    uy = (model.evaluate(x, y + step).u - model.evaluate(x, y - step).u) / (2 * step)
+    vx = (model.evaluate(x + step, y).v - model.evaluate(x - step, y).v) / (2 * step)
+    vy = (model.evaluate(x, y + step).v - model.evaluate(x, y - step).v) / (2 * step)
+    nu = model.nu
+    sxx, syy = (ux + nu * vy) / (1 - nu ** 2), (vy + nu * ux) / (1 - nu ** 2)
+    sxy = (uy + vx) / (2 * (1 + nu))
+    nx, ny = np.sin(theta), np.cos(theta)
+    return float(np.max(np.hypot(sxx * nx + sxy * ny, sxy * nx + syy * ny)))
+
+
+def _material(x, y):
+    """1 on the plate, 0 in the hole and the background, a 1 px ramp between (the edges' blur)."""
+    distance = np.minimum.reduce([np.hypot(x - HOLE_CENTRE, y - HOLE_CENTRE) - HOLE_RADIUS, x - PLATE_LEFT,
+                                  PLATE_RIGHT - x])
+    return np.clip(distance + 0.5, 0.0, 1.0)
+
+
+def open_hole_pair(model: KirschField, noise: float, seed: int = 0):
+    """Reference, deformed and the plate's mask: analytic speckle on the plate, static background."""
+    py, px = np.mgrid[0:HOLE_SIZE, 0:HOLE_SIZE].astype(np.float64)
+    qx, qy = px.copy(), py.copy()
+    for _ in range(40):  # the reference position of every deformed pixel (gradients well below 1)
+        values = model.evaluate(qx, qy)
+        qx, qy = px - values.u, py - values.v
+    reference = BACKGROUND + _material(px, py) * (analytic_speckle(None, size=HOLE_SIZE, seed=seed) - BACKGROUND)
+    deformed = BACKGROUND + _material(qx, qy) * (analytic_speckle(model, size=HOLE_SIZE, seed=seed) - BACKGROUND)
+    rng = np.random.default_rng(100 + seed)
+    reference = reference + noise * rng.standard_normal(reference.shape)
+    deformed = deformed + noise * rng.standard_normal(deformed.shape)
+    return reference, deformed, _material(px, py) > 0.5
+
+
+def section_hole(args):
+    """--shape-function affine, auto and quadratic on the plate with a hole (Kirsch's field): where auto switches."""
+    check = KirschField(0.003, (0.0, 0.0))
+    print(f"\n(Kirsch field: the largest traction on the hole's edge is {kirsch_edge_tractions(check) / check.strain:.1e}"
+          f" of the far-field stress: free edge)")
+    rows = []
+    half = 15
+    for strain, shift in ((0.003, (0.2, -1.3)), (0.006, (0.3, -2.6))):
+        model = KirschField(strain, shift)
+        for noise in (0.0, 2.0, NOISE):
+            reference, deformed, plate = open_hole_pair(model, noise)
+            for masked in (False, True):
+                fields = {shape: correlate_pair(np.asarray(reference, np.float32), np.asarray(deformed, np.float32),
+                                                CorrelateOptions(subset_size=31, step=5, shape_function=shape),
+                                                mask=plate if masked else None)
+                          for shape in ("affine", "auto", "quadratic")}
+                auto = fields["auto"]
+                switched = np.isfinite(auto.extras["d2udx2"]) if "d2udx2" in auto.extras else np.zeros_like(auto.valid)
+                x, y = auto.x, auto.y
+                truth = model.evaluate(x, y)
+                chosen = _material(x, y) > 0.5  # the point's centre on the plate: its truth is defined
+                for field in fields.values():
+                    chosen &= field.valid
+                # subsets that reach an edge (the hole's, the plate's), with a pixel for the edges' ramp
+                on_edge = ((np.hypot(x - HOLE_CENTRE, y - HOLE_CENTRE) < HOLE_RADIUS + (half + 1) * np.sqrt(2))
+                           | (x - half - 1 < PLATE_LEFT) | (x + half + 1 > PLATE_RIGHT))
+                row = [f"{strain:.1%}", noise, "plate" if masked else "none",
+                       f"{int(np.count_nonzero(switched & chosen))} of {int(np.count_nonzero(chosen))}"]
+                for group in (chosen, chosen & switched & ~on_edge, chosen & switched & on_edge):
+                    for field in fields.values():
+                        row.append(rms_vector_error(field, truth.u[group], truth.v[group], group) if group.any() else "-")
+                rows.append(row)
+    table("plate with a hole (Kirsch, far-field strain along y, 400 px, hole radius 51 px, static dark background "
+          "beyond x = 40 and 360), subset 31, step 5: RMS error vector (px) of affine / auto / quadratic",
+          ["strain", "noise", "mask", "auto: quadratic points", "all: affine", "auto", "quadratic",
+           "switched, subset on the plate: affine", "auto", "quadratic",
+           "switched, subset on an edge: affine", "auto", "quadratic"], rows)
+
+
+def section_sample12(args):
+    """Sample 12 (no truth): where --shape-function auto switches, and which solution a smaller subset backs.
+
+    An affine subset of 17 px has (17^2 - 1) / (31^2 - 1) = 0.30 of the 31 px subset's model
+    error (Schreier & Sutton 2002), at about twice its random error: a referee for the points
+    where affine and quadratic disagree by more than the noise, with and without the set's
+    region-of-interest mask (plate minus hole).
+    """
+    folder = REALDATA / "dicchallenge1_sample12_openhole_cfrp"
+    if not folder.is_dir():
+        print(f"\n(Sample 12 skipped: {folder} is absent)")
+        return
+    reference = read_image(folder / "oht_cfrp_00.tiff").data.astype(np.float32)
+    mask = read_image(folder / "roi_mask_from_ncorr.png").data > 127
+    centre, radius = (194.0, 543.0), 51.0  # the hole (the set's SOURCE.md)
+    rows = []
+    for frame in ("05", "11"):
+        deformed = read_image(folder / f"oht_cfrp_{frame}.tiff").data.astype(np.float32)
+        for masked in (False, True):
+            runs = {name: correlate_pair(reference, deformed, CorrelateOptions(step=args.step, **options),
+                                         mask=mask if masked else None)
+                    for name, options in (("affine", {}), ("auto", {"shape_function": "auto"}),
+                                          ("referee", {"subset_size": 17}))}
+            auto = runs["auto"]
+            switched = np.isfinite(auto.extras["d2udx2"]) if "d2udx2" in auto.extras else np.zeros_like(auto.valid)
+            near_hole = np.hypot(auto.x - centre[0], auto.y - centre[1]) < 2 * radius + 20
+            both = runs["affine"].valid & auto.valid & runs["referee"].valid
+            row = [frame, "ROI" if masked else "none", f"{int(np.count_nonzero(switched))} of {int(auto.valid.sum())}",
+                   int(np.count_nonzero(switched & near_hole))]
+            for group in (both & switched & near_hole, both & switched & ~near_hole):
+                for name in ("affine", "auto"):
+                    if not group.any():
+                        row.append("-")
+                        continue
+                    distance = np.hypot(runs[name].u[group] - runs["referee"].u[group],
+                                        runs[name].v[group] - runs["referee"].v[group])
+                    row.append(f"{np.sqrt(np.mean(distance ** 2)):.4f} ({np.median(distance):.4f})")
+            rows.append(row)
+    table(f"DIC Challenge 1.0 Sample 12 (frames 5 and 11 against 0), subset 31, step {args.step}: RMS (median) "
+          "distance (px) from an affine 17 px subset at the points auto measured with the quadratic",
+          ["frame", "mask", "auto: quadratic points", "of them within 71 px of the hole's edge",
+           "near the hole: affine", "auto", "elsewhere (the plate's edges): affine", "auto"], rows)
+
+
+def section_shape_cost(args, rounds: int = 5):
+    """Seconds of --shape-function auto against affine on bench_correlate.py's speed pair, alternated, best of N."""
+    pair = simulate_from_options(width=1000, field="translation", field_params={"u": 0.37, "v": -0.21},
+                                 blur_sigma=0.9, seed=1)  # bench_correlate.py --section speed
+    reference, deformed = pair.reference.astype(np.float32), pair.deformed.astype(np.float32)
+    correlate_pair(reference, deformed, CorrelateOptions(shape_function="auto"))  # compiles the kernels
+    seconds = {"affine": [], "auto": []}
+    stage = []
+    for _ in range(rounds):
+        for shape in seconds:
+            field, elapsed = run(reference, deformed, {"shape_function": shape}, subset=31, step=5)
+            seconds[shape].append(elapsed)
+            if shape == "auto":
+                stage.append(field.meta["timings"]["shape_function"])
+                info = field.meta["shape_function"]
+    best = {shape: min(values) for shape, values in seconds.items()}
+    table(f"--shape-function auto against affine, 1000 x 1000 translation, subset 31, step 5 (best of {rounds}, "
+          "alternated; wall clock)",
+          ["points", "auto: quadratic points", "affine s", "auto s", "auto / affine", "auto's shape stage s (best)"],
+          [[info["n_quadratic"] + info["n_affine"], info["n_quadratic"], best["affine"], best["auto"],
+            best["auto"] / best["affine"], min(stage)]])
+
+
 def _real_pairs():
     """(label, reference path, deformed path, subset, truth(x, y) -> (u, v) or None)."""
     s3 = REALDATA / "dicchallenge1_sample3_translation"
@@ -278,6 +466,8 @@ def _real_pairs():
     s12 = REALDATA / "dicchallenge1_sample12_openhole_cfrp"
     star1 = REALDATA / "dicchallenge2_star1_disp_nonoise"
     star3 = REALDATA / "dicchallenge2_star3_strain_nonoise"
+    star2 = REALDATA / "dicchallenge2_star2_disp_noisy"
+    star4 = REALDATA / "dicchallenge2_star4_strain_noisy"
     oc = REALDATA / "opencorr_speckle_affine"
 
     def sample14(x, y):
@@ -302,6 +492,12 @@ def _real_pairs():
          star1 / "DIC_Challenge_Wave_Deformed_NoiseFree.tif", 31, lambda x, y: star(x, y, 1)),
         ("Star 3 (x >= 1000)", star3 / "DIC_Challenge_Wave_Reference_Strain.tif", star3 / "DIC_Challenge_Wave_Deformed_Strain.tif",
          31, lambda x, y: star(x, y, 3)),
+        ("Star 2, noisy (x >= 1000)", star2 / "DIC_Challenge_Wave_Reference_Noisy.tif",
+         star2 / "DIC_Challenge_Wave_Deformed_Noisy.tif", 31, lambda x, y: star(x, y, 1)),
+        ("Star 2, noise floor: a second static image (x >= 1000)", star2 / "DIC_Challenge_Wave_Reference_Noisy.tif",
+         star2 / "DIC_Challenge_Wave_Noisy2.tif", 31, lambda x, y: (np.zeros_like(x), np.zeros_like(y))),
+        ("Star 4, noisy (x >= 1000)", star4 / "DIC_Challenge_Wave_Reference_Strain_Noise.tif",
+         star4 / "DIC_Challenge_Wave_Deformed_Strain_Noise.tif", 31, lambda x, y: star(x, y, 3)),
         ("OpenCorr Pattern 1 translation", oc / "Pattern_1.bmp", oc / "Pattern_1_Translation.bmp", 31,
          lambda x, y: (np.full_like(x, 7.085), np.full_like(y, 7.085))),
         ("OpenCorr Pattern 1 tension", oc / "Pattern_1.bmp", oc / "Pattern_1_Tension.bmp", 31,
@@ -346,7 +542,8 @@ def section_real(args, recipes):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sections", nargs="+", default=["synthetic", "paper", "noisy", "interp", "strained-filter", "shape", "real"])
+    parser.add_argument("--sections", nargs="+", default=["synthetic", "paper", "noisy", "interp", "strained-filter", "shape", "hole",
+                                                                 "sample12", "shape-cost", "real"])
     parser.add_argument("--step", type=int, default=10)
     args = parser.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
@@ -366,6 +563,12 @@ def main() -> None:
             section_strained_filter(args)
         elif name == "shape":
             section_shape(args)
+        elif name == "hole":
+            section_hole(args)
+        elif name == "sample12":
+            section_sample12(args)
+        elif name == "shape-cost":
+            section_shape_cost(args)
         elif name == "real":
             section_real(args, RECIPES)
 

@@ -1,4 +1,5 @@
-"""Choices of the correlator made from the images: the prefilter (``--prefilter-sigma auto``).
+"""Choices of the correlator made from the images: the prefilter (``--prefilter-sigma auto``) and the
+shape function per point (``--shape-function auto``).
 
 The Gaussian prefilter (Pan 2013) removes the sub-pixel phase bias of images whose
 pattern holds energy up to the Nyquist frequency (unblurred hard-edged discs, such as the
@@ -92,8 +93,8 @@ def resolve_prefilter(setting: float | str, reference: np.ndarray) -> dict:
             "reason": f"--prefilter-sigma {sigma:g} was given" + (" (no prefilter)." if sigma <= 0 else ".")}
 
 
-# Shape function per point (a measured prototype of --shape-function auto, not yet wired into
-# correlate_pair): the quadratic subset pays where the affine subset's estimated model error
+# Shape function per point (--shape-function auto, refine_curved_points below, called by
+# dicpipe.correlate.assemble): the quadratic subset pays where the affine subset's estimated model error
 # exceeds this many times its predicted random error. The quadratic's random error is about 1.9
 # times the affine's (docs/defaults.md), so it lowers the total error only where
 # bias^2 + std^2 > (1.9 std)^2, i.e. bias > sqrt(1.9^2 - 1) std = 1.6 std.
