@@ -30,7 +30,7 @@ Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
 - ``sample12``: Sample 12 itself (no truth): where ``auto`` switches, and the distance of affine
   and auto there from an affine 17 px subset (0.30 of the model error).
 - ``shape-cost``: the seconds of ``auto`` against ``affine`` on ``bench_correlate.py``'s speed pair
-  (1000 x 1000 translation, subset 31, step 5), alternated, best of 5.
+  (1000 x 1000 translation) and on the analytic translation, subset 31, step 5, alternated, best of 5.
 - ``real``: external sets in ../shared/realdata (skipped when absent): DIC Challenge 1.0
   Sample 3 (0.3 px shift), Sample 14 (L5), Sample 12 (no truth: the change against the
   defaults), DIC Challenge 2.0 Star 1, Star 3, and the noisy Star 2 (with its noise-floor image) and
@@ -437,26 +437,36 @@ def section_sample12(args):
 
 
 def section_shape_cost(args, rounds: int = 5):
-    """Seconds of --shape-function auto against affine on bench_correlate.py's speed pair, alternated, best of N."""
-    pair = simulate_from_options(width=1000, field="translation", field_params={"u": 0.37, "v": -0.21},
-                                 blur_sigma=0.9, seed=1)  # bench_correlate.py --section speed
-    reference, deformed = pair.reference.astype(np.float32), pair.deformed.astype(np.float32)
-    correlate_pair(reference, deformed, CorrelateOptions(shape_function="auto"))  # compiles the kernels
-    seconds = {"affine": [], "auto": []}
-    stage = []
-    for _ in range(rounds):
-        for shape in seconds:
-            field, elapsed = run(reference, deformed, {"shape_function": shape}, subset=31, step=5)
-            seconds[shape].append(elapsed)
-            if shape == "auto":
-                stage.append(field.meta["timings"]["shape_function"])
-                info = field.meta["shape_function"]
-    best = {shape: min(values) for shape, values in seconds.items()}
-    table(f"--shape-function auto against affine, 1000 x 1000 translation, subset 31, step 5 (best of {rounds}, "
-          "alternated; wall clock)",
-          ["points", "auto: quadratic points", "affine s", "auto s", "auto / affine", "auto's shape stage s (best)"],
-          [[info["n_quadratic"] + info["n_affine"], info["n_quadratic"], best["affine"], best["auto"],
-            best["auto"] / best["affine"], min(stage)]])
+    """Seconds of --shape-function auto against affine, alternated, best of N, subset 31, step 5.
+
+    Two translations: bench_correlate.py's speed pair (1000 x 1000) and the analytic pair
+    (512 px). At step 5 a few points at the grid's border choose the quadratic on both.
+    """
+    speed = simulate_from_options(width=1000, field="translation", field_params={"u": 0.37, "v": -0.21},
+                                  blur_sigma=0.9, seed=1)  # bench_correlate.py --section speed
+    name, params = FIELDS["translation"]
+    pairs = {"speed pair, 1000 px translation": (speed.reference, speed.deformed),
+             "analytic translation, 512 px": (analytic_speckle(None),
+                                              analytic_speckle(make_field(name, params, width=SIZE, height=SIZE)))}
+    rows = []
+    for label, (reference, deformed) in pairs.items():
+        reference, deformed = np.asarray(reference, np.float32), np.asarray(deformed, np.float32)
+        correlate_pair(reference, deformed, CorrelateOptions(shape_function="auto"))  # compiles the kernels
+        seconds = {"affine": [], "auto": []}
+        stage = []
+        for _ in range(rounds):
+            for shape in seconds:
+                field, elapsed = run(reference, deformed, {"shape_function": shape}, subset=31, step=5)
+                seconds[shape].append(elapsed)
+                if shape == "auto":
+                    stage.append(field.meta["timings"]["shape_function"])
+                    info = field.meta["shape_function"]
+        best = {shape: min(values) for shape, values in seconds.items()}
+        rows.append([label, info["n_quadratic"] + info["n_affine"], info["n_quadratic"], best["affine"], best["auto"],
+                     best["auto"] / best["affine"], min(stage)])
+    table(f"--shape-function auto against affine, subset 31, step 5 (best of {rounds}, alternated; wall clock)",
+          ["pair", "points", "auto: quadratic points", "affine s", "auto s", "auto / affine",
+           "auto's shape stage s (best)"], rows)
 
 
 def _real_pairs():

@@ -220,7 +220,8 @@ class _QuadraticFit:
 
     The normal matrices depend only on which points are valid, so their inverses (the two
     rows that give the slopes) are computed once, in chunks of points, and applied to any
-    number of gridded quantities.
+    number of gridded quantities. Points with bit-for-bit the same window moments (every
+    point whose whole window is valid, and most others) share one inverse, computed once.
     """
 
     _CHUNK = 200_000
@@ -238,10 +239,21 @@ class _QuadraticFit:
                     moments[key] = _window_sums(weight, half, *key) / self.scale ** sum(key)
         candidates = usable & (moments[(0, 0)] >= 14.5) & (half >= 3)
         index = np.flatnonzero(candidates)
-        rows = np.full((index.size, 2, 6), np.nan)
-        flat = {key: value.ravel() for key, value in moments.items()}
-        for begin in range(0, index.size, self._CHUNK):
-            points = index[begin:begin + self._CHUNK]
+        keys = list(moments)
+        per_point = np.ascontiguousarray(np.stack([moments[key].ravel()[index] for key in keys], axis=-1))
+        # the same bits, the same system: compared as raw bytes (so -0.0 and 0.0 stay apart)
+        _, first, shared = np.unique(per_point.view(np.dtype((np.void, per_point.dtype.itemsize * len(keys)))).ravel(),
+                                     return_index=True, return_inverse=True)
+        rows = self._inverse_rows({key: per_point[first, k] for k, key in enumerate(keys)}, first.size)
+        rows = rows[shared.ravel()]
+        keep = np.isfinite(rows[:, 0, 0])
+        self.index, self.rows = index[keep], rows[keep]
+
+    def _inverse_rows(self, flat: dict, count: int) -> np.ndarray:
+        """Rows 1 and 2 of each normal matrix's inverse (NaN where ill-conditioned), from its moments."""
+        rows = np.full((count, 2, 6), np.nan)
+        for begin in range(0, count, self._CHUNK):
+            points = slice(begin, min(begin + self._CHUNK, count))
             system = np.stack([np.stack([flat[(a[0] + b[0], a[1] + b[1])][points] for b in _QUADRATIC_TERMS],
                                         axis=-1) for a in _QUADRATIC_TERMS], axis=-2)
             diag = np.sqrt(np.einsum("kii->ki", system))
@@ -250,11 +262,10 @@ class _QuadraticFit:
                 good = np.linalg.cond(scaled) < 1e8
             if np.any(good):
                 inverse = np.linalg.inv(scaled[good]) / (diag[good][:, :, None] * diag[good][:, None, :])
-                block = rows[begin:begin + points.size]
+                block = rows[points]
                 block[good] = inverse[:, 1:3, :]
-                rows[begin:begin + points.size] = block
-        keep = np.isfinite(rows[:, 0, 0])
-        self.index, self.rows = index[keep], rows[keep]
+                rows[points] = block
+        return rows
 
     def slopes(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         usable, half = self.usable, self.half

@@ -48,6 +48,28 @@ def test_quadratic_slopes_are_exact_at_the_point_also_where_the_window_is_one_si
     assert abs(plane_x[7, 2] - (0.2 + 0.02 * x[7, 2] - 0.02 * y[7, 2])) > 0.01
 
 
+def test_quadratic_slopes_are_each_points_own_least_squares_fit():
+    # the fits share one inverse among points with the same window moments (most of a grid): each
+    # point's slope must still be its own window's least-squares quadratic, on noise, with holes
+    rng = np.random.default_rng(4)
+    values = rng.standard_normal((40, 50))
+    usable = rng.random(values.shape) > 0.05
+    usable[15:22, 20:30] = False
+    half = 3
+    slope_x, slope_y, fitted = quadratic_slopes(values, usable, half)
+    rows, cols = np.nonzero(fitted)
+    for k in rng.choice(rows.size, 60, replace=False):
+        r, c = rows[k], cols[k]
+        j, i = np.mgrid[-half:half + 1, -half:half + 1]
+        inside = (r + j >= 0) & (r + j < values.shape[0]) & (c + i >= 0) & (c + i < values.shape[1])
+        take = inside.copy()
+        take[inside] = usable[(r + j)[inside], (c + i)[inside]]
+        i, j = i[take].astype(float), j[take].astype(float)
+        design = np.stack([np.ones_like(i), i, j, i * i, i * j, j * j], axis=1)
+        coefficients = np.linalg.lstsq(design, values[r + j.astype(int), c + i.astype(int)], rcond=None)[0]
+        assert_allclose([slope_x[r, c], slope_y[r, c]], coefficients[1:3], rtol=0, atol=1e-10)
+
+
 def test_plane_slopes_refuse_windows_without_spread():
     x, _ = grid(step=1)
     usable = np.zeros(x.shape, bool)
