@@ -560,28 +560,23 @@ def main() -> None:
                             cwd=Path(__file__).resolve().parent).stdout.strip()
     print(f"# bench_defaults: {platform.machine()}, {os.cpu_count()} cores, commit {commit}, "
           f"{time.strftime('%Y-%m-%d', time.gmtime())}, step {args.step}")
+    sections = {
+        "synthetic": lambda: section_synthetic(args, RECIPES),
+        "paper": lambda: section_paper(args, RECIPES),
+        "noisy": lambda: section_noisy(args, RECIPES),
+        "interp": lambda: section_interp(args),
+        "strained-filter": lambda: section_strained_filter(args),
+        "shape": lambda: section_shape(args),
+        "hole": lambda: section_hole(args),
+        "sample12": lambda: section_sample12(args),
+        "shape-cost": lambda: section_shape_cost(args),
+        "real": lambda: section_real(args, RECIPES),
+    }
+    unknown = sorted(set(args.sections) - set(sections))
+    if unknown:
+        raise SystemExit(f"unknown section(s) {', '.join(unknown)}; choose from {', '.join(sections)}")
     for name in args.sections:
-        if name == "synthetic":
-            section_synthetic(args, RECIPES)
-        elif name == "paper":
-            section_paper(args, RECIPES)
-        elif name == "noisy":
-            section_noisy(args, RECIPES)
-        elif name == "interp":
-            section_interp(args)
-        elif name == "strained-filter":
-            section_strained_filter(args)
-        elif name == "shape":
-            section_shape(args)
-        elif name == "hole":
-            section_hole(args)
-        elif name == "sample12":
-            section_sample12(args)
-        elif name == "shape-cost":
-            section_shape_cost(args)
-        elif name == "real":
-            section_real(args, RECIPES)
-
+        sections[name]()
 
 if __name__ == "__main__":
     main()
