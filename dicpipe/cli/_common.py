@@ -181,15 +181,19 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 
 
 def _raise_terminated(signum, frame):
-    from dicpipe.io.atomic import record_interrupt
+    from dicpipe.io.atomic import hold_signal, record_interrupt
 
+    if hold_signal(signum):  # inside signals_deferred: raised again when the block ends
+        return
     record_interrupt(Terminated)
     raise Terminated()
 
 
 def _raise_interrupted(signum, frame):
-    from dicpipe.io.atomic import record_interrupt
+    from dicpipe.io.atomic import hold_signal, record_interrupt
 
+    if hold_signal(signum):
+        return
     record_interrupt(Interrupted)
     raise Interrupted()
 
@@ -228,7 +232,9 @@ class _CommandScope:
 
     The handlers record the signal (:func:`dicpipe.io.atomic.record_interrupt`) as well as
     raising, so that an interrupt whose exception is lost in a library is raised again
-    before any output is written and when the command returns. SIGINT is taken over only
+    before any output is written and when the command returns; inside
+    :func:`dicpipe.io.atomic.signals_deferred` they hold it until the block ends
+    (:func:`dicpipe.io.atomic.hold_signal`). SIGINT is taken over only
     from Python's default handler: a SIGINT ignored (a command started with ``&`` by a
     script) stays ignored. The folders made are removed if the command fails.
     """

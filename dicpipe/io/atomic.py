@@ -10,6 +10,7 @@ import contextlib
 import os
 import signal
 import tempfile
+import threading
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -55,6 +56,7 @@ def begin_command() -> None:
     _created_folders.clear()
     _written_outputs.clear()
     _interrupts.clear()
+    _held_signals.clear()
 
 
 def end_command() -> None:
@@ -196,6 +198,28 @@ def check_outputs(paths: Sequence[str | os.PathLike], *, overwrite: bool,
 
 
 _DEFERRED_SIGNALS = ("SIGINT", "SIGTERM")
+# Blocks of signals_deferred open in the main thread, and the signals whose handler held them
+# back meanwhile (hold_signal), first arrived first.
+_deferred_depth = 0
+_held_signals: list[int] = []
+
+
+def hold_signal(signum: int) -> bool:
+    """For a signal handler: whether to hold ``signum`` back until the :func:`signals_deferred` block ends.
+
+    True inside such a block in the main thread (the handler then returns without raising,
+    and the signal is raised again when the block ends); else False, and the handler acts
+    now. A signal mask alone is not enough: a signal sent to the process (``kill``, Ctrl-C)
+    while the main thread blocks it goes to one of the process's other threads (OpenBLAS,
+    OpenCV, numba, a Dask client's event loop), and CPython then runs the Python handler in
+    the main thread at once, mask or not.
+    """
+    if _deferred_depth > 0:
+        if signum not in _held_signals:
+            _held_signals.append(signum)
+        return True
+    _held_signals.clear()  # delivered now: a signal held before it is answered by the same exception
+    return False
 
 
 @contextlib.contextmanager
@@ -204,17 +228,36 @@ def signals_deferred() -> Iterator[None]:
 
     A signal that arrives meanwhile is delivered when the block ends, so its handler
     (a ``KeyboardInterrupt``) never falls between creating a temporary file and
-    recording it, or between two renames. Without POSIX signal masks it does nothing.
+    recording it, or between two renames. The main thread blocks the signals (POSIX signal
+    masks, where they exist), and a handler that calls :func:`hold_signal` (the command
+    line's) holds back one that reached another thread of the process. Blocks may nest;
+    in a thread other than the main one, whose code no signal handler interrupts, only the
+    mask applies.
     """
+    global _deferred_depth
+
     numbers = {getattr(signal, name) for name in _DEFERRED_SIGNALS if hasattr(signal, name)}
-    if not hasattr(signal, "pthread_sigmask") or not numbers:
-        yield
-        return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, numbers)
+    masks = hasattr(signal, "pthread_sigmask") and bool(numbers)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = None
+    if in_main_thread:
+        _deferred_depth += 1  # first: from here on the handler holds a signal, so nothing below is cut
     try:
+        if masks:
+            previous = signal.pthread_sigmask(signal.SIG_BLOCK, numbers)
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        held: list[int] = []
+        try:
+            if in_main_thread:
+                _deferred_depth -= 1
+                if _deferred_depth == 0:
+                    held, _held_signals[:] = list(_held_signals), []
+        finally:
+            if previous is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, previous)  # a signal pending in this thread arrives
+        if held:
+            signal.raise_signal(held[0])  # the handler in force now acts on it
 
 
 def _remove(paths: Sequence[Path]) -> None:

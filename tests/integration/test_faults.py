@@ -354,6 +354,97 @@ def test_an_interrupt_lost_by_a_library_still_stops_the_command_before_it_writes
     assert (tmp_path / "later.txt").read_text() == "written by a later call"
 
 
+@pytest.fixture
+def another_thread():
+    """A second thread, started with SIGINT and SIGTERM unblocked (as OpenBLAS's, numba's or a Dask client's)."""
+    import threading
+
+    stop = threading.Event()
+    thread = threading.Thread(target=stop.wait, name="another-thread", daemon=True)
+    thread.start()
+    yield thread
+    stop.set()
+    thread.join()
+
+
+def kill_and_wait_for_the_handler(seen: list, signum=signal.SIGINT) -> None:
+    """Send ``signum`` to this process (as ``kill`` or Ctrl-C do) and wait until its Python handler has run.
+
+    While the main thread blocks the signal, the kernel gives it to another thread; the handler
+    then runs in the main thread all the same. No time limit: the signal reaches this live process.
+    """
+    os.kill(os.getpid(), signum)
+    while not seen:
+        time.sleep(0.001)
+
+
+@pytest.fixture
+def handler_calls(monkeypatch):
+    """The signals the command line's handlers were called with, in order (the handlers act as usual)."""
+    from dicpipe.cli import _common
+
+    calls: list[int] = []
+    for name in ("_raise_interrupted", "_raise_terminated"):
+        handler = getattr(_common, name)
+
+        def recording(signum, frame, handler=handler):
+            calls.append(signum)
+            return handler(signum, frame)
+
+        monkeypatch.setattr(_common, name, recording)
+    return calls
+
+
+@pytest.mark.parametrize("signum, status, word", [(signal.SIGINT, 130, "Interrupted"),
+                                                  (signal.SIGTERM, 143, "Terminated (SIGTERM)")])
+def test_a_signal_taken_by_another_thread_waits_for_the_end_of_a_deferred_block(
+        tmp_path, interrupt_as_in_a_terminal, another_thread, handler_calls, signum, status, word):
+    """signals_deferred holds a signal back also when the process has other threads (the mask is per thread)."""
+    from dicpipe.io.atomic import signals_deferred
+
+    reached: list[str] = []
+
+    def body():
+        with signals_deferred():
+            kill_and_wait_for_the_handler(handler_calls, signum)
+            reached.append("the end of the block")
+        reached.append("after the block")
+
+    res = runner.invoke(interrupting_app(body), [])
+    assert res.exit_code == status and res.output == f"Error: {word}; no output was written.\n", res.output
+    assert handler_calls[0] == signum and reached == ["the end of the block"]
+
+
+def test_a_signal_taken_by_another_thread_during_a_rename_still_names_the_file(
+        tmp_path, monkeypatch, interrupt_as_in_a_terminal, another_thread, handler_calls):
+    """SIGINT just after an output's rename, in a process with other threads: the message names the file.
+
+    Before, the handler raised between the rename and its record (signals_deferred blocked the
+    signal only in the main thread), and the command said that no output was written while
+    the file was complete on disk (in a sequence on a cluster, a frame missing from sequence.json).
+    """
+    from dicpipe.io.atomic import atomic_outputs
+
+    output = tmp_path / "out.txt"
+    rename = os.replace
+
+    def rename_then_signal(source, target):
+        rename(source, target)
+        if Path(target) == output:
+            kill_and_wait_for_the_handler(handler_calls)
+
+    def body():
+        with atomic_outputs([output]) as (temporary,):
+            temporary.write_text("complete")
+
+    monkeypatch.setattr(os, "replace", rename_then_signal)
+    res = runner.invoke(interrupting_app(body), [])
+    assert res.exit_code == 130, res.output
+    assert res.output == (f"Error: Interrupted after writing 1 complete file(s) ({output}); "
+                          f"no file is half-written.\n"), res.output
+    assert output.read_text() == "complete" and leftovers(tmp_path) == []
+
+
 def test_an_interrupt_raised_through_exec_ends_with_status_130(tmp_path):
     """SIGINT inside ``exec`` of a string (SciPy's import runs ``from numpy import *`` so) still exits 130."""
     (tmp_path / "interrupted_command.py").write_text(
