@@ -147,7 +147,9 @@ def connect(scheduler: str, *, jobs: int = 1, threads: int | None = None,
                        f"--scheduler local.")
                 raise ClusterError(msg) from None
             stack.enter_context(client)
-        if per_worker is not None:
+        if address == "local":
+            client.register_worker_callbacks(setup=_local_worker_setup(per_worker))
+        elif per_worker is not None:
             client.register_worker_callbacks(setup=_budget_setup(per_worker))
         if report is not None:
             report(f"Dask dashboard: {_dashboard(client)}")
@@ -158,6 +160,27 @@ def _budget_setup(threads: int):
     import functools
 
     return functools.partial(_worker_budget, threads)
+
+
+def _set_up_local_worker(threads: int) -> None:
+    """Set up a worker process of the local cluster: SIGINT ignored, then its thread budget.
+
+    Ctrl-C in a terminal reaches every process of the command's process group, these workers
+    too, and each then printed a traceback; the client, interrupted as well, closes the cluster
+    and so stops them. Run in the worker's main thread (its event loop), where a handler can be set.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _worker_budget(threads)
+
+
+def _local_worker_setup(threads: int):
+    import functools
+
+    return functools.partial(_set_up_local_worker, threads)
 
 
 def _dashboard(client) -> str:

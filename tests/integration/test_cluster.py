@@ -130,10 +130,13 @@ def test_an_interrupted_run_resumes_to_the_same_result(cluster, tmp_path):
                str(out), *OPTIONS, "--scheduler", cluster.scheduler_address, "--quiet"]
     process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                preexec_fn=_default_interrupt)
-    while process.poll() is None and not (out / "f2.npz").exists():
+    while not (out / "f2.npz").exists():  # no time limit: the command's own end stops the wait
+        if process.poll() is not None:
+            pytest.fail(f"the command ended (status {process.returncode}) before the signal: "
+                        f"{process.communicate()[1]}")
         time.sleep(0.02)
     process.send_signal(signal.SIGINT)
-    stdout, stderr = process.communicate(timeout=120)
+    stdout, stderr = process.communicate()
     assert process.returncode == 130, stderr
     assert stderr.startswith("Error: Interrupted after writing") and "no file is half-written" in stderr
     summary = json.loads((out / "sequence.json").read_text())
@@ -182,6 +185,27 @@ def test_a_signal_while_the_running_summary_is_written_still_lists_the_frame(clu
     written = sorted(p.name for p in out.glob("f*.npz"))
     assert written and sorted(Path(row["file"]).name for row in summary["images"]) == written
     assert summary["n_done"] == len(written) and not summary["complete"]
+
+
+def test_ctrl_c_on_a_local_cluster_is_one_sentence(tmp_path):
+    """Ctrl-C reaches the whole process group, the local cluster's workers too: no worker prints a traceback."""
+    reference, images = _write_frames(tmp_path / "frames", 12)  # 11 frames still to go at the signal
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "dicpipe.cli.main", "correlate", str(reference), *map(str, images), "-o",
+               str(out), *OPTIONS, "--scheduler", "local", "--jobs", "2", "--quiet"]
+    # a session of its own: the signal below goes to the command's process group, not to pytest's
+    process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               start_new_session=True, preexec_fn=_default_interrupt)
+    while not (out / "f1.npz").exists():  # no time limit: the command's own end stops the wait
+        if process.poll() is not None:
+            pytest.fail(f"the command ended (status {process.returncode}) before the signal: "
+                        f"{process.communicate()[1]}")
+        time.sleep(0.02)
+    os.killpg(process.pid, signal.SIGINT)  # as a terminal sends Ctrl-C
+    _, stderr = process.communicate()
+    assert process.returncode == 130, stderr
+    assert stderr.startswith("Error: Interrupted after writing ") and stderr.count("\n") == 1, stderr
+    assert "Traceback" not in stderr and "no file is half-written" in stderr
 
 
 def _default_interrupt() -> None:
