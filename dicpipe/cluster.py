@@ -162,18 +162,24 @@ def _budget_setup(threads: int):
     return functools.partial(_worker_budget, threads)
 
 
+def _let_the_client_stop_this_worker(signum, frame) -> None:
+    """SIGINT's handler in a worker of the local cluster: nothing (see :func:`_set_up_local_worker`)."""
+
+
 def _set_up_local_worker(threads: int) -> None:
-    """Set up a worker process of the local cluster: SIGINT ignored, then its thread budget.
+    """Set up a worker process of the local cluster: SIGINT passed over, then its thread budget.
 
     Ctrl-C in a terminal reaches every process of the command's process group, these workers
     too, and each then printed a traceback; the client, interrupted as well, closes the cluster
-    and so stops them. Run in the worker's main thread (its event loop), where a handler can be set.
+    and so stops them. A handler that does nothing, not SIG_IGN: the commands a batch runs in
+    new processes start with the default handler again, so Ctrl-C stops them as before. Run in
+    the worker's main thread (its event loop), where a handler can be set.
     """
     import signal
     import threading
 
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, _let_the_client_stop_this_worker)
     _worker_budget(threads)
 
 
