@@ -227,6 +227,18 @@ def _interrupt_message(exc: KeyboardInterrupt) -> str:
     return f"{what} after writing {len(written)} complete file(s) ({names}); no file is half-written."
 
 
+def exit_interrupted_outside_a_command(exc: KeyboardInterrupt) -> NoReturn:
+    """Ctrl-C before a command took over SIGINT, or after it ended: one sentence and status 130, no traceback.
+
+    For the console script (:func:`dicpipe.cli.main.main`): a Ctrl-C while Python loads the
+    command line (a second or so) reached Python's own handler, whose ``KeyboardInterrupt``
+    printed a traceback. The sentence names the files written, if a command had finished.
+    """
+    sys.stderr.write(f"Error: {_interrupt_message(exc)}\n")
+    sys.stderr.flush()
+    raise SystemExit(EXIT_INTERRUPTED)
+
+
 class _CommandScope:
     """The outermost command in progress: SIGINT and SIGTERM handlers, and the folders it made.
 

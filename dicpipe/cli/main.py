@@ -67,7 +67,12 @@ def main() -> None:
     from dicpipe.threads import dedicate_process
 
     dedicate_process()
-    app()
+    try:
+        app()
+    except KeyboardInterrupt as exc:  # before a command took over SIGINT (or after it ended)
+        from dicpipe.cli._common import exit_interrupted_outside_a_command
+
+        exit_interrupted_outside_a_command(exc)
 
 
 if __name__ == "__main__":

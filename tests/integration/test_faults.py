@@ -459,6 +459,18 @@ def test_an_interrupt_raised_through_exec_ends_with_status_130(tmp_path):
     assert done.returncode == 130 and done.stderr == "Error: Interrupted; no output was written.\n", done
 
 
+def test_ctrl_c_before_the_command_starts_is_one_sentence(tmp_path):
+    """SIGINT while the console script still loads the command line (Python's own handler): no traceback."""
+    (tmp_path / "early_interrupt.py").write_text(
+        "import signal\n"
+        "import dicpipe.cli.main as cli\n"
+        "cli.app = lambda: signal.raise_signal(signal.SIGINT)  # as if Ctrl-C came while typer built the command\n"
+        "cli.main()\n")
+    done = subprocess.run([sys.executable, "-m", "early_interrupt"], cwd=tmp_path, capture_output=True, text=True,
+                          preexec_fn=_default_interrupt)
+    assert done.returncode == 130 and done.stderr == "Error: Interrupted; no output was written.\n", done
+
+
 def test_a_signal_whose_exception_python_cannot_raise_prints_no_traceback(tmp_path):
     """SIGTERM handled inside a ``__del__`` (or an import-lock weakref callback): exit 143, one sentence."""
     (tmp_path / "lost_signal_command.py").write_text(
