@@ -120,7 +120,7 @@ def connect(scheduler: str, *, jobs: int = 1, threads: int | None = None,
     Raises
     ------
     ClusterError
-        When the scheduler does not answer within ``CONNECT_TIMEOUT_SECONDS``.
+        When the scheduler at ``tcp://HOST:PORT`` does not answer within ``CONNECT_TIMEOUT_SECONDS``.
     """
     from dicpipe import threads as thread_budgets
 
@@ -136,7 +136,9 @@ def connect(scheduler: str, *, jobs: int = 1, threads: int | None = None,
             cluster = stack.enter_context(distributed.LocalCluster(
                 n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0",
                 silence_logs=logging.ERROR))
-            client = stack.enter_context(distributed.Client(cluster, timeout=CONNECT_TIMEOUT_SECONDS))
+            # no CONNECT_TIMEOUT_SECONDS here: this scheduler has just started in this process, and a
+            # loaded machine must not turn a slow first answer into an error (dask's own limit applies)
+            client = stack.enter_context(distributed.Client(cluster))
         else:
             per_worker = threads
             try:
