@@ -232,11 +232,12 @@ def exit_interrupted_outside_a_command(exc: KeyboardInterrupt) -> NoReturn:
 
     For the console script (:func:`dicpipe.cli.main.main`): a Ctrl-C while Python loads the
     command line (a second or so) reached Python's own handler, whose ``KeyboardInterrupt``
-    printed a traceback. The sentence names the files written, if a command had finished.
+    printed a traceback. The sentence names the files written, if a command had finished;
+    a SIGTERM that arrived as the command ended exits with 143.
     """
     sys.stderr.write(f"Error: {_interrupt_message(exc)}\n")
     sys.stderr.flush()
-    raise SystemExit(EXIT_INTERRUPTED)
+    raise SystemExit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED)
 
 
 class _CommandScope:

@@ -469,6 +469,15 @@ def test_ctrl_c_before_the_command_starts_is_one_sentence(tmp_path):
     done = subprocess.run([sys.executable, "-m", "early_interrupt"], cwd=tmp_path, capture_output=True, text=True,
                           preexec_fn=_default_interrupt)
     assert done.returncode == 130 and done.stderr == "Error: Interrupted; no output was written.\n", done
+    (tmp_path / "late_termination.py").write_text(
+        "import dicpipe.cli.main as cli\n"
+        "from dicpipe.cli._common import Terminated\n"
+        "def app():\n"
+        "    raise Terminated()  # as a SIGTERM just after the command gave its handlers back\n"
+        "cli.app = app\n"
+        "cli.main()\n")
+    done = subprocess.run([sys.executable, "-m", "late_termination"], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 143 and done.stderr == "Error: Terminated (SIGTERM); no output was written.\n", done
 
 
 def test_a_signal_whose_exception_python_cannot_raise_prints_no_traceback(tmp_path):
