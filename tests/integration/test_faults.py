@@ -359,9 +359,17 @@ def another_thread():
     """A second thread, started with SIGINT and SIGTERM unblocked (as OpenBLAS's, numba's or a Dask client's)."""
     import threading
 
-    stop = threading.Event()
-    thread = threading.Thread(target=stop.wait, name="another-thread", daemon=True)
+    ready, stop = threading.Event(), threading.Event()
+
+    def wait_with_the_signals_unblocked():
+        # also where pytest inherited them blocked: the signal below must have a thread to go to
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+        ready.set()
+        stop.wait()
+
+    thread = threading.Thread(target=wait_with_the_signals_unblocked, name="another-thread", daemon=True)
     thread.start()
+    ready.wait()
     yield thread
     stop.set()
     thread.join()
