@@ -56,6 +56,7 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 
 from dicpipe.errors import DicpipeError, ParameterError
+from dicpipe.io.atomic import signals_deferred
 
 #: Seconds the client waits for a scheduler to answer before it gives up.
 CONNECT_TIMEOUT_SECONDS = 3.0
@@ -127,28 +128,12 @@ def connect(scheduler: str, *, jobs: int = 1, threads: int | None = None,
     address = check_scheduler(scheduler)
     jobs = thread_budgets.check_threads(jobs, "--jobs")
     distributed = _import_distributed()
-    import logging
 
     with contextlib.ExitStack() as stack:
-        if address == "local":
-            per_worker = threads if threads is not None else max(1, thread_budgets.available_cores() // jobs)
-            # one task at a time per worker process; its libraries get the thread budget
-            cluster = stack.enter_context(distributed.LocalCluster(
-                n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0",
-                silence_logs=logging.ERROR))
-            # no CONNECT_TIMEOUT_SECONDS here: this scheduler has just started in this process, and a
-            # loaded machine must not turn a slow first answer into an error (dask's own limit applies)
-            client = stack.enter_context(distributed.Client(cluster))
-        else:
-            per_worker = threads
-            try:
-                client = distributed.Client(address, timeout=CONNECT_TIMEOUT_SECONDS)
-            except (OSError, TimeoutError):
-                msg = (f"No Dask scheduler answers at {address} within {CONNECT_TIMEOUT_SECONDS:g} s; "
-                       f"start one with 'dask scheduler' and workers with 'dask worker {address}', or use "
-                       f"--scheduler local.")
-                raise ClusterError(msg) from None
-            stack.enter_context(client)
+        # a signal while the cluster and the client are made waits until the stack holds them, so that
+        # they are closed on the way out (else dask's exit hook met a half-made cluster: a traceback)
+        with signals_deferred():
+            client, per_worker = _open_client(stack, distributed, address, jobs=jobs, threads=threads)
         if address == "local":
             client.register_worker_callbacks(setup=_local_worker_setup(per_worker))
         elif per_worker is not None:
@@ -156,6 +141,31 @@ def connect(scheduler: str, *, jobs: int = 1, threads: int | None = None,
         if report is not None:
             report(f"Dask dashboard: {_dashboard(client)}")
         yield client
+
+
+def _open_client(stack: contextlib.ExitStack, distributed, address: str, *, jobs: int, threads: int | None):
+    """The client of :func:`connect` (on ``stack``) and each worker's thread budget (None: a remote cluster's own)."""
+    import logging
+
+    from dicpipe import threads as thread_budgets
+
+    if address == "local":
+        per_worker = threads if threads is not None else max(1, thread_budgets.available_cores() // jobs)
+        # one task at a time per worker process; its libraries get the thread budget
+        cluster = stack.enter_context(distributed.LocalCluster(
+            n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0",
+            silence_logs=logging.ERROR))
+        # no CONNECT_TIMEOUT_SECONDS here: this scheduler has just started in this process, and a
+        # loaded machine must not turn a slow first answer into an error (dask's own limit applies)
+        return stack.enter_context(distributed.Client(cluster)), per_worker
+    try:
+        client = distributed.Client(address, timeout=CONNECT_TIMEOUT_SECONDS)
+    except (OSError, TimeoutError):
+        msg = (f"No Dask scheduler answers at {address} within {CONNECT_TIMEOUT_SECONDS:g} s; "
+               f"start one with 'dask scheduler' and workers with 'dask worker {address}', or use "
+               f"--scheduler local.")
+        raise ClusterError(msg) from None
+    return stack.enter_context(client), threads
 
 
 def _budget_setup(threads: int):

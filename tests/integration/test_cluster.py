@@ -38,7 +38,7 @@ ARRAYS = ("x", "y", "u", "v", "valid", "status", "zncc", "iterations")
 
 @pytest.fixture(scope="module")
 def cluster():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                                   silence_logs=40) as local:
         yield local
 
@@ -206,6 +206,33 @@ def test_ctrl_c_on_a_local_cluster_is_one_sentence(tmp_path):
     assert process.returncode == 130, stderr
     assert stderr.startswith("Error: Interrupted after writing ") and stderr.count("\n") == 1, stderr
     assert "Traceback" not in stderr and "no file is half-written" in stderr
+
+
+def test_a_signal_while_the_local_cluster_starts_closes_it(frames, tmp_path, monkeypatch):
+    """SIGINT after the local cluster is made but before the command holds it: the cluster is closed all the same.
+
+    Before, the interrupt left a cluster that nothing closed but dask's exit hook, which met it
+    half-made and printed a traceback after the command's sentence.
+    """
+    reference, images = frames
+    made = []
+
+    class InterruptedWhileMade(distributed.LocalCluster):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+            signal.raise_signal(signal.SIGINT)  # as Ctrl-C while LocalCluster(...) returns
+
+    monkeypatch.setattr(distributed, "LocalCluster", InterruptedWhileMade)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        res = invoke("correlate", reference, *images, "-o", tmp_path / "out", *OPTIONS, "--scheduler", "local",
+                     "--jobs", "1", "--quiet")
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert res.exit_code == 130 and res.output == "Error: Interrupted; no output was written.\n", res.output
+    assert len(made) == 1 and made[0].status.name == "closed"
+    assert not (tmp_path / "out").exists()
 
 
 def _default_interrupt() -> None:
