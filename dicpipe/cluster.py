@@ -151,10 +151,13 @@ def _open_client(stack: contextlib.ExitStack, distributed, address: str, *, jobs
 
     if address == "local":
         per_worker = threads if threads is not None else max(1, thread_budgets.available_cores() // jobs)
-        # one task at a time per worker process; its libraries get the thread budget
+        # one task at a time per worker process; its libraries get the thread budget. dask's own log
+        # lines stay off stderr, errors too: a worker whose heartbeat met the scheduler closing (an
+        # interrupted run, a loaded machine) logged a traceback after the command's sentence; what
+        # matters reaches the command as the frame's error (KilledWorker, a task's exception)
         cluster = stack.enter_context(distributed.LocalCluster(
             n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0",
-            silence_logs=logging.ERROR))
+            silence_logs=logging.CRITICAL))
         # no CONNECT_TIMEOUT_SECONDS here: this scheduler has just started in this process, and a
         # loaded machine must not turn a slow first answer into an error (dask's own limit applies)
         return stack.enter_context(distributed.Client(cluster)), per_worker
