@@ -228,7 +228,8 @@ def signals_deferred() -> Iterator[None]:
 
     A signal that arrives meanwhile is delivered when the block ends, so its handler
     (a ``KeyboardInterrupt``) never falls between creating a temporary file and
-    recording it, or between two renames. The main thread blocks the signals (POSIX signal
+    recording it, or between two renames (or between making a Dask cluster and
+    handing it to the code that closes it, :func:`dicpipe.cluster.connect`). The main thread blocks the signals (POSIX signal
     masks, where they exist), and a handler that calls :func:`hold_signal` (the command
     line's) holds back one that reached another thread of the process. Blocks may nest;
     in a thread other than the main one, whose code no signal handler interrupts, only the
