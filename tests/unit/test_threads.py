@@ -22,8 +22,12 @@ numba = pytest.importorskip("numba")
 
 def _state() -> dict:
     """The thread counts of every library in this process."""
+    # numba first: its first call starts its threading layer, which may load an OpenMP library that
+    # threadpoolctl then lists (run alone, with NUMBA_NUM_THREADS other than the BLAS's count, the
+    # state before a block lacked it and the state after had it)
+    numba_threads = numba.get_num_threads()
     return {"blas": sorted({lib["num_threads"] for lib in threadpool_info()}), "cv2": cv2.getNumThreads(),
-            "numba": numba.get_num_threads(), "budget": threads.budget(),
+            "numba": numba_threads, "budget": threads.budget(),
             "env": {name: os.environ.get(name) for name in threads.THREAD_VARIABLES}}
 
 
