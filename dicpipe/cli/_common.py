@@ -181,15 +181,19 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 
 
 def _raise_terminated(signum, frame):
-    from dicpipe.io.atomic import record_interrupt
+    from dicpipe.io.atomic import hold_signal, record_interrupt
 
+    if hold_signal(signum):  # inside signals_deferred: raised again when the block ends
+        return
     record_interrupt(Terminated)
     raise Terminated()
 
 
 def _raise_interrupted(signum, frame):
-    from dicpipe.io.atomic import record_interrupt
+    from dicpipe.io.atomic import hold_signal, record_interrupt
 
+    if hold_signal(signum):
+        return
     record_interrupt(Interrupted)
     raise Interrupted()
 
@@ -223,12 +227,27 @@ def _interrupt_message(exc: KeyboardInterrupt) -> str:
     return f"{what} after writing {len(written)} complete file(s) ({names}); no file is half-written."
 
 
+def exit_interrupted_outside_a_command(exc: KeyboardInterrupt) -> NoReturn:
+    """Ctrl-C before a command took over SIGINT, or after it ended: one sentence and status 130, no traceback.
+
+    For the console script (:func:`dicpipe.cli.main.main`): a Ctrl-C while Python loads the
+    command line (a second or so) reached Python's own handler, whose ``KeyboardInterrupt``
+    printed a traceback. The sentence names the files written, if a command had finished;
+    a SIGTERM that arrived as the command ended exits with 143.
+    """
+    sys.stderr.write(f"Error: {_interrupt_message(exc)}\n")
+    sys.stderr.flush()
+    raise SystemExit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED)
+
+
 class _CommandScope:
     """The outermost command in progress: SIGINT and SIGTERM handlers, and the folders it made.
 
     The handlers record the signal (:func:`dicpipe.io.atomic.record_interrupt`) as well as
     raising, so that an interrupt whose exception is lost in a library is raised again
-    before any output is written and when the command returns. SIGINT is taken over only
+    before any output is written and when the command returns; inside
+    :func:`dicpipe.io.atomic.signals_deferred` they hold it until the block ends
+    (:func:`dicpipe.io.atomic.hold_signal`). SIGINT is taken over only
     from Python's default handler: a SIGINT ignored (a command started with ``&`` by a
     script) stays ignored. The folders made are removed if the command fails.
     """
