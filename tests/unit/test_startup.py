@@ -32,8 +32,9 @@ try:
         import dicpipe.cli.main
     else:
         sys.argv = ["dicpipe", *argv]
-        from dicpipe.cli.main import main
-        main()
+        import dicpipe.cli.main as cli
+        cli.end_process = sys.exit  # the modules are reported after the command, not lost with the process
+        cli.main()
 except SystemExit as exc:
     code = exc.code
 with open(report, "w") as handle:
@@ -97,3 +98,23 @@ def test_a_missing_input_is_refused_before_numpy_loads(tmp_path, argv):
     code, modules, completed = _run(tmp_path, argv)
     assert code == 2 and completed.stderr.strip().endswith(f"{argv[1]} does not exist."), completed.stderr
     assert "numpy" not in modules
+
+
+def test_the_console_script_ends_with_its_status_after_the_exit_handlers(tmp_path):
+    """main() ends the process by os._exit (no interpreter teardown), after atexit handlers and flushing."""
+    script = tmp_path / "ending.py"
+    script.write_text(
+        "import atexit, sys\n"
+        "marker = sys.argv[1]\n"
+        "atexit.register(lambda: open(marker, 'w').write('ran'))\n"
+        "print('buffered line', end='')  # unflushed: a pipe's buffer, written only by the final flush\n"
+        "sys.argv = ['dicpipe', *sys.argv[2:]]\n"
+        "from dicpipe.cli.main import main\n"
+        "main()\n")
+    marker = tmp_path / "marker.txt"
+    done = subprocess.run([sys.executable, str(script), str(marker), "--version"], capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout.startswith("buffered linedicpipe ") and marker.read_text() == "ran"
+    marker.unlink()
+    done = subprocess.run([sys.executable, str(script), str(marker), "correlate", "missing.tif", "missing2.tif",
+                           "-o", "out.npz"], capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 2 and done.stderr.startswith("Error: ") and marker.read_text() == "ran"
