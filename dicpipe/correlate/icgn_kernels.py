@@ -44,9 +44,9 @@ import os
 # starts its threads.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-import sys  # noqa: E402
-
 import numpy as np  # noqa: E402
+
+from dicpipe.correlate.import_guard import refused_in_this_thread  # noqa: E402
 
 
 def _import_numba_without_scipy_linalg() -> None:
@@ -56,16 +56,11 @@ def _import_numba_without_scipy_linalg() -> None:
     ``np.dot``/``np.linalg`` inside kernels; these kernels use neither (their 6 x 6 and
     12 x 12 solves are written out below), and that import is a fifth of a command's fixed
     cost (``benchmarks/bench_startup.py``, case "Extended DIC, tiny pair"). ``scipy.linalg``
-    is hidden for the duration of the import only, so later imports of it work as usual.
+    is refused for the duration of the import, in the importing thread only
+    (:mod:`dicpipe.correlate.import_guard`): other threads, and later imports, get it as usual.
     """
-    hidden = "scipy.linalg" not in sys.modules
-    if hidden:
-        sys.modules["scipy.linalg"] = None  # `import scipy.linalg...` raises ImportError
-    try:
+    with refused_in_this_thread("scipy.linalg"):
         import numba.np.arraymath  # noqa: F401
-    finally:
-        if hidden and sys.modules.get("scipy.linalg", 0) is None:
-            del sys.modules["scipy.linalg"]
 
 
 _import_numba_without_scipy_linalg()
