@@ -192,18 +192,39 @@ def append_row(path: str | os.PathLike, row: dict[str, Any]) -> None:
     header = _csv_line(TABLE_COLUMNS)
     try:
         make_folder(path.parent)
-        existed = path.exists()
-        with open(path, "a+b", buffering=0) as handle:
-            if fcntl is not None:
-                fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
-            try:
-                _append_locked(handle, path, header, line, new_file=not existed)
-            finally:
+        for _ in range(_OPEN_ATTEMPTS):
+            existed = path.exists()
+            with open(path, "a+b", buffering=0) as handle:
                 if fcntl is not None:
-                    fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+                    fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
+                try:
+                    if not _is_the_file_at(handle, path):
+                        continue  # removed (or replaced) while this run waited for the lock: open it again
+                    _append_locked(handle, path, header, line, new_file=not existed)
+                    return
+                finally:
+                    if fcntl is not None:
+                        fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+        msg = f"Cannot append to table {path}: it was removed or replaced {_OPEN_ATTEMPTS} times while this run waited."
+        raise OutputError(msg)
     except OSError as exc:
         msg = f"Cannot append to table {path}: {exc.strerror or exc}; the table is as it was."
         raise OutputError(msg) from None
+
+
+# Times a run opens the table again when another run removed it while this one waited for its lock
+# (a run whose first row could not be written removes the table it created).
+_OPEN_ATTEMPTS = 5
+
+
+def _is_the_file_at(handle, path: Path) -> bool:
+    """True if ``path`` still names the file that ``handle`` holds open."""
+    try:
+        on_disk = os.stat(path)
+    except FileNotFoundError:
+        return False
+    held = os.fstat(handle.fileno())
+    return (on_disk.st_dev, on_disk.st_ino) == (held.st_dev, held.st_ino)
 
 
 def _append_locked(handle, path: Path, header: str, line: str, *, new_file: bool) -> None:

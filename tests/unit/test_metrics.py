@@ -236,3 +236,33 @@ def test_parallel_appends_write_one_header_and_whole_rows(tmp_path):
                                                   enumerate(("basic", "extended", "basic", "extended"))]
     assert all(sum(r["label"] == row["label"] for r in read) == 25 for row in rows)
     assert len(set(lines[1:])) == 4
+
+
+def test_an_append_that_waited_while_another_run_removed_the_new_table_opens_it_again(tmp_path, monkeypatch):
+    """Run B waits for the lock of a table that run A created; A's first row fails and A removes the
+    table. B must not write its row into the removed file (lost), but into the table at the path."""
+    import dicpipe.score.table as table_module
+
+    if table_module.fcntl is None:
+        pytest.skip("no fcntl locks here")
+    field = _field(np.full((2, 2), 0.1), np.zeros((2, 2)), np.ones((2, 2), bool), meta={"subset_size": 21})
+    row = flatten_report(score_field(field, affine_truth()), label="run B")
+    table = tmp_path / "runs.csv"
+    real_flock = table_module.fcntl.flock
+    removals = []
+
+    class RemovedWhileWaiting:
+        LOCK_EX, LOCK_UN = real_flock.__self__.LOCK_EX, real_flock.__self__.LOCK_UN
+
+        @staticmethod
+        def flock(fd, operation):
+            if operation == RemovedWhileWaiting.LOCK_EX and not removals:
+                table.unlink()  # run A, failing its first row, removes the table it created
+                removals.append(fd)
+            real_flock(fd, operation)
+
+    monkeypatch.setattr(table_module, "fcntl", RemovedWhileWaiting)
+    append_row(table, row)
+    assert removals and table.is_file()
+    read = list(csv.DictReader(open(table, newline="", encoding="utf-8")))
+    assert [r["label"] for r in read] == ["run B"]
