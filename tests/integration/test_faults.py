@@ -453,38 +453,40 @@ def test_a_signal_taken_by_another_thread_during_a_rename_still_names_the_file(
     assert output.read_text() == "complete" and leftovers(tmp_path) == []
 
 
+def _run_module(tmp_path, name: str, source: str, *, default_interrupt: bool = True) -> subprocess.CompletedProcess:
+    """Write ``source`` as module ``name`` and run it with ``python -m``, as the dicpipe command is run
+    (``python -c`` would exit before CPython's check of a pending SIGINT)."""
+    (tmp_path / f"{name}.py").write_text(source)
+    return subprocess.run([sys.executable, "-m", name], cwd=tmp_path, capture_output=True, text=True,
+                          preexec_fn=_default_interrupt if default_interrupt else None)
+
+
 def test_an_interrupt_raised_through_exec_ends_with_status_130(tmp_path):
     """SIGINT inside ``exec`` of a string (SciPy's import runs ``from numpy import *`` so) still exits 130."""
-    (tmp_path / "interrupted_command.py").write_text(
-        "import typer\n"
-        "from dicpipe.cli._common import handle_errors\n"
-        "app = typer.Typer()\n"
-        "app.command()(handle_errors(lambda: exec('import os, signal; os.kill(os.getpid(), signal.SIGINT)')))\n"
-        "app()\n")
-    # run with -m, as the dicpipe command is (python -c would exit before CPython's check)
-    done = subprocess.run([sys.executable, "-m", "interrupted_command"], cwd=tmp_path, capture_output=True, text=True,
-                          preexec_fn=_default_interrupt)
+    done = _run_module(tmp_path, "interrupted_command",
+                       "import typer\n"
+                       "from dicpipe.cli._common import handle_errors\n"
+                       "app = typer.Typer()\n"
+                       "app.command()(handle_errors(lambda: exec('import os, signal; os.kill(os.getpid(), signal.SIGINT)')))\n"
+                       "app()\n")
     assert done.returncode == 130 and done.stderr == "Error: Interrupted; no output was written.\n", done
 
 
 def test_ctrl_c_before_the_command_starts_is_one_sentence(tmp_path):
     """SIGINT while the console script still loads the command line (Python's own handler): no traceback."""
-    (tmp_path / "early_interrupt.py").write_text(
-        "import signal\n"
-        "import dicpipe.cli.main as cli\n"
-        "cli.app = lambda: signal.raise_signal(signal.SIGINT)  # as if Ctrl-C came while typer built the command\n"
-        "cli.main()\n")
-    done = subprocess.run([sys.executable, "-m", "early_interrupt"], cwd=tmp_path, capture_output=True, text=True,
-                          preexec_fn=_default_interrupt)
+    done = _run_module(tmp_path, "early_interrupt",
+                       "import signal\n"
+                       "import dicpipe.cli.main as cli\n"
+                       "cli.app = lambda: signal.raise_signal(signal.SIGINT)  # as if Ctrl-C came while typer built the command\n"
+                       "cli.main()\n")
     assert done.returncode == 130 and done.stderr == "Error: Interrupted; no output was written.\n", done
-    (tmp_path / "late_termination.py").write_text(
-        "import dicpipe.cli.main as cli\n"
-        "from dicpipe.cli._common import Terminated\n"
-        "def app():\n"
-        "    raise Terminated()  # as a SIGTERM just after the command gave its handlers back\n"
-        "cli.app = app\n"
-        "cli.main()\n")
-    done = subprocess.run([sys.executable, "-m", "late_termination"], cwd=tmp_path, capture_output=True, text=True)
+    done = _run_module(tmp_path, "late_termination",
+                       "import dicpipe.cli.main as cli\n"
+                       "from dicpipe.cli._common import Terminated\n"
+                       "def app():\n"
+                       "    raise Terminated()  # as a SIGTERM just after the command gave its handlers back\n"
+                       "cli.app = app\n"
+                       "cli.main()\n", default_interrupt=False)
     assert done.returncode == 143 and done.stderr == "Error: Terminated (SIGTERM); no output was written.\n", done
 
 
