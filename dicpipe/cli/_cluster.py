@@ -15,8 +15,7 @@ from pathlib import Path
 
 import typer
 
-from dicpipe.cli._common import fail, progress_bar, stderr_console
-from dicpipe.errors import ParameterError
+from dicpipe.cli._common import fail, is_one_pair, progress_bar, read_pair, stderr_console
 
 
 def correlate(reference: Path, images: list[Path], pattern_given: bool, output: Path, options, *,
@@ -24,23 +23,12 @@ def correlate(reference: Path, images: list[Path], pattern_given: bool, output: 
               quiet: bool, resume: bool, scheduler: str) -> None:
     """Run ``dicpipe correlate`` with ``--scheduler`` (the arguments as the command got them)."""
     from dicpipe.cluster import check_scheduler
-    from dicpipe.io.atomic import FILE_SUFFIXES
 
     check_scheduler(scheduler)
-    if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
-        if resume:
-            msg = "--resume continues a sequence (several deformed images and an -o folder), not one pair."
-            raise ParameterError(msg)
+    if is_one_pair(len(images), pattern_given, output, resume):
         _pair(reference, images[0], output, options, mask=mask, jobs=jobs, threads=threads, overwrite=overwrite,
               quiet=quiet, scheduler=scheduler)
         return
-    if len(images) == 1 and not pattern_given and not output.is_dir() and output.suffix.lower() in FILE_SUFFIXES:
-        msg = f"With one deformed image -o is the result file, named .npz, not {output}."
-        raise ParameterError(msg)
-    if output.suffix.lower() == ".npz":
-        msg = (f"With {len(images)} deformed images -o must be a folder (one <image stem>.npz per image), "
-               f"not the file name {output}.")
-        raise ParameterError(msg)
     _sequence(reference, images, output, options, mask=mask, reference_mode=reference_mode, jobs=jobs,
               threads=threads, overwrite=overwrite, quiet=quiet, resume=resume, scheduler=scheduler)
 
@@ -64,17 +52,10 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask: Path 
     from dicpipe.correlate.pipeline import correlate_pair
     from dicpipe.io.atomic import check_outputs
     from dicpipe.io.fieldfiles import save_result
-    from dicpipe.io.images import read_image
     from dicpipe.threads import budget
 
     check_outputs([output], overwrite=overwrite, inputs=[reference, deformed, mask])
-    reference_image = read_image(reference)
-    deformed_image = read_image(deformed)
-    if reference_image.shape != deformed_image.shape:
-        msg = (f"Images {reference} ({reference_image.shape[1]} x {reference_image.shape[0]} px) and "
-               f"{deformed} ({deformed_image.shape[1]} x {deformed_image.shape[0]} px) differ in size; "
-               f"they must be the same.")
-        raise ParameterError(msg)
+    reference_image, deformed_image = read_pair(reference, deformed)
     check_seed_point(options.seed_point, options.roi, reference_image.shape)
     mask_image = read_mask_file(mask, reference_image.shape) if mask is not None else None
     with connect(scheduler, jobs=jobs, threads=threads, report=_report(quiet)) as client:
@@ -123,13 +104,6 @@ def _replace_text(path: Path, text: str) -> None:
         raise
 
 
-def _ok_row(row: dict, field) -> dict:
-    """The ``sequence.json`` row of a frame measured (as dicpipe/cli/correlate.py writes it)."""
-    return {**row, "status": "ok", "n_valid": int(field.meta["n_valid"]), "n_points": int(field.valid.size),
-            "mean_iterations": round(float(field.meta.get("mean_iterations", 0.0)), 3),
-            "strategy": field.meta.get("initial_guess_strategy")}
-
-
 def _measure_frames(client, refiner, reference: Path, reference_data, images: list[Path], options, *,
                     reference_mode: str, mask, write, done: dict, quiet: bool) -> None:
     """The frames on the cluster: incremental with each pair's points in chunks, else one task per frame."""
@@ -161,7 +135,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
                                    written_outputs)
     from dicpipe.io.fieldfiles import save_result
     from dicpipe.io.images import read_image, sha256_file
-    from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
+    from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, frame_row, summary_row
     from dicpipe.threads import budget
 
     outputs = frame_outputs(folder, images, reference_mode, resume)
@@ -195,11 +169,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
     def write(result) -> None:
         frame = result.index
         image, output = images[frame], outputs[frame]
-        row = {"image": str(image), "file": str(output), "reference": (str(reference) if result.reference < 0
-                                                                       else str(images[result.reference])),
-               "seconds": round(result.seconds, 4)}
         if result.field is None:
-            row.update(status="error", error=result.error, n_valid=0, n_points=0, mean_iterations=None)
             failures.append(str(image))
             sys_stderr(f"{image}: {result.error}.")
         else:
@@ -216,7 +186,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
             }
             field.meta[RESUME_KEY] = key(digest)
             field.meta["cluster"] = {"scheduler": scheduler, "chunks_so_far": refiner.chunks_done}
-            pending[frame] = (output, _ok_row(row, field))
+            pending[frame] = (output, frame_row(result, images, outputs, reference))
             try:
                 save_result(output, field)
             except Exception:
@@ -230,7 +200,7 @@ def _sequence(reference: Path, images: list[Path], folder: Path, options, *, mas
                 console.print(f"{output}: {rows[frame]['n_valid']} of {field.valid.size} points valid, "
                               f"{result.seconds:.2f} s")
             return
-        rows[frame] = row
+        rows[frame] = frame_row(result, images, outputs, reference)
         with signals_deferred():
             write_running_summary()
 

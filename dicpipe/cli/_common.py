@@ -121,6 +121,40 @@ def sys_stderr(line: str) -> None:
     sys.stderr.flush()
 
 
+def is_one_pair(n_images: int, pattern_given: bool, output: Path, resume: bool) -> bool:
+    """True when ``correlate`` measures one pair into the file ``output``, False for a sequence
+    into the folder ``output``; a ParameterError when ``-o`` fits neither."""
+    from dicpipe.io.atomic import FILE_SUFFIXES
+
+    suffix = output.suffix.lower()
+    if n_images == 1 and not pattern_given and suffix == ".npz":
+        if resume:
+            msg = "--resume continues a sequence (several deformed images and an -o folder), not one pair."
+            raise ParameterError(msg)
+        return True
+    if n_images == 1 and not pattern_given and not output.is_dir() and suffix in FILE_SUFFIXES:
+        msg = f"With one deformed image -o is the result file, named .npz, not {output}."
+        raise ParameterError(msg)
+    if suffix == ".npz":
+        msg = (f"With {n_images} deformed images -o must be a folder (one <image stem>.npz per image), "
+               f"not the file name {output}.")
+        raise ParameterError(msg)
+    return False
+
+
+def read_pair(reference: Path, deformed: Path):
+    """Both images of a pair (:func:`dicpipe.io.images.read_image`), refused in one sentence if their sizes differ."""
+    from dicpipe.io.images import read_image
+
+    reference_image, deformed_image = read_image(reference), read_image(deformed)
+    if reference_image.shape != deformed_image.shape:
+        msg = (f"Images {reference} ({reference_image.shape[1]} x {reference_image.shape[0]} px) and "
+               f"{deformed} ({deformed_image.shape[1]} x {deformed_image.shape[0]} px) differ in size; "
+               f"they must be the same.")
+        raise ParameterError(msg)
+    return reference_image, deformed_image
+
+
 def frame_outputs(folder: Path, images: list, reference_mode: str, resume: bool) -> list[Path]:
     """A sequence's result file per image (``folder/<stem>.npz``), after the checks of the folder and names."""
     from dicpipe.correlate.sequence import parse_reference_mode

@@ -28,8 +28,8 @@ from typing import Annotated, Optional
 import typer
 
 from dicpipe.cli._common import (SUMMARY_NAME, OverwriteOption, QuietOption, ThreadsOption, frame_outputs,
-                                 handle_errors, progress_bar, stderr_console, sys_stderr, with_settings,
-                                 with_thread_budget)
+                                 handle_errors, is_one_pair, progress_bar, read_pair, stderr_console, sys_stderr,
+                                 with_settings, with_thread_budget)
 from dicpipe.errors import ParameterError
 from dicpipe.settings import CORRELATE
 
@@ -98,7 +98,6 @@ def command(
                                                                            "auto_mask"))
     from dicpipe.correlate.checks import check_tolerance
     from dicpipe.correlate.options import CorrelateOptions
-    from dicpipe.io.atomic import FILE_SUFFIXES
 
     options = CorrelateOptions(**{name: value for name, value in settings.items() if name in OPTION_NAMES})
     check_tolerance(options.tolerance)
@@ -113,20 +112,10 @@ def command(
         return
     pattern_given = pattern_given or from_container
     mask = MaskSpec.from_options(mask, roi_polygon, auto_mask)
-    if len(images) == 1 and not pattern_given and output.suffix.lower() == ".npz":
-        if resume:
-            msg = "--resume continues a sequence (several deformed images and an -o folder), not one pair."
-            raise ParameterError(msg)
+    if is_one_pair(len(images), pattern_given, output, resume):
         _pair(reference.path, images[0].path, output, options, mask=mask, overwrite=overwrite, quiet=quiet,
               image_scale=image_scale)
         return
-    if len(images) == 1 and not pattern_given and not output.is_dir() and output.suffix.lower() in FILE_SUFFIXES:
-        msg = f"With one deformed image -o is the result file, named .npz, not {output}."
-        raise ParameterError(msg)
-    if output.suffix.lower() == ".npz":
-        msg = (f"With {len(images)} deformed images -o must be a folder (one <image stem>.npz per image), "
-               f"not the file name {output}.")
-        raise ParameterError(msg)
     _sequence(reference, images, output, options, mask=mask, reference_mode=reference_mode, jobs=jobs,
               overwrite=overwrite, quiet=quiet, resume=resume, image_scale=image_scale)
 
@@ -156,19 +145,12 @@ def _pair(reference: Path, deformed: Path, output: Path, options, *, mask, overw
     from dicpipe.correlate.pipeline import correlate_pair
     from dicpipe.io.atomic import check_outputs
     from dicpipe.io.fieldfiles import save_result
-    from dicpipe.io.images import read_image
     from dicpipe.threads import budget
 
     check_outputs([output], overwrite=overwrite, inputs=[reference, deformed, mask and mask.file])
     started = time.perf_counter()
-    reference_image = read_image(reference)
-    deformed_image = read_image(deformed)
+    reference_image, deformed_image = read_pair(reference, deformed)
     load_seconds = time.perf_counter() - started
-    if reference_image.shape != deformed_image.shape:
-        msg = (f"Images {reference} ({reference_image.shape[1]} x {reference_image.shape[0]} px) and "
-               f"{deformed} ({deformed_image.shape[1]} x {deformed_image.shape[0]} px) differ in size; "
-               f"they must be the same.")
-        raise ParameterError(msg)
     check_seed_point(options.seed_point, options.roi, reference_image.shape)
     mask_image = _build_mask(mask, reference_image.data, deformed_image.data, options, quiet=quiet)
     with progress_bar(f"correlate ({options.method})", quiet=quiet) as callback:
@@ -212,7 +194,7 @@ def _sequence(reference, images: list, folder: Path, options, *, mask,
     from dicpipe.correlate.sequence import correlate_sequence
     from dicpipe.io.atomic import atomic_outputs, check_outputs
     from dicpipe.io.fieldfiles import save_result
-    from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, summary_row
+    from dicpipe.io.resume import RESUME_KEY, completed_frames, frame_key, frame_row, summary_row
     from dicpipe.threads import budget
 
     outputs = frame_outputs(folder, images, reference_mode, resume)
@@ -240,11 +222,8 @@ def _sequence(reference, images: list, folder: Path, options, *, mask,
     def write(result) -> None:
         frame = result.index
         image, output = images[frame], outputs[frame]
-        row = {"image": str(image), "file": str(output), "reference": (str(reference) if result.reference < 0
-                                                                       else str(images[result.reference])),
-               "seconds": round(result.seconds, 4)}
+        row = frame_row(result, images, outputs, reference)
         if result.field is None:
-            row.update(status="error", error=result.error, n_valid=0, n_points=0, mean_iterations=None)
             failures.append(str(image))
             sys_stderr(f"{image}: {result.error}.")
         else:
@@ -263,12 +242,9 @@ def _sequence(reference, images: list, folder: Path, options, *, mask,
                 field.meta["scale"] = image_scale
             save_result(output, field)
             typer.echo(str(output))
-            n_valid = int(field.meta["n_valid"])
-            row.update(status="ok", n_valid=n_valid, n_points=int(field.valid.size),
-                       mean_iterations=round(float(field.meta.get("mean_iterations", 0.0)), 3),
-                       strategy=field.meta.get("initial_guess_strategy"))
             if console is not None:
-                console.print(f"{output}: {n_valid} of {field.valid.size} points valid, {result.seconds:.2f} s")
+                console.print(f"{output}: {row['n_valid']} of {field.valid.size} points valid, "
+                              f"{result.seconds:.2f} s")
         rows[frame] = row
 
     started = time.perf_counter()

@@ -77,6 +77,25 @@ def completed_frames(outputs: Sequence[str | os.PathLike], keys: Sequence[str], 
     return done
 
 
+def frame_row(result, images: list, outputs: list[Path], reference) -> dict:
+    """The ``sequence.json`` row of a frame just measured, or that failed.
+
+    ``result`` is a sequence's frame result (``index``, ``reference``: -1 for the sequence's
+    reference or the index of the frame it was measured against, ``seconds``, ``field`` and
+    ``error``), from the serial run or the cluster; ``images`` are paths or frames.
+    """
+    frame = result.index
+    row = {"image": str(images[frame]), "file": str(outputs[frame]),
+           "reference": str(reference) if result.reference < 0 else str(images[result.reference]),
+           "seconds": round(result.seconds, 4)}
+    field = result.field
+    if field is None:
+        return {**row, "status": "error", "error": result.error, "n_valid": 0, "n_points": 0, "mean_iterations": None}
+    return {**row, "status": "ok", "n_valid": int(field.meta["n_valid"]), "n_points": int(field.valid.size),
+            "mean_iterations": round(float(field.meta.get("mean_iterations", 0.0)), 3),
+            "strategy": field.meta.get("initial_guess_strategy")}
+
+
 def summary_row(field: DisplacementField, image: Path, output: Path, reference: Path) -> dict:
     """The ``sequence.json`` row of a frame kept by ``--resume`` (the same fields as a measured one)."""
     timings = field.meta.get("timings") if isinstance(field.meta.get("timings"), dict) else {}
