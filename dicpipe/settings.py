@@ -381,12 +381,11 @@ def _check_roi(value, label: str) -> None:
 
 
 def _curvature_rule(values: dict) -> None:
-    if values["curvature_correction"] and (values["method"] != "extended" or values["shape_function"] != "affine"):
+    # with "auto" the correction takes the affine subset everywhere (dicpipe.correlate.assemble)
+    if values["curvature_correction"] and (values["method"] != "extended" or values["shape_function"] == "quadratic"):
         msg = ("--curvature-correction corrects the affine shape function of Extended DIC (it needs the "
                "measured gradients); it does not apply to "
                + ("--method basic." if values["method"] != "extended" else
-                  "--shape-function auto, which chooses the quadratic where the field is curved."
-                  if values["shape_function"] == "auto" else
                   "--shape-function quadratic, which has no such model error."))
         raise ParameterError(msg)
 
@@ -445,10 +444,10 @@ CORRELATE = Registry("correlate", (
             help=f"Gauss-Newton iteration limit per point (at most {_MAX_ITERATIONS}: iterations are stored as "
                  f"16-bit integers)."),
     TOLERANCE,
-    Setting("shape_function", str, "affine", choices=("affine", "quadratic", "auto"), metavar="NAME",
+    Setting("shape_function", str, "auto", choices=("affine", "quadratic", "auto"), metavar="NAME",
             help="affine, quadratic or auto subset shape function (Extended DIC); auto: affine, then quadratic at "
-                 "the points whose affine solution is curved beyond its predicted random error "
-                 "(docs/defaults.md)."),
+                 "the points whose affine solution is curved beyond its predicted random error and the test's "
+                 "own noise, and not across an edge (docs/defaults.md). With --curvature-correction: affine."),
     Setting("seed_point", tuple, None, unit="px", metavar="X,Y", parse=_numbers("--seed-point", 2, float),
             validate=_check_point,
             help="X,Y of the seed for the seeded search. Default: a well-textured point near the ROI centre."),

@@ -76,7 +76,13 @@ def _choose_shape_per_point(state: GuessState, valid: np.ndarray) -> None:
 def _fields(state: GuessState, valid: np.ndarray, curvature_window: int | None):
     """u, v, the gradients, the extras and ``meta["curvature_correction"]``."""
     if state.extended and state.options.shape_function == "auto" and valid.any():
-        _choose_shape_per_point(state, valid)
+        if state.options.curvature_correction:
+            state.info["shape_function"] = {
+                "setting": "auto", "n_quadratic": 0, "n_affine": int(np.count_nonzero(valid)),
+                "reason": "--curvature-correction corrects the affine subset's model error at every point instead "
+                          "of choosing the quadratic subset at some: affine everywhere."}
+        else:
+            _choose_shape_per_point(state, valid)
     params = state.params
     u = np.where(valid, params[:, :, 0], np.nan)
     v = np.where(valid, params[:, :, 1], np.nan)

@@ -100,6 +100,26 @@ def resolve_prefilter(setting: float | str, reference: np.ndarray) -> dict:
 # bias^2 + std^2 > (1.9 std)^2, i.e. bias > sqrt(1.9^2 - 1) std = 1.6 std.
 QUADRATIC_NOISE_FACTOR = 1.9
 CURVATURE_TEST_FACTOR = float(np.sqrt(QUADRATIC_NOISE_FACTOR ** 2 - 1.0))
+# ... by a margin of this many standard deviations of the estimate itself (the gradients' noise carried
+# through the fit, dicpipe.correlate.curvature_noise): the estimate is 4 times noisier at the edge of
+# the measured area than inside. Without the margin a pure translation at step 5 took the quadratic
+# at 220 of 37,636 points, all at the grid's border, and measured them worse; with it, at 0
+# (docs/defaults.md, "The test's own noise").
+CURVATURE_CONFIDENCE = 2.0
+# A candidate keeps the affine subset unless its affine 1 - ZNCC is explained by the image's noise
+# floor and the estimated curvature: at most RESIDUAL_FLOOR_FACTOR times the floor plus
+# RESIDUAL_CURVATURE_FACTOR times what the curvature leaves (curvature_noise.curvature_residual).
+# Subsets across an edge (a hole, a specimen's side) leave a median 44 times what their estimated
+# curvature predicts, smooth curved subsets 2.5 times (90 % below 6): docs/defaults.md, "Edges".
+RESIDUAL_FLOOR_FACTOR = 1.3
+RESIDUAL_CURVATURE_FACTOR = 4.0
+# ... and unless more than this share of its subset is textureless: pixels whose grey-level std over a
+# TEXTURE_WINDOW px square is below TEXTURELESS_LEVEL times the median of that std at the valid points
+# (a hole, a background, an object in front of the specimen). The quadratic terms are fixed by the
+# subset's outer pixels; where part of it carries no pattern they are extrapolated.
+TEXTURE_WINDOW = 15
+TEXTURELESS_LEVEL = 0.2
+MAX_TEXTURELESS_FRACTION = 0.05
 
 
 def choose_shape_functions(field, reference: np.ndarray, *, subset_size: int, noise_sigma: float,
@@ -117,7 +137,7 @@ def choose_shape_functions(field, reference: np.ndarray, *, subset_size: int, no
     noise_sigma : float
         Image noise std (grey levels), e.g. :func:`dicpipe.correlate.zncc.image_noise_sigma`.
     factor : float
-        Quadratic where ``|model error| > factor * predicted std``.
+        Quadratic where ``|model error| - CURVATURE_CONFIDENCE * its std > factor * predicted std``.
     window : int, optional
         Width (px) of the window the second derivatives are fitted over
         (:func:`dicpipe.correlate.curvature.affine_model_error`); None: the subset plus one
@@ -129,8 +149,10 @@ def choose_shape_functions(field, reference: np.ndarray, *, subset_size: int, no
     dict
         ``quadratic`` (bool, grid-shaped), ``model_error`` (px: the length of the affine
         subset's model error estimated from the measured gradients' second derivatives,
-        :func:`dicpipe.correlate.curvature.affine_model_error`), ``predicted_std`` (px:
-        the larger of ``sqrt(2) sigma / sqrt(SSSIG)`` of u and v), ``factor``, ``window``.
+        :func:`dicpipe.correlate.curvature.affine_model_error`), ``model_error_std`` (px: its
+        std from the gradients' noise, :func:`dicpipe.correlate.curvature_noise.model_error_noise_factor`),
+        ``predicted_std`` (px: the larger of ``sqrt(2) sigma / sqrt(SSSIG)`` of u and v),
+        ``second_derivatives``, ``factor``, ``confidence``, ``window``.
     """
     return curvature_test(field.x, field.y, field.valid, field.gradients, reference, subset_size=subset_size,
                           noise_sigma=noise_sigma, factor=factor, window=window)
@@ -138,25 +160,133 @@ def choose_shape_functions(field, reference: np.ndarray, *, subset_size: int, no
 
 def curvature_test(x: np.ndarray, y: np.ndarray, valid: np.ndarray, gradients: dict, reference: np.ndarray, *,
                    subset_size: int, noise_sigma: float, factor: float = CURVATURE_TEST_FACTOR,
-                   window: int | None = None) -> dict:
+                   window: int | None = None, confidence: float = CURVATURE_CONFIDENCE) -> dict:
     """:func:`choose_shape_functions` on grid-shaped arrays (positions, validity, affine gradients)."""
     from dicpipe.correlate.curvature import affine_model_error
+    from dicpipe.correlate.curvature_noise import model_error_noise_factor
     from dicpipe.score.noise import predicted_displacement_std
 
     x = np.asarray(x, np.float64)
     y = np.asarray(y, np.float64)
     valid = np.asarray(valid, bool)
+    step_x = float(x[0, 1] - x[0, 0]) if x.shape[1] > 1 else float(y[1, 0] - y[0, 0])
+    step_y = float(y[1, 0] - y[0, 0]) if y.shape[0] > 1 else step_x
     if window is None:
-        step = float(x[0, 1] - x[0, 0]) if x.shape[1] > 1 else float(y[1, 0] - y[0, 0])
-        window = int(max(subset_size + step, 2 * step))
+        window = int(max(subset_size + step_x, 2 * step_x))
     estimate = affine_model_error(x, y, valid, gradients, subset_size=subset_size, window=window)
     model_error = np.hypot(estimate.error_u, estimate.error_v)
     std_u, std_v = predicted_displacement_std(reference, x, y, subset_size=subset_size,
                                               noise_sigma=max(float(noise_sigma), 1e-12))
     predicted = np.fmax(std_u, std_v)
-    quadratic = valid & np.isfinite(model_error) & (model_error > factor * predicted)
-    return {"quadratic": quadratic, "model_error": model_error, "predicted_std": predicted, "factor": factor,
-            "window": window}
+    usable = valid & np.all([np.isfinite(gradients[name]) for name in ("dudx", "dudy", "dvdx", "dvdy")], axis=0)
+    estimate_std = predicted * model_error_noise_factor(usable, estimate.fit_models, estimate.window_points,
+                                                        steps=(step_x, step_y), subset_size=subset_size)
+    quadratic = valid & np.isfinite(model_error) & (model_error - confidence * estimate_std > factor * predicted)
+    return {"quadratic": quadratic, "model_error": model_error, "model_error_std": estimate_std,
+            "predicted_std": predicted, "second_derivatives": estimate.second_derivatives, "factor": factor,
+            "confidence": confidence, "window": window}
+
+
+def residual_explained(reference: np.ndarray, gradient_images, x: np.ndarray, y: np.ndarray, second: np.ndarray,
+                       misfit: np.ndarray, floor: float, *, subset_size: int) -> np.ndarray:
+    """Which candidates' affine misfit (``1 - ZNCC``) the noise floor and their curvature explain.
+
+    Parameters
+    ----------
+    reference : ndarray
+        The reference image.
+    gradient_images : (grad_x, grad_y)
+        Its intensity gradients.
+    x, y : ndarray of int, shape (k,)
+        The candidates' subset centres.
+    second : ndarray, shape (k, 6)
+        Their estimated second derivatives (``SECOND_DERIVATIVE_NAMES`` order).
+    misfit : ndarray, shape (k,)
+        ``1 - ZNCC`` of their affine solutions.
+    floor : float
+        The grid's typical ``(1 - ZNCC)`` times subset grey variance (grey levels squared):
+        the noise and interpolation floor, :func:`misfit_floor`.
+    subset_size : int
+
+    Returns
+    -------
+    ndarray of bool, shape (k,)
+        ``misfit <= RESIDUAL_FLOOR_FACTOR * floor / variance + RESIDUAL_CURVATURE_FACTOR * curvature's``.
+    """
+    from dicpipe.correlate.curvature_noise import curvature_residual
+
+    grad_x, grad_y = gradient_images
+    curvature, variance = curvature_residual(reference, grad_x, grad_y, x, y, second, subset_size=subset_size)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        allowed = RESIDUAL_FLOOR_FACTOR * floor / variance + RESIDUAL_CURVATURE_FACTOR * curvature
+    return misfit <= allowed
+
+
+def misfit_floor(reference: np.ndarray, x: np.ndarray, y: np.ndarray, zncc: np.ndarray, *, subset_size: int) -> float:
+    """The median over the points of ``(1 - ZNCC) * subset grey variance`` (grey levels squared).
+
+    With noise of std sigma in both images ``1 - ZNCC`` is about ``sigma^2 / variance`` for a
+    subset that the warp matches, so this is the noise the correlation itself sees (the
+    image noise estimate is an upper one on fine speckle), plus the interpolation's floor.
+    """
+    import cv2
+
+    data = np.asarray(reference, np.float64)
+    total, squares = cv2.integral2(data)[:2]
+    half = subset_size // 2
+    cols, rows = np.rint(x).astype(np.int64), np.rint(y).astype(np.int64)
+
+    def box(table):
+        return (table[rows + half + 1, cols + half + 1] - table[rows - half, cols + half + 1]
+                - table[rows + half + 1, cols - half] + table[rows - half, cols - half])
+
+    count = float(subset_size * subset_size)
+    variance = (box(squares) - box(total) ** 2 / count) / count
+    return float(np.median((1.0 - np.asarray(zncc, np.float64)) * variance)) if variance.size else 0.0
+
+
+def _explained_candidates(test: dict, index: np.ndarray, prepared_reference, reference: np.ndarray,
+                          grid_x: np.ndarray, grid_y: np.ndarray, zncc: np.ndarray, valid: np.ndarray,
+                          subset_size: int) -> tuple[np.ndarray, float]:
+    """The curvature test's candidates (flat ``index``) that :func:`residual_explained` keeps, and the floor."""
+    from dicpipe.fields import SECOND_DERIVATIVE_NAMES
+
+    floor = misfit_floor(reference, grid_x[valid], grid_y[valid], zncc[valid], subset_size=subset_size)
+    if not index.size:
+        return index, floor
+    if hasattr(prepared_reference, "grad_x"):
+        gradient_images = (prepared_reference.grad_x, prepared_reference.grad_y)
+    else:
+        from dicpipe.correlate.interp import reference_gradients
+        gradient_images = reference_gradients(np.asarray(reference, np.float64), order=5)
+    second = np.stack([test["second_derivatives"][name].ravel()[index] for name in SECOND_DERIVATIVE_NAMES], axis=-1)
+    x, y = (np.rint(grid.ravel()[index]).astype(np.int64) for grid in (grid_x, grid_y))
+    keep = residual_explained(reference, gradient_images, x, y, second, 1.0 - zncc.ravel()[index], floor,
+                              subset_size=subset_size)
+    return index[keep], floor
+
+
+def textured_subsets(reference: np.ndarray, x: np.ndarray, y: np.ndarray, valid_x: np.ndarray, valid_y: np.ndarray, *,
+                     subset_size: int) -> np.ndarray:
+    """Which subsets (centres ``x, y``) have at most ``MAX_TEXTURELESS_FRACTION`` textureless pixels.
+
+    A pixel is textureless where the grey-level std over the ``TEXTURE_WINDOW`` square around it is
+    below ``TEXTURELESS_LEVEL`` times the median of that std at the valid points (``valid_x, valid_y``).
+    """
+    import cv2
+
+    data = np.asarray(reference, np.float64)
+    size = (TEXTURE_WINDOW, TEXTURE_WINDOW)
+    mean = cv2.boxFilter(data, -1, size, borderType=cv2.BORDER_REFLECT)
+    mean_square = cv2.boxFilter(data * data, -1, size, borderType=cv2.BORDER_REFLECT)
+    local_std = np.sqrt(np.clip(mean_square - mean * mean, 0.0, None))
+    typical = float(np.median(local_std[np.rint(valid_y).astype(np.int64), np.rint(valid_x).astype(np.int64)]))
+    flat = cv2.integral((local_std < TEXTURELESS_LEVEL * typical).astype(np.float64))
+    half = subset_size // 2
+    cols, rows = np.asarray(x, np.int64), np.asarray(y, np.int64)
+    count = (flat[rows + half + 1, cols + half + 1] - flat[rows - half, cols + half + 1]
+             - flat[rows + half + 1, cols - half] + flat[rows - half, cols - half])
+    return count <= MAX_TEXTURELESS_FRACTION * subset_size * subset_size
 
 
 def refine_curved_points(prepared_reference, reference: np.ndarray, deformed: np.ndarray, interpolant,
@@ -165,12 +295,13 @@ def refine_curved_points(prepared_reference, reference: np.ndarray, deformed: np
     """``--shape-function auto``: refine with the quadratic subset the points whose affine solution is curved.
 
     The affine solution (``params`` with 6 parameters per point) is tested by
-    :func:`curvature_test`; the points it selects are refined again from it with the
-    quadratic shape function (:func:`dicpipe.correlate.icgn.refine_points`). A point whose
-    quadratic refinement fails or falls below ``zncc_threshold`` keeps its affine solution.
-    The noise in the bound is the root mean square of the two images' estimates
-    (:func:`dicpipe.correlate.zncc.image_noise_sigma`): the bound's ``sqrt(2) sigma`` is
-    the noise of both images.
+    :func:`curvature_test`; of the points it selects, those whose affine misfit their
+    curvature explains (:func:`residual_explained`: not a subset across an edge) are refined
+    again from it with the quadratic shape function (:func:`dicpipe.correlate.icgn.refine_points`).
+    A point whose quadratic refinement fails or falls below ``zncc_threshold`` keeps its
+    affine solution. The noise in the bound is the root mean square of the two images'
+    estimates (:func:`dicpipe.correlate.zncc.image_noise_sigma`): the bound's ``sqrt(2) sigma``
+    is the noise of both images.
 
     Returns
     -------
@@ -188,12 +319,18 @@ def refine_curved_points(prepared_reference, reference: np.ndarray, deformed: np
     valid = status == Status.OK
     gradients = {name: np.where(valid, params[:, :, 2 + k], np.nan) for k, name in enumerate(GRADIENT_NAMES)}
     sigma = float(np.sqrt(0.5 * (image_noise_sigma(reference) ** 2 + image_noise_sigma(deformed) ** 2)))
-    test = curvature_test(grid_x, grid_y, valid, gradients, reference, subset_size=icgn_options.subset_size,
-                          noise_sigma=sigma)
+    subset_size = icgn_options.subset_size
+    # subsets with a textureless part neither take the quadratic nor enter the second derivatives' fits
+    textured = valid.copy()
+    textured[valid] = textured_subsets(reference, grid_x[valid], grid_y[valid], grid_x[valid], grid_y[valid],
+                                       subset_size=subset_size)
+    test = curvature_test(grid_x, grid_y, textured, gradients, reference, subset_size=subset_size, noise_sigma=sigma)
+    candidates = np.flatnonzero(test["quadratic"].ravel())
+    index, floor = _explained_candidates(test, candidates, prepared_reference, reference, grid_x, grid_y, zncc, valid,
+                                         subset_size)
     extended = np.full(params.shape[:2] + (12,), np.nan)
     extended[:, :, :6] = params[:, :, :6]
     zncc, iterations = zncc.copy(), iterations.copy()
-    index = np.flatnonzero(test["quadratic"].ravel())
     kept = 0
     if index.size:
         flat = extended.reshape(-1, 12)
@@ -205,14 +342,25 @@ def refine_curved_points(prepared_reference, reference: np.ndarray, deformed: np
         zncc.ravel()[index[good]] = result.zncc[good]
         iterations.ravel()[index] += np.asarray(result.iterations, iterations.dtype)
         kept = int(np.count_nonzero(~good))
-    n_valid = int(np.count_nonzero(valid))
-    n_quadratic = int(index.size) - kept
-    info = {"setting": "auto", "n_quadratic": n_quadratic, "n_affine": n_valid - n_quadratic,
-            "n_quadratic_failed_kept_affine": kept, "noise_sigma": sigma, "factor": test["factor"],
-            "window_px": int(test["window"]),
-            "reason": (f"quadratic at {n_quadratic} of {n_valid} valid points, where the affine subset's model "
-                       f"error estimated from the measured gradients' second derivatives ({test['window']} px "
-                       f"window) exceeds {test['factor']:.2f} times the predicted random error sqrt(2) sigma / "
-                       f"sqrt(SSSIG) (sigma {sigma:.3g}); affine elsewhere. The choice per point: finite "
-                       f"d2udx2 ... d2vdy2 at the quadratic points, NaN at the affine ones.")}
+    info = _shape_info(test, n_valid=int(np.count_nonzero(valid)), n_candidates=int(candidates.size),
+                       n_refined=int(index.size), kept=kept, sigma=sigma, floor=floor)
     return {"params": extended, "zncc": zncc, "status": status, "iterations": iterations, "info": info}
+
+
+def _shape_info(test: dict, *, n_valid: int, n_candidates: int, n_refined: int, kept: int, sigma: float,
+                floor: float) -> dict:
+    """``meta["shape_function"]`` of :func:`refine_curved_points`: the counts, the limits and why."""
+    n_quadratic = n_refined - kept
+    return {"setting": "auto", "n_quadratic": n_quadratic, "n_affine": n_valid - n_quadratic,
+            "n_curved": n_candidates, "n_curved_unexplained_kept_affine": n_candidates - n_refined,
+            "n_quadratic_failed_kept_affine": kept, "noise_sigma": sigma, "factor": test["factor"],
+            "confidence": test["confidence"], "misfit_floor": floor,
+            "residual_limits": [RESIDUAL_FLOOR_FACTOR, RESIDUAL_CURVATURE_FACTOR], "window_px": int(test["window"]),
+            "reason": (f"quadratic at {n_quadratic} of {n_valid} valid points: where the affine subset's model "
+                       f"error estimated from the measured gradients' second derivatives ({test['window']} px "
+                       f"window), less {test['confidence']:g} times its own std, exceeds {test['factor']:.2f} "
+                       f"times the predicted random error sqrt(2) sigma / sqrt(SSSIG) (sigma {sigma:.3g}; "
+                       f"{n_candidates} points), and the affine misfit 1 - ZNCC is explained by the noise floor "
+                       f"and that curvature (not a subset across an edge: {n_candidates - n_refined} kept affine); "
+                       f"affine elsewhere. The choice per point: finite d2udx2 ... d2vdy2 at the quadratic points, "
+                       f"NaN at the affine ones.")}

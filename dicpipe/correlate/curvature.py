@@ -48,7 +48,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from dicpipe.errors import ParameterError
 
@@ -104,12 +103,17 @@ class CurvatureCorrection:
         NaN likewise.
     window_points : int
         Half-width of the window in grid points.
+    fit_models : ndarray of int
+        The surface fitted at each point: 0 none, 1 a plane, 2 a quadratic surface
+        (:func:`dicpipe.correlate.curvature_noise.model_error_noise_factor` propagates the
+        gradients' noise through the same fits).
     """
 
     error_u: np.ndarray
     error_v: np.ndarray
     second_derivatives: dict[str, np.ndarray]
     window_points: int
+    fit_models: np.ndarray
 
 
 def default_window(subset_size: int) -> int:
@@ -125,8 +129,26 @@ def subset_second_moment(subset_size: int) -> float:
 def _window_sums(values: np.ndarray, half: int, power_x: int, power_y: int) -> np.ndarray:
     """``sum over the window of values[r + j, c + i] * i^power_x * j^power_y`` (zeros outside)."""
     offsets = np.arange(-half, half + 1, dtype=np.float64)
-    out = ndimage.correlate1d(values, offsets**power_x, axis=1, mode="constant", cval=0.0)
-    return ndimage.correlate1d(out, offsets**power_y, axis=0, mode="constant", cval=0.0)
+    return _correlate_axis(_correlate_axis(np.asarray(values, np.float64), offsets**power_x, 1), offsets**power_y, 0)
+
+
+def _correlate_axis(values: np.ndarray, weights: np.ndarray, axis: int) -> np.ndarray:
+    """``out[i] = sum_k weights[k] values[i + k - half]`` along one axis, zero beyond the ends.
+
+    Plain shifted sums in the same order at every element (so equal neighbourhoods give equal
+    bits, which :class:`_QuadraticFit` relies on), and no SciPy: ``scipy.ndimage`` costs a
+    third of a second to import, on every default ``correlate`` command.
+    """
+    half = weights.size // 2
+    pad = [(0, 0), (0, 0)]
+    pad[axis] = (half, half)
+    padded = np.pad(values, pad)
+    length = values.shape[axis]
+    out = np.zeros_like(values)
+    for k, weight in enumerate(weights):
+        if weight != 0.0:
+            out += weight * (padded[:, k:k + length] if axis == 1 else padded[k:k + length, :])
+    return out
 
 
 def plane_slopes(values: np.ndarray, usable: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -195,6 +217,10 @@ class _PlaneFit:
         slope_x = np.where(self.fitted, slope_x, np.nan)
         slope_y = np.where(self.fitted, slope_y, np.nan)
         return slope_x, slope_y, self.fitted
+
+    def models(self) -> np.ndarray:
+        """The surface fitted at each point: 0 none, 1 a plane."""
+        return self.fitted.astype(np.int8)
 
 
 _QUADRATIC_TERMS = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))
@@ -266,6 +292,14 @@ class _QuadraticFit:
                 block[good] = inverse[:, 1:3, :]
                 rows[points] = block
         return rows
+
+    def models(self) -> np.ndarray:
+        """The surface fitted at each point: 0 none, 1 a plane (the fallback), 2 a quadratic surface."""
+        models = self.plane.models()
+        quadratic = np.zeros(models.size, bool)
+        quadratic[self.index] = True
+        models.ravel()[quadratic & (models.ravel() > 0)] = 2
+        return models
 
     def slopes(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         usable, half = self.usable, self.half
@@ -454,7 +488,8 @@ def affine_model_error(x: np.ndarray, y: np.ndarray, valid: np.ndarray, gradient
             part = slice(begin, begin + _QuadraticFit._CHUNK)
             error[part] = np.einsum("kij,kj->ki", flat_sensitivity[part].astype(np.float64), flat_terms[part])
         error_u, error_v = error[:, 0].reshape(terms.shape[:-1]), error[:, 1].reshape(terms.shape[:-1])
-    return CurvatureCorrection(error_u=error_u, error_v=error_v, second_derivatives=second, window_points=half)
+    return CurvatureCorrection(error_u=error_u, error_v=error_v, second_derivatives=second, window_points=half,
+                               fit_models=fitter.models())
 
 
 @dataclass(frozen=True)

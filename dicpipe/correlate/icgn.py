@@ -128,7 +128,7 @@ class IcgnOptions:
     """
 
     subset_size: int
-    shape_function: str = CORRELATE.default("shape_function")
+    shape_function: str = "affine"  # the refinement's own; the pipeline's default "auto" starts from it
     max_iterations: int = CORRELATE.default("max_iterations")
     tolerance: float | str = DEFAULT_TOLERANCE
     chunk_points: int = DEFAULT_CHUNK_POINTS

@@ -25,23 +25,38 @@ BAND = (0, 190, 2000, 311)
 runner = CliRunner()
 
 
-def correlate(folder, reference, deformed, *, subset_size=21):
+def correlate(folder, reference, deformed, *, subset_size=21, shape_function="auto"):
     ref = read_image(folder / reference)
     de = read_image(folder / deformed)
-    return correlate_pair(ref.data, de.data, CorrelateOptions(subset_size=subset_size, step=5, roi=BAND))
+    return correlate_pair(ref.data, de.data, CorrelateOptions(subset_size=subset_size, step=5, roi=BAND,
+                                                              shape_function=shape_function))
+
+
+def _star1_curve(realdata, shape_function):
+    folder = realdata / "dicchallenge2_star1_disp_nonoise"
+    field = correlate(folder, "DIC_Challenge_Wave_Reference_NoiseFree.tif", "DIC_Challenge_Wave_Deformed_NoiseFree.tif",
+                      shape_function=shape_function)
+    _, star = parse_challenge("star-displacement", image_width=2000)
+    block = star_challenge(field, star)
+    ratios = np.array([np.nan if r is None else r for r in block["curve"]["ratio"]])
+    return block, ratios, np.array(block["curve"]["period"])
 
 
 def test_star1_noise_free_resolution_close_to_a_box_of_the_subset(realdata):
-    folder = realdata / "dicchallenge2_star1_disp_nonoise"
-    field = correlate(folder, "DIC_Challenge_Wave_Reference_NoiseFree.tif", "DIC_Challenge_Wave_Deformed_NoiseFree.tif")
-    _, star = parse_challenge("star-displacement", image_width=2000)
-    block = star_challenge(field, star)
-    # measured: 84.9 px (a moving average of 21 px would give 83.8 px); amplitude ratio 0.97 at p = 143 px
+    block, ratios, periods = _star1_curve(realdata, "affine")
+    # measured: 84.9 px (a moving average of 21 px would give 83.8 px); amplitude ratio 0.96 at p > 140 px
     np.testing.assert_allclose(block["spatial_resolution_px"], 84.9, rtol=0, atol=2.0)
-    ratios = np.array([np.nan if r is None else r for r in block["curve"]["ratio"]])
-    periods = np.array(block["curve"]["period"])
     assert np.nanmin(ratios[periods > 140]) > 0.95
     assert np.nanmax(np.abs(ratios[periods < 20])) < 0.5  # periods below the subset are not resolved
+
+
+def test_star1_the_default_auto_shape_function_halves_the_resolution_length(realdata):
+    block, ratios, periods = _star1_curve(realdata, "auto")
+    # measured: 46.0 px against the affine subset's 84.9 (4465 of 8316 points quadratic); amplitude
+    # ratio at least 0.970 for p > 60 px (affine: 0.81)
+    np.testing.assert_allclose(block["spatial_resolution_px"], 46.0, rtol=0, atol=2.0)
+    assert np.nanmin(ratios[periods > 60]) > 0.95
+    assert np.nanmax(np.abs(ratios[periods < 20])) < 0.5
 
 
 def test_star2_noise_floor_pair_and_mei_through_the_command_line(realdata, tmp_path):
@@ -56,9 +71,10 @@ def test_star2_noise_floor_pair_and_mei_through_the_command_line(realdata, tmp_p
                               "star-displacement", "--noise-floor", str(tmp_path / "noise.npz"), "--json", "-q"])
     assert res.exit_code == 0, res.output
     block = json.loads(res.stdout)["challenge"]
-    # measured: spatial resolution 89.7 px, noise floor (std of v on the static pair) 0.00741 px
-    # (u: 0.00750 px, bias of v -2e-6 px), MEI 0.664 px^2; the residual estimate without the pair: 0.00649 px
-    np.testing.assert_allclose(block["spatial_resolution_px"], 89.7, rtol=0, atol=4.0)
+    # measured (the default auto shape function): spatial resolution 44.1 px (affine: 89.7), noise floor
+    # (std of v on the static pair, where no point takes the quadratic) 0.00741 px (u: 0.00750 px, bias
+    # of v -2e-6 px), MEI 0.33 px^2 (affine 0.664); the residual estimate without the pair: 0.00649 px
+    np.testing.assert_allclose(block["spatial_resolution_px"], 44.1, rtol=0, atol=4.0)
     np.testing.assert_allclose(block["noise_floor"], 0.00741, rtol=0, atol=0.0015)
     assert block["mei"] == pytest.approx(block["noise_floor"] * block["spatial_resolution_px"], rel=1e-9)
     assert "noise-floor pair" in block["noise_floor_source"]

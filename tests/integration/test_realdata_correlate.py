@@ -169,7 +169,8 @@ def test_star1_curvature_correction_follows_the_wave_better(realdata):
     reference = read_image(folder / "DIC_Challenge_Wave_Reference_NoiseFree.tif").data
     deformed = read_image(folder / "DIC_Challenge_Wave_Deformed_NoiseFree.tif").data
     errors = {}
-    for label, options in (("affine", {}), ("corrected", {"curvature_correction": True, "curvature_window": 31}),
+    for label, options in (("affine", {"shape_function": "affine"}),
+                           ("corrected", {"curvature_correction": True, "curvature_window": 31}),
                            ("quadratic", {"shape_function": "quadratic"})):
         field = correlate_pair(reference, deformed, CorrelateOptions(subset_size=31, step=10, roi=(0, 150, 2000, 351),
                                                                      **options))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -105,9 +106,20 @@ def test_shape_function_auto_takes_the_quadratic_on_a_wave(noise):
     assert np.count_nonzero(np.isfinite(auto.extras["d2udx2"])) == auto.meta["shape_function"]["n_quadratic"]
 
 
-def test_shape_function_auto_refuses_the_curvature_correction():
-    with pytest.raises(ParameterError, match="auto, which chooses the quadratic"):
-        CorrelateOptions(shape_function="auto", curvature_correction=True)
+def test_the_curvature_correction_takes_the_affine_subset_everywhere():
+    # the default "auto" with --curvature-correction: the affine subset at every point, corrected
+    pair = simulate_from_options(width=200, speckle_size=0.03, speckle_spacing=0.03, blur_sigma=1.0, bit_depth=8,
+                                 field="sinusoid", field_params={"amplitude": 0.5, "period": 80.0, "component": "u"},
+                                 speckle_motion="deform", seed=2)
+    ref, defo = pair.reference.astype(np.float32), pair.deformed.astype(np.float32)
+    auto = correlate_pair(ref, defo, CorrelateOptions(step=10, curvature_correction=True))
+    affine = correlate_pair(ref, defo, CorrelateOptions(step=10, curvature_correction=True, shape_function="affine"))
+    np.testing.assert_array_equal(auto.u, affine.u)
+    assert "d2udx2" not in auto.extras and auto.meta["curvature_correction"]["n_corrected"] > 0
+    info = auto.meta["shape_function"]
+    assert info["n_quadratic"] == 0 and "affine everywhere" in info["reason"]
+    with pytest.raises(ParameterError, match="quadratic, which has no such model error"):
+        CorrelateOptions(shape_function="quadratic", curvature_correction=True)
 
 
 def test_cli_shape_function_auto_writes_the_choice(tmp_path):
@@ -126,3 +138,74 @@ def test_cli_shape_function_auto_writes_the_choice(tmp_path):
     info = field.meta["shape_function"]
     assert info["setting"] == "auto" and info["n_quadratic"] > 0
     assert np.count_nonzero(np.isfinite(field.extras["d2udx2"])) == info["n_quadratic"]
+
+
+def test_the_curvature_test_allows_for_its_own_noise_at_the_grids_border():
+    # Gradients with the noise of affine subsets and no curvature (the model of
+    # dicpipe.correlate.curvature_noise, checked against a Monte Carlo in test_curvature_noise.py).
+    # measured over 30 realisations of 53 x 53 points: without the margin 10.5 % of the first and last
+    # columns' points chose the quadratic (the one-sided fit is 4 times noisier there), inside 0; with
+    # it 1 point in all (a corner, where the fit is noisier still)
+    from dicpipe.correlate.autochoice import curvature_test
+    from dicpipe.score.noise import predicted_displacement_std
+    from tests.unit.test_curvature_noise import _model_gradient_errors
+
+    subset, step, sigma, rng = 31, 5, 2.0, np.random.default_rng(3)
+    reference = cv2.GaussianBlur(rng.random((300, 300)), (0, 0), 1.5) * 4000.0
+    y, x = np.mgrid[20:281:step, 20:281:step].astype(float)
+    valid = np.ones(x.shape, bool)
+    std_u, _ = predicted_displacement_std(reference, x, y, subset_size=subset, noise_sigma=sigma)
+    rows, cols = y.astype(int), x.astype(int)
+    counts = {0.0: np.zeros(x.shape), 2.0: np.zeros(x.shape)}
+    for _ in range(30):
+        dudx, dudy = _model_gradient_errors(rng.standard_normal((300, 300)), subset)
+        dvdx, dvdy = _model_gradient_errors(rng.standard_normal((300, 300)), subset)
+        scale = std_u * subset  # the model's errors are in units of sigma_u = sigma_noise / S
+        gradients = {name: field[rows, cols] * scale
+                     for name, field in (("dudx", dudx), ("dudy", dudy), ("dvdx", dvdx), ("dvdy", dvdy))}
+        for confidence in counts:
+            test = curvature_test(x, y, valid, gradients, reference, subset_size=subset, noise_sigma=sigma,
+                                  confidence=confidence)
+            counts[confidence] += test["quadratic"]
+    edges = np.zeros(x.shape, bool)
+    edges[:, [0, -1]] = True
+    inside = np.zeros(x.shape, bool)
+    inside[8:-8, 8:-8] = True
+    assert counts[0.0][edges].mean() / 30 > 0.05 and counts[0.0][inside].sum() == 0
+    assert counts[2.0][inside].sum() == 0 and counts[2.0].sum() <= 3
+
+
+def _occluded_translation(noise):
+    pair = simulate_from_options(width=300, speckle_size=0.02, speckle_spacing=0.02, blur_sigma=1.0, noise_sigma=noise,
+                                 bit_depth=8, field="translation", field_params={"u": 0.3, "v": -0.2},
+                                 speckle_motion="deform", seed=5)
+    ref, defo = pair.reference.astype(np.float32), pair.deformed.astype(np.float32)
+    ref[:, :60] = defo[:, :60] = 10.0  # a dark object in front of the specimen's left side, static
+    return ref, defo
+
+
+@pytest.mark.parametrize("noise", [0.0, 3.0])
+def test_subsets_across_an_edge_keep_the_affine_subset(noise, monkeypatch):
+    # measured RMS error (px) at the points within a subset of the object's edge, affine / auto:
+    # noise 0: 0.41729 / 0.41643 (without the texture and misfit tests 0.63334); noise 3: 0.42084 /
+    # 0.41933 (0.63854). These points do not measure the specimen; auto must not make them worse.
+    import dicpipe.correlate.autochoice as autochoice
+
+    ref, defo = _occluded_translation(noise)
+    affine = correlate_pair(ref, defo, CorrelateOptions(step=5, shape_function="affine"))
+    auto = correlate_pair(ref, defo, CorrelateOptions(step=5))
+    monkeypatch.setattr(autochoice, "MAX_TEXTURELESS_FRACTION", 1.0)
+    monkeypatch.setattr(autochoice, "RESIDUAL_FLOOR_FACTOR", np.inf)
+    unguarded = correlate_pair(ref, defo, CorrelateOptions(step=5))
+    near = affine.valid & auto.valid & (affine.x < 60 + 16)
+
+    def rms(field):
+        return float(np.sqrt(np.mean((field.u[near] - 0.3) ** 2 + (field.v[near] + 0.2) ** 2)))
+
+    assert rms(auto) <= rms(affine) * 1.001
+    assert rms(unguarded) > 1.3 * rms(affine)
+    chosen = {name: np.count_nonzero(np.isfinite(f.extras["d2udx2"]) & near) for name, f in (("auto", auto),
+                                                                                            ("unguarded", unguarded))}
+    assert chosen["auto"] < 0.5 * chosen["unguarded"]
+    info = auto.meta["shape_function"]
+    assert info["n_curved"] > info["n_quadratic"] and info["n_curved_unexplained_kept_affine"] >= 0

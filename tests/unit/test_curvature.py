@@ -156,7 +156,7 @@ def test_correction_removes_the_model_error_on_a_parabolic_field(curved_pair):
     reference, deformed, forward = curved_pair
     errors = {}
     for corrected in (False, True):
-        options = CorrelateOptions(subset_size=41, step=8, curvature_correction=corrected)
+        options = CorrelateOptions(subset_size=41, step=8, curvature_correction=corrected, shape_function="affine")
         result = correlate_pair(reference, deformed, options)
         u, v = forward(result.x, result.y)
         ok = result.valid

@@ -64,8 +64,9 @@ def test_icgn_camera_and_speckle_defaults_come_from_the_registry():
     from dicpipe.simulate.pair import SpeckleOptions
 
     icgn = IcgnOptions(subset_size=21)
-    assert (icgn.shape_function, icgn.max_iterations, icgn.tolerance) == (
-        CORRELATE.default("shape_function"), CORRELATE.default("max_iterations"), DEFAULT_TOLERANCE)
+    assert (icgn.max_iterations, icgn.tolerance) == (CORRELATE.default("max_iterations"), DEFAULT_TOLERANCE)
+    # the refinement's own default is the affine subset, where the pipeline's "auto" starts
+    assert CORRELATE.default("shape_function") == "auto" and icgn.shape_function == "affine"
     assert SHAPE_FUNCTIONS == ("affine", "quadratic")  # the refinement's; "auto" chooses between them per point
     assert set(SHAPE_FUNCTIONS) < set(CORRELATE["shape_function"].choices)
     from dicpipe.correlate.guesses.seeded import SEED_MIN_ZNCC
