@@ -1,7 +1,7 @@
 """The correlator's defaults beside the recipes, on the same pairs (issue 15's figures).
 
 Run: ``python benchmarks/bench_defaults.py [--sections synthetic paper noisy interp strained-filter shape
-hole sample12 shape-cost real] [--step 10]``.
+border occluder hole sample12 shape-cost real] [--step 10]``.
 
 Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
 
@@ -22,8 +22,13 @@ Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
   on both images and by a kernel strained with the deformed image (1.01 px along x): why the
   prefilter costs under strain.
 - ``shape``: the analytic pairs, noise-free and with the noise, correlated with
-  ``--shape-function affine``, ``quadratic`` and ``auto`` (quadratic at the points whose affine
-  solution is curved, :func:`dicpipe.correlate.autochoice.refine_curved_points`).
+  ``--shape-function affine``, ``quadratic`` and ``auto`` (the default: quadratic at the points whose affine
+  solution is curved, :func:`dicpipe.correlate.autochoice.refine_curved_points`), and ``auto`` with its
+  rule before 523b73d.
+- ``border``: translations at the default step 5 (``bench_correlate.py``'s speed pair, the analytic
+  pair noise-free and noisy): how many points take the quadratic, with the rule and with the rule
+  before 523b73d (``RULE_BEFORE``: no margin for the test's own noise, no misfit or texture test).
+- ``occluder``: a translation behind a static dark object: subsets across its edge.
 - ``hole``: a plate with a hole (Kirsch's field around a 51 px hole, dark hole and static dark
   background beside the plate, as DIC Challenge Sample 12), affine, auto and quadratic, with and
   without the plate's mask: the errors where ``auto`` switches, on the plate and on the edges.
@@ -45,6 +50,7 @@ a shared machine (noisy); the accuracy figures do not depend on it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import os
 import platform
@@ -60,6 +66,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _table import table  # noqa: E402
 
 from dicpipe.correlate import CorrelateOptions, correlate_pair  # noqa: E402
+from dicpipe.correlate import autochoice  # noqa: E402
 from dicpipe.correlate.autochoice import choose_prefilter  # noqa: E402
 from dicpipe.io.images import read_image  # noqa: E402
 from dicpipe.score.noise import predicted_displacement_std  # noqa: E402
@@ -75,15 +82,30 @@ NOISE = 4.0  # grey levels, the noisy pair
 
 RECIPES = {
     "defaults": {},
+    "affine (the default before 523b73d)": {"shape_function": "affine"},
     "prefilter auto": {"prefilter_sigma": "auto"},
     "prefilter 1": {"prefilter_sigma": 1.0},
     "bspline5": {"interpolation": "bspline5"},
     "bspline5-up8": {"interpolation": "bspline5-up8"},
     "bspline5 + prefilter 1": {"interpolation": "bspline5", "prefilter_sigma": 1.0},
     "quadratic + bspline5": {"shape_function": "quadratic", "interpolation": "bspline5"},
-    "shape auto": {"shape_function": "auto"},
-    "shape auto + prefilter auto": {"shape_function": "auto", "prefilter_sigma": "auto"},
 }
+# --shape-function auto's rule before 523b73d: no margin for the test's own noise, no misfit or texture test
+RULE_BEFORE = {"CURVATURE_CONFIDENCE": 0.0, "RESIDUAL_FLOOR_FACTOR": np.inf, "RESIDUAL_CURVATURE_FACTOR": np.inf,
+               "MAX_TEXTURELESS_FRACTION": 1.0}
+
+
+@contextlib.contextmanager
+def rule_before():
+    """``--shape-function auto`` as it chose before 523b73d (RULE_BEFORE), for one block."""
+    saved = {name: getattr(autochoice, name) for name in RULE_BEFORE}
+    for name, value in RULE_BEFORE.items():
+        setattr(autochoice, name, value)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            setattr(autochoice, name, value)
 FIELDS = {
     "translation": ("translation", {"u": 0.37, "v": -0.21}),
     "rotation 0.5 deg": ("rotation", {"angle": 0.5}),
@@ -253,7 +275,7 @@ def section_strained_filter(args):
 
 
 def section_shape(args):
-    """--shape-function auto against affine and quadratic everywhere, noise-free and noisy."""
+    """--shape-function auto against affine and quadratic everywhere, noise-free and noisy (and auto's rule before)."""
     rng = np.random.default_rng(3)
     clean_ref = analytic_speckle(None)
     rows = []
@@ -266,17 +288,84 @@ def section_shape(args):
             deformed = clean_def + noise * rng.standard_normal(clean_def.shape)
             fields = {shape: run(reference, deformed, {"shape_function": shape}, subset=31, step=args.step)
                       for shape in ("affine", "quadratic", "auto")}
+            with rule_before():
+                fields["before"] = run(reference, deformed, {"shape_function": "auto"}, subset=31, step=args.step)
             chosen = _interior(fields["affine"][0], reference.shape, 31)
             for field, _ in fields.values():
                 chosen &= field.valid
             truth = model.evaluate(fields["affine"][0].x[chosen], fields["affine"][0].y[chosen])
-            info = fields["auto"][0].meta["shape_function"]
-            rows.append([label, noise, f"{info['n_quadratic']} of {info['n_quadratic'] + info['n_affine']}",
+            counts = [f"{f.meta['shape_function']['n_quadratic']} of {int(f.valid.sum())}"
+                      for f in (fields["auto"][0], fields["before"][0])]
+            rows.append([label, noise, *counts,
                          *[rms_vector_error(field, truth.u, truth.v, chosen) for field, _ in fields.values()],
-                         *[f"{seconds:.2f}" for _, seconds in fields.values()]])
-    table("--shape-function auto (quadratic where the affine model error > 1.6 x the predicted std), subset 31: "
-          "RMS error vector (px) and correlate seconds", ["pair", "noise", "auto: quadratic points", "affine",
-                                                          "quadratic", "auto", "s affine", "s quadratic", "s auto"], rows)
+                         *[f"{seconds:.2f}" for _, seconds in list(fields.values())[:3]]])
+    table(f"--shape-function auto, subset 31, step {args.step}: RMS error vector (px) and correlate seconds "
+          "(before: auto's rule before 523b73d)",
+          ["pair", "noise", "auto: quadratic points", "before", "affine", "quadratic", "auto", "auto before",
+           "s affine", "s quadratic", "s auto"], rows)
+
+
+def section_border(args):
+    """Where a pure translation takes the quadratic at the default step 5: the grid's border, before 523b73d."""
+    speed = simulate_from_options(width=1000, field="translation", field_params={"u": 0.37, "v": -0.21},
+                                  blur_sigma=0.9, seed=1)  # bench_correlate.py --section speed
+    name, params = FIELDS["translation"]
+    model = make_field(name, params, width=SIZE, height=SIZE)
+    rng = np.random.default_rng(5)
+    clean_ref, clean_def = analytic_speckle(None), analytic_speckle(model)
+    pairs = {"speed pair, 1000 px": (speed.reference, speed.deformed, (0.37, -0.21))}
+    for noise in (0.0, NOISE):
+        pairs[f"analytic translation, 512 px, noise {noise:g}"] = (
+            clean_ref + noise * rng.standard_normal(clean_ref.shape),
+            clean_def + noise * rng.standard_normal(clean_def.shape), (0.37, -0.21))
+    rows = []
+    for label, (reference, deformed, (u, v)) in pairs.items():
+        affine, _ = run(reference, deformed, {"shape_function": "affine"}, subset=31, step=5)
+        auto, _ = run(reference, deformed, {}, subset=31, step=5)
+        with rule_before():
+            before, _ = run(reference, deformed, {}, subset=31, step=5)
+        switched = np.isfinite(before.extras["d2udx2"]) if "d2udx2" in before.extras else np.zeros_like(before.valid)
+        row = [label, int(affine.valid.sum()), auto.meta["shape_function"]["n_quadratic"],
+               before.meta["shape_function"]["n_quadratic"]]
+        for field in (affine, before, auto):
+            group = switched & field.valid
+            row.append(rms_vector_error(field, np.full(group.sum(), u), np.full(group.sum(), v), group)
+                       if group.any() else "-")
+        rows.append(row)
+    table("translations, subset 31, step 5: points that take the quadratic, and the RMS error vector (px) at "
+          "the points that took it before 523b73d", ["pair", "valid points", "auto: quadratic points", "before",
+                                                       "there: affine", "auto before", "auto"], rows)
+
+
+def occluded_translation(noise: float):
+    """A translation behind a static dark object over the left 60 px (tests/unit/test_autochoice.py's pair)."""
+    pair = simulate_from_options(width=300, speckle_size=0.02, speckle_spacing=0.02, blur_sigma=1.0, noise_sigma=noise,
+                                 bit_depth=8, field="translation", field_params={"u": 0.3, "v": -0.2},
+                                 speckle_motion="deform", seed=5)
+    reference, deformed = pair.reference.astype(np.float32), pair.deformed.astype(np.float32)
+    reference[:, :60] = deformed[:, :60] = 10.0
+    return reference, deformed
+
+
+def section_occluder(args):
+    """Subsets across the edge of a static object in front of the specimen: affine, auto, auto before 523b73d."""
+    rows = []
+    for noise in (0.0, 3.0):
+        reference, deformed = occluded_translation(noise)
+        fields = {"affine": run(reference, deformed, {"shape_function": "affine"}, subset=31, step=5)[0],
+                  "auto": run(reference, deformed, {}, subset=31, step=5)[0]}
+        with rule_before():
+            fields["before"] = run(reference, deformed, {}, subset=31, step=5)[0]
+        both = fields["affine"].valid & fields["auto"].valid & fields["before"].valid
+        near = both & (fields["affine"].x < 60 + 16)
+        row = [noise, *[f"{f.meta['shape_function']['n_quadratic']}" for f in (fields["auto"], fields["before"])]]
+        for group in (near, both & ~near):
+            row += [rms_vector_error(f, np.full(group.sum(), 0.3), np.full(group.sum(), -0.2), group)
+                    for f in fields.values()]
+        rows.append(row)
+    table("a translation (0.3, -0.2) px behind a static dark object (x < 60 px), 300 px, subset 31, step 5: "
+          "RMS error vector (px)", ["noise", "auto: quadratic points", "before", "within a subset of the edge: affine",
+                                    "auto", "auto before", "elsewhere: affine", "auto", "auto before"], rows)
 
 
 # The plate with a hole (section ``hole``): DIC Challenge 1.0 Sample 12's geometry on a 400 px
@@ -365,10 +454,13 @@ def section_hole(args):
         for noise in (0.0, 2.0, NOISE):
             reference, deformed, plate = open_hole_pair(model, noise)
             for masked in (False, True):
-                fields = {shape: correlate_pair(np.asarray(reference, np.float32), np.asarray(deformed, np.float32),
-                                                CorrelateOptions(subset_size=31, step=5, shape_function=shape),
+                pair = (np.asarray(reference, np.float32), np.asarray(deformed, np.float32))
+                fields = {shape: correlate_pair(*pair, CorrelateOptions(subset_size=31, step=5, shape_function=shape),
                                                 mask=plate if masked else None)
                           for shape in ("affine", "auto", "quadratic")}
+                with rule_before():
+                    fields["before"] = correlate_pair(*pair, CorrelateOptions(subset_size=31, step=5),
+                                                      mask=plate if masked else None)
                 auto = fields["auto"]
                 switched = np.isfinite(auto.extras["d2udx2"]) if "d2udx2" in auto.extras else np.zeros_like(auto.valid)
                 x, y = auto.x, auto.y
@@ -382,14 +474,13 @@ def section_hole(args):
                 row = [f"{strain:.1%}", noise, "plate" if masked else "none",
                        f"{int(np.count_nonzero(switched & chosen))} of {int(np.count_nonzero(chosen))}"]
                 for group in (chosen, chosen & switched & ~on_edge, chosen & switched & on_edge):
-                    for field in fields.values():
+                    for field in (fields.values() if group is chosen else [fields[k] for k in ("affine", "auto")]):
                         row.append(rms_vector_error(field, truth.u[group], truth.v[group], group) if group.any() else "-")
                 rows.append(row)
     table("plate with a hole (Kirsch, far-field strain along y, 400 px, hole radius 51 px, static dark background "
           "beyond x = 40 and 360), subset 31, step 5: RMS error vector (px) of affine / auto / quadratic",
-          ["strain", "noise", "mask", "auto: quadratic points", "all: affine", "auto", "quadratic",
-           "switched, subset on the plate: affine", "auto", "quadratic",
-           "switched, subset on an edge: affine", "auto", "quadratic"], rows)
+          ["strain", "noise", "mask", "auto: quadratic points", "all: affine", "auto", "quadratic", "auto before",
+           "switched, subset on the plate: affine", "auto", "switched, subset on an edge: affine", "auto"], rows)
 
 
 def section_sample12(args):
@@ -413,8 +504,8 @@ def section_sample12(args):
         for masked in (False, True):
             runs = {name: correlate_pair(reference, deformed, CorrelateOptions(step=args.step, **options),
                                          mask=mask if masked else None)
-                    for name, options in (("affine", {}), ("auto", {"shape_function": "auto"}),
-                                          ("referee", {"subset_size": 17}))}
+                    for name, options in (("affine", {"shape_function": "affine"}), ("auto", {"shape_function": "auto"}),
+                                          ("referee", {"subset_size": 17, "shape_function": "affine"}))}
             auto = runs["auto"]
             switched = np.isfinite(auto.extras["d2udx2"]) if "d2udx2" in auto.extras else np.zeros_like(auto.valid)
             near_hole = np.hypot(auto.x - centre[0], auto.y - centre[1]) < 2 * radius + 20
@@ -519,8 +610,9 @@ def section_real(args, recipes):
     if not REALDATA.is_dir():
         print(f"\n(real sets skipped: {REALDATA} is absent)")
         return
-    recipes = {k: v for k, v in recipes.items() if k in ("defaults", "prefilter auto", "prefilter 1", "bspline5",
-                                                        "bspline5-up8", "shape auto", "quadratic + bspline5")}
+    recipes = {k: v for k, v in recipes.items() if k in ("defaults", "affine (the default before 523b73d)",
+                                                        "prefilter auto", "prefilter 1", "bspline5", "bspline5-up8",
+                                                        "quadratic + bspline5")}
     rows = []
     for label, ref_path, def_path, subset, truth in _real_pairs():
         if not (ref_path.is_file() and def_path.is_file()):
@@ -552,8 +644,9 @@ def section_real(args, recipes):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sections", nargs="+", default=["synthetic", "paper", "noisy", "interp", "strained-filter", "shape", "hole",
-                                                                 "sample12", "shape-cost", "real"])
+    parser.add_argument("--sections", nargs="+", default=["synthetic", "paper", "noisy", "interp", "strained-filter",
+                                                          "shape", "border", "occluder", "hole", "sample12",
+                                                          "shape-cost", "real"])
     parser.add_argument("--step", type=int, default=10)
     args = parser.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
@@ -567,6 +660,8 @@ def main() -> None:
         "interp": lambda: section_interp(args),
         "strained-filter": lambda: section_strained_filter(args),
         "shape": lambda: section_shape(args),
+        "border": lambda: section_border(args),
+        "occluder": lambda: section_occluder(args),
         "hole": lambda: section_hole(args),
         "sample12": lambda: section_sample12(args),
         "shape-cost": lambda: section_shape_cost(args),
