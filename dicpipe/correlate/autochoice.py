@@ -115,11 +115,14 @@ RESIDUAL_FLOOR_FACTOR = 1.3
 RESIDUAL_CURVATURE_FACTOR = 4.0
 # ... and unless more than this share of its subset is textureless: pixels whose grey-level std over a
 # TEXTURE_WINDOW px square is below TEXTURELESS_LEVEL times the median of that std at the valid points
-# (a hole, a background, an object in front of the specimen). The quadratic terms are fixed by the
-# subset's outer pixels; where part of it carries no pattern they are extrapolated.
+# (a hole, a background, an object in front of the specimen), that zone widened by TEXTURE_DILATION px
+# (the std window shrinks a flat region by half its width, and the region's edge lies next to it).
+# Such subsets also stay out of the second derivatives' fits: an edge's wrong gradients made its
+# neighbours look curved (docs/defaults.md, "Edges").
 TEXTURE_WINDOW = 15
 TEXTURELESS_LEVEL = 0.2
 MAX_TEXTURELESS_FRACTION = 0.05
+TEXTURE_DILATION = 2 * TEXTURE_WINDOW - 1
 
 
 def choose_shape_functions(field, reference: np.ndarray, *, subset_size: int, noise_sigma: float,
@@ -271,7 +274,8 @@ def textured_subsets(reference: np.ndarray, x: np.ndarray, y: np.ndarray, valid_
     """Which subsets (centres ``x, y``) have at most ``MAX_TEXTURELESS_FRACTION`` textureless pixels.
 
     A pixel is textureless where the grey-level std over the ``TEXTURE_WINDOW`` square around it is
-    below ``TEXTURELESS_LEVEL`` times the median of that std at the valid points (``valid_x, valid_y``).
+    below ``TEXTURELESS_LEVEL`` times the median of that std at the valid points (``valid_x, valid_y``),
+    or within a ``TEXTURE_DILATION`` square of such a pixel.
     """
     import cv2
 
@@ -281,7 +285,10 @@ def textured_subsets(reference: np.ndarray, x: np.ndarray, y: np.ndarray, valid_
     mean_square = cv2.boxFilter(data * data, -1, size, borderType=cv2.BORDER_REFLECT)
     local_std = np.sqrt(np.clip(mean_square - mean * mean, 0.0, None))
     typical = float(np.median(local_std[np.rint(valid_y).astype(np.int64), np.rint(valid_x).astype(np.int64)]))
-    flat = cv2.integral((local_std < TEXTURELESS_LEVEL * typical).astype(np.float64))
+    flat = (local_std < TEXTURELESS_LEVEL * typical).astype(np.uint8)
+    if TEXTURE_DILATION > 1:
+        flat = cv2.dilate(flat, np.ones((TEXTURE_DILATION, TEXTURE_DILATION), np.uint8))
+    flat = cv2.integral(flat.astype(np.float64))
     half = subset_size // 2
     cols, rows = np.asarray(x, np.int64), np.asarray(y, np.int64)
     count = (flat[rows + half + 1, cols + half + 1] - flat[rows - half, cols + half + 1]

@@ -186,9 +186,10 @@ def _occluded_translation(noise):
 
 @pytest.mark.parametrize("noise", [0.0, 3.0])
 def test_subsets_across_an_edge_keep_the_affine_subset(noise, monkeypatch):
-    # measured RMS error (px) at the points within a subset of the object's edge, affine / auto:
-    # noise 0: 0.41729 / 0.41643 (without the texture and misfit tests 0.63334); noise 3: 0.42084 /
-    # 0.41933 (0.63854). These points do not measure the specimen; auto must not make them worse.
+    # measured RMS error (px), affine / auto / auto without the texture and misfit tests: within a
+    # subset of the object's edge, noise 0: 0.4173 / 0.4173 / 0.6333; noise 3: 0.4208 / 0.4208 / 0.6385
+    # (these points do not measure the specimen; auto must not make them worse); elsewhere, noise 0:
+    # 0.000757 / 0.000757 / 0.000826 (the edge's wrong gradients had entered the neighbours' fits)
     import dicpipe.correlate.autochoice as autochoice
 
     ref, defo = _occluded_translation(noise)
@@ -197,15 +198,13 @@ def test_subsets_across_an_edge_keep_the_affine_subset(noise, monkeypatch):
     monkeypatch.setattr(autochoice, "MAX_TEXTURELESS_FRACTION", 1.0)
     monkeypatch.setattr(autochoice, "RESIDUAL_FLOOR_FACTOR", np.inf)
     unguarded = correlate_pair(ref, defo, CorrelateOptions(step=5))
-    near = affine.valid & auto.valid & (affine.x < 60 + 16)
+    both = affine.valid & auto.valid & unguarded.valid
+    near = both & (affine.x < 60 + 16)
 
-    def rms(field):
-        return float(np.sqrt(np.mean((field.u[near] - 0.3) ** 2 + (field.v[near] + 0.2) ** 2)))
+    def rms(field, zone):
+        return float(np.sqrt(np.mean((field.u[zone] - 0.3) ** 2 + (field.v[zone] + 0.2) ** 2)))
 
-    assert rms(auto) <= rms(affine) * 1.001
-    assert rms(unguarded) > 1.3 * rms(affine)
-    chosen = {name: np.count_nonzero(np.isfinite(f.extras["d2udx2"]) & near) for name, f in (("auto", auto),
-                                                                                            ("unguarded", unguarded))}
-    assert chosen["auto"] < 0.5 * chosen["unguarded"]
-    info = auto.meta["shape_function"]
-    assert info["n_curved"] > info["n_quadratic"] and info["n_curved_unexplained_kept_affine"] >= 0
+    assert rms(auto, near) <= rms(affine, near) * 1.001
+    assert rms(auto, both & ~near) <= rms(affine, both & ~near) * 1.001
+    assert rms(unguarded, near) > 1.3 * rms(affine, near)
+    assert auto.meta["shape_function"]["n_quadratic"] < 0.5 * unguarded.meta["shape_function"]["n_quadratic"]
