@@ -126,12 +126,6 @@ def subset_second_moment(subset_size: int) -> float:
     return (subset_size * subset_size - 1) / 12.0
 
 
-def _window_sums(values: np.ndarray, half: int, power_x: int, power_y: int) -> np.ndarray:
-    """``sum over the window of values[r + j, c + i] * i^power_x * j^power_y`` (zeros outside)."""
-    offsets = np.arange(-half, half + 1, dtype=np.float64)
-    return _correlate_axis(_correlate_axis(np.asarray(values, np.float64), offsets**power_x, 1), offsets**power_y, 0)
-
-
 def _correlate_axis(values: np.ndarray, weights: np.ndarray, axis: int) -> np.ndarray:
     """``out[i] = sum_k weights[k] values[i + k - half]`` along one axis, zero beyond the ends.
 
@@ -149,6 +143,30 @@ def _correlate_axis(values: np.ndarray, weights: np.ndarray, axis: int) -> np.nd
         if weight != 0.0:
             out += weight * (padded[:, k:k + length] if axis == 1 else padded[k:k + length, :])
     return out
+
+
+class _WindowSums:
+    """``sum over the window of values[r + j, c + i] * i^power_x * j^power_y`` (zeros outside), memoised.
+
+    Each pass along x is computed once for all powers along y.
+
+    The plane and quadratic fits of the same array share their sums: the same bits as
+    separate calls, in about half the passes.
+    """
+
+    def __init__(self, values: np.ndarray, half: int):
+        self.values, self.half = np.asarray(values, np.float64), half
+        self.offsets = np.arange(-half, half + 1, dtype=np.float64)
+        self._along_x: dict[int, np.ndarray] = {}
+        self._sums: dict[tuple[int, int], np.ndarray] = {}
+
+    def __call__(self, power_x: int, power_y: int) -> np.ndarray:
+        key = (power_x, power_y)
+        if key not in self._sums:
+            if power_x not in self._along_x:
+                self._along_x[power_x] = _correlate_axis(self.values, self.offsets**power_x, 1)
+            self._sums[key] = _correlate_axis(self._along_x[power_x], self.offsets**power_y, 0)
+        return self._sums[key]
 
 
 def plane_slopes(values: np.ndarray, usable: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -187,13 +205,13 @@ class _PlaneFit:
     to any number of gridded quantities.
     """
 
-    def __init__(self, usable: np.ndarray, half: int):
+    def __init__(self, usable: np.ndarray, half: int, sums: _WindowSums | None = None):
         self.usable, self.half = usable, half
-        weight = usable.astype(np.float64)
-        n = _window_sums(weight, half, 0, 0)
-        sx, sy = _window_sums(weight, half, 1, 0), _window_sums(weight, half, 0, 1)
-        sxx, syy = _window_sums(weight, half, 2, 0), _window_sums(weight, half, 0, 2)
-        sxy = _window_sums(weight, half, 1, 1)
+        sums = _WindowSums(usable.astype(np.float64), half) if sums is None else sums
+        n = sums(0, 0)
+        sx, sy = sums(1, 0), sums(0, 1)
+        sxx, syy = sums(2, 0), sums(0, 2)
+        sxy = sums(1, 1)
         with np.errstate(divide="ignore", invalid="ignore"):
             # Offsets centred on the valid points' centroid: slopes from the 2x2 system.
             self.n, self.mean_x, self.mean_y = n, sx / n, sy / n
@@ -206,10 +224,11 @@ class _PlaneFit:
         self.fitted = (usable & (n >= 3.5) & (self.cxx >= MIN_SPREAD_FRACTION * full)
                        & (self.cyy >= MIN_SPREAD_FRACTION * full) & (correlation <= MAX_OFFSET_CORRELATION))
 
-    def slopes(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        masked = np.where(self.usable, values, 0.0)
-        t0 = _window_sums(masked, self.half, 0, 0)
-        tx, ty = _window_sums(masked, self.half, 1, 0), _window_sums(masked, self.half, 0, 1)
+    def slopes(self, values: np.ndarray, sums: _WindowSums | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if sums is None:
+            sums = _WindowSums(np.where(self.usable, values, 0.0), self.half)
+        t0 = sums(0, 0)
+        tx, ty = sums(1, 0), sums(0, 1)
         with np.errstate(divide="ignore", invalid="ignore"):
             bx, by = tx / self.n - self.mean_x * t0 / self.n, ty / self.n - self.mean_y * t0 / self.n
             slope_x = (self.cyy * bx - self.cxy * by) / self.det
@@ -254,24 +273,32 @@ class _QuadraticFit:
 
     def __init__(self, usable: np.ndarray, half: int):
         self.usable, self.half = usable, half
-        self.plane = _PlaneFit(usable, half)
+        sums = _WindowSums(usable.astype(np.float64), half)
+        self.plane = _PlaneFit(usable, half, sums)
         self.scale = float(max(half, 1))
-        weight = usable.astype(np.float64)
         moments = {}
         for a in _QUADRATIC_TERMS:
             for b in _QUADRATIC_TERMS:
                 key = (a[0] + b[0], a[1] + b[1])
                 if key not in moments:
-                    moments[key] = _window_sums(weight, half, *key) / self.scale ** sum(key)
+                    moments[key] = sums(*key) / self.scale ** sum(key)
         candidates = usable & (moments[(0, 0)] >= 14.5) & (half >= 3)
         index = np.flatnonzero(candidates)
         keys = list(moments)
         per_point = np.ascontiguousarray(np.stack([moments[key].ravel()[index] for key in keys], axis=-1))
-        # the same bits, the same system: compared as raw bytes (so -0.0 and 0.0 stay apart)
-        _, first, shared = np.unique(per_point.view(np.dtype((np.void, per_point.dtype.itemsize * len(keys)))).ravel(),
-                                     return_index=True, return_inverse=True)
+        # the same bits, the same system: compared as raw bytes (so -0.0 and 0.0 stay apart); every
+        # point whose whole window is usable has the same moments, found without sorting
+        whole = moments[(0, 0)].ravel()[index] == (2 * half + 1) ** 2
+        shared = np.zeros(index.size, np.int64)
+        part = np.flatnonzero(~whole)
+        first = np.flatnonzero(whole)[:1]
+        if part.size:
+            raw = per_point[part].view(np.dtype((np.void, per_point.dtype.itemsize * len(keys)))).ravel()
+            _, first_part, inverse = np.unique(raw, return_index=True, return_inverse=True)
+            shared[part] = first.size + inverse.ravel()
+            first = np.concatenate([first, part[first_part]])
         rows = self._inverse_rows({key: per_point[first, k] for k, key in enumerate(keys)}, first.size)
-        rows = rows[shared.ravel()]
+        rows = rows[shared]
         keep = np.isfinite(rows[:, 0, 0])
         self.index, self.rows = index[keep], rows[keep]
 
@@ -302,12 +329,10 @@ class _QuadraticFit:
         return models
 
     def slopes(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        usable, half = self.usable, self.half
-        slope_x, slope_y, fitted = self.plane.slopes(values)
+        sums = _WindowSums(np.where(self.usable, values, 0.0), self.half)
+        slope_x, slope_y, fitted = self.plane.slopes(values, sums)
         if self.index.size:
-            masked = np.where(usable, values, 0.0)
-            rhs = np.stack([(_window_sums(masked, half, *a) / self.scale ** sum(a)).ravel()[self.index]
-                            for a in _QUADRATIC_TERMS], axis=-1)
+            rhs = np.stack([(sums(*a) / self.scale ** sum(a)).ravel()[self.index] for a in _QUADRATIC_TERMS], axis=-1)
             coefficients = np.empty((self.index.size, 2))
             for begin in range(0, self.index.size, self._CHUNK):
                 part = slice(begin, begin + self._CHUNK)

@@ -115,9 +115,10 @@ def slope_weights(patterns: np.ndarray, models: np.ndarray, half: int) -> tuple[
         for begin in range(0, chosen.size, _PATTERN_CHUNK):
             index = chosen[begin:begin + _PATTERN_CHUNK]
             design = full[None, :, :terms] * used[index, :, None]  # (m, n, terms)
-            normal = np.einsum("mni,mnj->mij", design, design)
-            # rows 1 and 2 of (A^T A)^-1 A^T: the slopes along i and j
-            weights[index] = np.linalg.solve(normal, np.swapaxes(design, 1, 2))[:, 1:3]
+            transposed = np.swapaxes(design, 1, 2)
+            # rows 1 and 2 of (A^T A)^-1 (symmetric: solved for as its columns), times A^T
+            rows = np.linalg.solve(transposed @ design, np.broadcast_to(np.eye(terms)[:, 1:3], (index.size, terms, 2)))
+            weights[index] = np.swapaxes(rows, 1, 2) @ transposed
     return weights[:, 0] / max(half, 1), weights[:, 1] / max(half, 1)
 
 
@@ -176,8 +177,8 @@ def _pattern_factors(patterns: np.ndarray, models: np.ndarray, half: int, step_x
     weights_x, weights_y = slope_weights(patterns, models, half)
     cov = _window_covariance(subset_size, half, step_x, step_y)
     wx, wy = weights_x / step_x, weights_y / step_y  # slopes per px
-    variance = (np.einsum("ka,ab,kb->k", wx, cov["xx"], wx) + np.einsum("ka,ab,kb->k", wy, cov["yy"], wy)
-                + 2.0 * np.einsum("ka,ab,kb->k", wx, cov["xy"], wy))
+    variance = (((wx @ cov["xx"]) * wx).sum(axis=1) + ((wy @ cov["yy"]) * wy).sum(axis=1)
+                + 2.0 * ((wx @ cov["xy"]) * wy).sum(axis=1))
     moment = (subset_size * subset_size - 1) / 12.0
     return 0.5 * moment * np.sqrt(np.clip(variance, 0.0, None))
 
