@@ -115,14 +115,15 @@ RESIDUAL_FLOOR_FACTOR = 1.3
 RESIDUAL_CURVATURE_FACTOR = 4.0
 # ... and unless more than this share of its subset is textureless: pixels whose grey-level std over a
 # TEXTURE_WINDOW px square is below TEXTURELESS_LEVEL times the median of that std at the valid points
-# (a hole, a background, an object in front of the specimen), that zone widened by TEXTURE_DILATION px
-# (the std window shrinks a flat region by half its width, and the region's edge lies next to it).
+# (a hole, a background, an object in front of the specimen: a flat area at least TEXTURE_WINDOW px wide,
+# which the gaps of a sparse speckle are not), that zone widened by TEXTURE_DILATION px (the std window
+# shrinks a flat region by half its width on each side, and the region's edge lies 7 px beyond).
 # Such subsets also stay out of the second derivatives' fits: an edge's wrong gradients made its
 # neighbours look curved (docs/defaults.md, "Edges").
-TEXTURE_WINDOW = 15
+TEXTURE_WINDOW = 31
 TEXTURELESS_LEVEL = 0.2
 MAX_TEXTURELESS_FRACTION = 0.05
-TEXTURE_DILATION = 2 * TEXTURE_WINDOW - 1
+TEXTURE_DILATION = TEXTURE_WINDOW + 14
 
 
 def choose_shape_functions(field, reference: np.ndarray, *, subset_size: int, noise_sigma: float,
