@@ -63,10 +63,12 @@ def _choose_shape_per_point(state: GuessState, valid: np.ndarray) -> None:
 
     tick = time.perf_counter()
     solver = state.solver
+    prefilter = state.info.get("prefilter") or {"sigma": 0.0}
     chosen = refine_curved_points(solver.prepared if solver.prepared is not None else solver.reference,
                                   state.reference, state.deformed, solver.interpolant, state.grid.x, state.grid.y,
                                   state.params, state.zncc, state.status, state.iterations,
-                                  icgn_options=solver.icgn_options, zncc_threshold=state.options.zncc_threshold)
+                                  icgn_options=solver.icgn_options, zncc_threshold=state.options.zncc_threshold,
+                                  noise_sigma=prefilter.get("image_noise_sigma"), prefilter_sigma=prefilter["sigma"])
     state.params, state.zncc = chosen["params"], chosen["zncc"]
     state.iterations = np.asarray(chosen["iterations"]).astype(state.iterations.dtype)
     state.info["shape_function"] = chosen["info"]

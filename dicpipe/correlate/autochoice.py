@@ -164,8 +164,13 @@ def choose_shape_functions(field, reference: np.ndarray, *, subset_size: int, no
 
 def curvature_test(x: np.ndarray, y: np.ndarray, valid: np.ndarray, gradients: dict, reference: np.ndarray, *,
                    subset_size: int, noise_sigma: float, factor: float = CURVATURE_TEST_FACTOR,
-                   window: int | None = None, confidence: float = CURVATURE_CONFIDENCE) -> dict:
-    """:func:`choose_shape_functions` on grid-shaped arrays (positions, validity, affine gradients)."""
+                   window: int | None = None, confidence: float = CURVATURE_CONFIDENCE,
+                   noise_filter_sigma: float = 0.0) -> dict:
+    """:func:`choose_shape_functions` on grid-shaped arrays (positions, validity, affine gradients).
+
+    ``noise_filter_sigma``: the prefilter (px) that blurred ``reference``, ``noise_sigma`` then being
+    the noise before it (:func:`dicpipe.score.noise.predicted_displacement_std`).
+    """
     from dicpipe.correlate.curvature import affine_model_error
     from dicpipe.correlate.curvature_noise import model_error_noise_factor
     from dicpipe.score.noise import predicted_displacement_std
@@ -180,7 +185,8 @@ def curvature_test(x: np.ndarray, y: np.ndarray, valid: np.ndarray, gradients: d
     estimate = affine_model_error(x, y, valid, gradients, subset_size=subset_size, window=window)
     model_error = np.hypot(estimate.error_u, estimate.error_v)
     std_u, std_v = predicted_displacement_std(reference, x, y, subset_size=subset_size,
-                                              noise_sigma=max(float(noise_sigma), 1e-12))
+                                              noise_sigma=max(float(noise_sigma), 1e-12),
+                                              noise_filter_sigma=noise_filter_sigma)
     predicted = np.fmax(std_u, std_v)
     usable = valid & np.all([np.isfinite(gradients[name]) for name in ("dudx", "dudy", "dvdx", "dvdy")], axis=0)
     estimate_std = predicted * model_error_noise_factor(usable, estimate.fit_models, estimate.window_points,
@@ -299,7 +305,8 @@ def textured_subsets(reference: np.ndarray, x: np.ndarray, y: np.ndarray, valid_
 
 def refine_curved_points(prepared_reference, reference: np.ndarray, deformed: np.ndarray, interpolant,
                          grid_x: np.ndarray, grid_y: np.ndarray, params: np.ndarray, zncc: np.ndarray,
-                         status: np.ndarray, iterations: np.ndarray, *, icgn_options, zncc_threshold: float) -> dict:
+                         status: np.ndarray, iterations: np.ndarray, *, icgn_options, zncc_threshold: float,
+                         noise_sigma: float | None = None, prefilter_sigma: float = 0.0) -> dict:
     """``--shape-function auto``: refine with the quadratic subset the points whose affine solution is curved.
 
     The affine solution (``params`` with 6 parameters per point) is tested by
@@ -309,7 +316,10 @@ def refine_curved_points(prepared_reference, reference: np.ndarray, deformed: np
     A point whose quadratic refinement fails or falls below ``zncc_threshold`` keeps its
     affine solution. The noise in the bound is the root mean square of the two images'
     estimates (:func:`dicpipe.correlate.zncc.image_noise_sigma`): the bound's ``sqrt(2) sigma``
-    is the noise of both images.
+    is the noise of both images. Where the images were prefiltered (``prefilter_sigma`` px), pass
+    ``noise_sigma`` measured before the filter: the filtered images' own estimate is a fraction of
+    it (0.15 against 2.56 grey levels on DIC Challenge Sample 3 at 1 px), and the filtered noise is
+    no longer white.
 
     Returns
     -------
@@ -326,13 +336,16 @@ def refine_curved_points(prepared_reference, reference: np.ndarray, deformed: np
 
     valid = status == Status.OK
     gradients = {name: np.where(valid, params[:, :, 2 + k], np.nan) for k, name in enumerate(GRADIENT_NAMES)}
-    sigma = float(np.sqrt(0.5 * (image_noise_sigma(reference) ** 2 + image_noise_sigma(deformed) ** 2)))
+    if noise_sigma is None:
+        noise_sigma = np.sqrt(0.5 * (image_noise_sigma(reference) ** 2 + image_noise_sigma(deformed) ** 2))
+    sigma = float(noise_sigma)
     subset_size = icgn_options.subset_size
     # subsets with a textureless part neither take the quadratic nor enter the second derivatives' fits
     textured = valid.copy()
     textured[valid] = textured_subsets(reference, grid_x[valid], grid_y[valid], grid_x[valid], grid_y[valid],
                                        subset_size=subset_size)
-    test = curvature_test(grid_x, grid_y, textured, gradients, reference, subset_size=subset_size, noise_sigma=sigma)
+    test = curvature_test(grid_x, grid_y, textured, gradients, reference, subset_size=subset_size, noise_sigma=sigma,
+                          noise_filter_sigma=prefilter_sigma)
     candidates = np.flatnonzero(test["quadratic"].ravel())
     index, floor = _explained_candidates(test, candidates, prepared_reference, reference, grid_x, grid_y, zncc, valid,
                                          subset_size)

@@ -113,6 +113,12 @@ def prepare_guess_state(reference: np.ndarray, deformed: np.ndarray, options: Co
     tick = time.perf_counter()
     x0, y0, x1, y1 = grid.roi
     prefilter = resolve_prefilter(options.prefilter_sigma, reference[y0:y1, x0:x1])  # a number, or "auto" decided
+    if prefilter["sigma"] > 0 and options.method == "extended" and options.shape_function == "auto":
+        # the curvature test's noise bound needs the noise before the filter (autochoice.refine_curved_points)
+        from dicpipe.correlate.zncc import image_noise_sigma
+
+        prefilter["image_noise_sigma"] = float(np.sqrt(0.5 * (image_noise_sigma(reference) ** 2
+                                                              + image_noise_sigma(deformed) ** 2)))
     reference, deformed, border = prefilter_images(reference, deformed, prefilter["sigma"], grid, status)
     timings["prefilter"], tick = time.perf_counter() - tick, time.perf_counter()
     checks = check_points(reference, grid, status, mask=mask, subset_size=options.subset_size,

@@ -154,7 +154,7 @@ def _window_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, half:
 
 
 def predicted_displacement_std(reference: np.ndarray, x: np.ndarray, y: np.ndarray, *, subset_size: int,
-                               noise_sigma: float) -> tuple[np.ndarray, np.ndarray]:
+                               noise_sigma: float, noise_filter_sigma: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The noise-limited std of u and v at each point (px).
 
     Parameters
@@ -168,6 +168,12 @@ def predicted_displacement_std(reference: np.ndarray, x: np.ndarray, y: np.ndarr
         clipped to the image.
     noise_sigma : float
         Std of the noise in each image (grey levels).
+    noise_filter_sigma : float
+        When the images were blurred by a Gaussian of this std (px; the correlator's
+        prefilter), ``reference`` is the blurred image and ``noise_sigma`` the white noise's
+        std before the blur. The error ``sum f_x (G * n) / sum f_x^2`` then has the std
+        ``sqrt(2) sigma sqrt(sum (G * f_x)^2) / sum f_x^2``, which is the unfiltered bound for
+        ``G`` the identity.
 
     Returns
     -------
@@ -184,6 +190,14 @@ def predicted_displacement_std(reference: np.ndarray, x: np.ndarray, y: np.ndarr
     sum_xx = _window_sums(_integral(grad_x * grad_x), rows, cols, half)
     sum_yy = _window_sums(_integral(grad_y * grad_y), rows, cols, half)
     with np.errstate(divide="ignore", invalid="ignore"):
-        std_u = np.where(finite & (sum_xx > 0), np.sqrt(2.0) * noise_sigma / np.sqrt(sum_xx), np.nan)
-        std_v = np.where(finite & (sum_yy > 0), np.sqrt(2.0) * noise_sigma / np.sqrt(sum_yy), np.nan)
+        if noise_filter_sigma > 0:
+            import cv2  # deferred, as above
+
+            blurred_x, blurred_y = (cv2.GaussianBlur(g, (0, 0), noise_filter_sigma) for g in (grad_x, grad_y))
+            scale_x = np.sqrt(sum_xx * sum_xx / _window_sums(_integral(blurred_x * blurred_x), rows, cols, half))
+            scale_y = np.sqrt(sum_yy * sum_yy / _window_sums(_integral(blurred_y * blurred_y), rows, cols, half))
+        else:
+            scale_x, scale_y = np.sqrt(sum_xx), np.sqrt(sum_yy)  # G the identity
+        std_u = np.where(finite & (sum_xx > 0), np.sqrt(2.0) * noise_sigma / scale_x, np.nan)
+        std_v = np.where(finite & (sum_yy > 0), np.sqrt(2.0) * noise_sigma / scale_y, np.nan)
     return std_u, std_v

@@ -208,3 +208,29 @@ def test_subsets_across_an_edge_keep_the_affine_subset(noise, monkeypatch):
     assert rms(auto, both & ~near) <= rms(affine, both & ~near) * 1.001
     assert rms(unguarded, near) > 1.3 * rms(affine, near)
     assert auto.meta["shape_function"]["n_quadratic"] < 0.5 * unguarded.meta["shape_function"]["n_quadratic"]
+
+
+def test_with_a_prefilter_the_curvature_test_takes_the_noise_from_before_the_filter(monkeypatch):
+    # measured (300 px, noise 3, step 10, --prefilter-sigma 1): no quadratic point, the affine result;
+    # with the prefiltered images' own noise estimate (0.49 against 3.31 before the filter) 44 points
+    # took the quadratic and the RMS error rose from 0.00698 to 0.00765 px
+    import dicpipe.correlate.autochoice as autochoice
+
+    pair = simulate_from_options(width=300, speckle_size=0.02, speckle_spacing=0.02, blur_sigma=1.0, noise_sigma=3.0,
+                                 bit_depth=8, field="translation", field_params={"u": 0.3, "v": -0.2},
+                                 speckle_motion="deform", seed=5)
+    ref, defo = pair.reference.astype(np.float32), pair.deformed.astype(np.float32)
+    options = CorrelateOptions(step=10, prefilter_sigma=1.0)
+    affine = correlate_pair(ref, defo, CorrelateOptions(step=10, prefilter_sigma=1.0, shape_function="affine"))
+    auto = correlate_pair(ref, defo, options)
+    assert auto.meta["shape_function"]["n_quadratic"] == 0
+    np.testing.assert_array_equal(auto.u, affine.u)
+    assert auto.meta["prefilter"]["image_noise_sigma"] == pytest.approx(3.31, abs=0.05)
+    original = autochoice.refine_curved_points
+
+    def filtered_noise(*args, **kwargs):
+        return original(*args, **{**kwargs, "noise_sigma": None, "prefilter_sigma": 0.0})
+
+    monkeypatch.setattr(autochoice, "refine_curved_points", filtered_noise)
+    before = correlate_pair(ref, defo, options)
+    assert before.meta["shape_function"]["n_quadratic"] > 10
