@@ -103,14 +103,15 @@ CURVATURE_TEST_FACTOR = float(np.sqrt(QUADRATIC_NOISE_FACTOR ** 2 - 1.0))
 # ... by a margin of this many standard deviations of the estimate itself (the gradients' noise carried
 # through the fit, dicpipe.correlate.curvature_noise): the estimate is 4 times noisier at the edge of
 # the measured area than inside. Without the margin a pure translation at step 5 took the quadratic
-# at 220 of 37,636 points, all at the grid's border, and measured them worse; with it, at 0
-# (docs/defaults.md, "The test's own noise").
+# at 44 of 37,636 points (220 at 075a3aa), all at the grid's border, and measured them worse; with
+# it, at 0 (docs/defaults.md, "The evidence for the default").
 CURVATURE_CONFIDENCE = 2.0
 # A candidate keeps the affine subset unless its affine 1 - ZNCC is explained by the image's noise
 # floor and the estimated curvature: at most RESIDUAL_FLOOR_FACTOR times the floor plus
 # RESIDUAL_CURVATURE_FACTOR times what the curvature leaves (curvature_noise.curvature_residual).
 # Subsets across an edge (a hole, a specimen's side) leave a median 44 times what their estimated
-# curvature predicts, smooth curved subsets 2.5 times (90 % below 6): docs/defaults.md, "Edges".
+# curvature predicts, smooth curved subsets 2.5 times (90 % below 6): docs/defaults.md, "The shape
+# function per point".
 RESIDUAL_FLOOR_FACTOR = 1.3
 RESIDUAL_CURVATURE_FACTOR = 4.0
 # ... and unless more than this share of its subset is textureless: pixels whose grey-level std over a
@@ -119,7 +120,7 @@ RESIDUAL_CURVATURE_FACTOR = 4.0
 # which the gaps of a sparse speckle are not), that zone widened by TEXTURE_DILATION px (the std window
 # shrinks a flat region by half its width on each side, and the region's edge lies 7 px beyond).
 # Such subsets also stay out of the second derivatives' fits: an edge's wrong gradients made its
-# neighbours look curved (docs/defaults.md, "Edges").
+# neighbours look curved (docs/defaults.md, the static object of "The evidence for the default").
 TEXTURE_WINDOW = 31
 TEXTURELESS_LEVEL = 0.2
 MAX_TEXTURELESS_FRACTION = 0.05

@@ -1,4 +1,6 @@
-"""The random error of the affine subset's model error estimated from measured gradients.
+"""The random error of the affine subset's model error estimated from measured gradients, and the
+misfit that curvature explains: the statistics of ``--shape-function auto``'s tests
+(:mod:`dicpipe.correlate.autochoice`).
 
 :func:`dicpipe.correlate.curvature.affine_model_error` estimates the first-order subset's
 model error ``1/2 (u_xx + u_yy) <dx^2>`` from the slopes of surfaces fitted to the measured
@@ -22,6 +24,10 @@ summed over the pixels both subsets hold (``du/dy`` with ``dy``; the cross term 
 each). At ``d = 0`` this gives the familiar ``var(du/dx) = sigma_u^2 / <dx^2>``. The slope of a
 least-squares surface at a point is a weighted sum of the window's gradients, ``w^T g``, so
 its variance is ``w^T C w`` with ``C`` the covariance above between the window's points.
+
+:func:`curvature_residual` gives what an estimated curvature leaves in the affine subset's
+``1 - ZNCC``: a subset whose misfit is far above that and the noise's share is not a smooth
+field's subset (an edge, a discontinuity), whatever its curvature estimate says.
 
 References
 ----------
@@ -197,8 +203,8 @@ def _window_covariance(subset_size: int, half: int, step_x: float, step_y: float
 # by the gradient products gx gx, gx gy, gy gy (3 x 15), by gx and gy (2 x 15) and by 1.
 _RESIDUAL_MONOMIALS = tuple((a, d - a) for d in range(5) for a in range(d, -1, -1))
 _N_MONOMIALS = len(_RESIDUAL_MONOMIALS)
-_LINEAR = ({(0, 0): 1.0}, {(1, 0): 1.0}, {(0, 1): 1.0})
-_QUADRATIC_TERMS = ({(2, 0): 0.5}, {(1, 1): 1.0}, {(0, 2): 0.5})
+_LINEAR_POLYNOMIALS = ({(0, 0): 1.0}, {(1, 0): 1.0}, {(0, 1): 1.0})
+_QUADRATIC_POLYNOMIALS = ({(2, 0): 0.5}, {(1, 1): 1.0}, {(0, 2): 0.5})
 
 
 def _product(first: dict, second: dict) -> dict:
@@ -227,8 +233,8 @@ def _pair(first: str, second: str) -> str:
 
 def _residual_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Linear maps from the moment vector to the normal matrix, the projections and the change's energy."""
-    columns = [(c, poly) for c in "xy" for poly in _LINEAR] + [("1", {(0, 0): 1.0})]
-    quadratic = [(c, poly) for c in "xy" for poly in _QUADRATIC_TERMS]
+    columns = [(c, poly) for c in "xy" for poly in _LINEAR_POLYNOMIALS] + [("1", {(0, 0): 1.0})]
+    quadratic = [(c, poly) for c in "xy" for poly in _QUADRATIC_POLYNOMIALS]
 
     def row(a, b):
         (ca, pa), (cb, pb) = a, b
