@@ -131,6 +131,10 @@ def choose_shape_functions(field, reference: np.ndarray, *, subset_size: int, no
                            factor: float = CURVATURE_TEST_FACTOR, window: int | None = None) -> dict:
     """Per point: affine where it suffices, quadratic where the affine solution shows curvature.
 
+    The curvature test alone (the first of ``--shape-function auto``'s three tests); the misfit
+    and texture tests need the correlation's ZNCC and the images, and
+    :func:`refine_curved_points` applies all three.
+
     Parameters
     ----------
     field : DisplacementField
