@@ -103,8 +103,8 @@ CURVATURE_TEST_FACTOR = float(np.sqrt(QUADRATIC_NOISE_FACTOR ** 2 - 1.0))
 # ... by a margin of this many standard deviations of the estimate itself (the gradients' noise carried
 # through the fit, dicpipe.correlate.curvature_noise): the estimate is 4 times noisier at the edge of
 # the measured area than inside. Without the margin a pure translation at step 5 took the quadratic
-# at 44 of 37,636 points (220 at 075a3aa), all at the grid's border, and measured them worse; with
-# it, at 0 (docs/defaults.md, "The evidence for the default").
+# at 220 of 37,636 points, all at the grid's border, and measured them worse; with it, at 0
+# (docs/defaults.md, "The evidence for the default").
 CURVATURE_CONFIDENCE = 2.0
 # A candidate keeps the affine subset unless its affine 1 - ZNCC is explained by the image's noise
 # floor and the estimated curvature: at most RESIDUAL_FLOOR_FACTOR times the floor plus
@@ -169,17 +169,19 @@ def choose_shape_functions(field, reference: np.ndarray, *, subset_size: int, no
 
 def curvature_test(x: np.ndarray, y: np.ndarray, valid: np.ndarray, gradients: dict, reference: np.ndarray, *,
                    subset_size: int, noise_sigma: float, factor: float = CURVATURE_TEST_FACTOR,
-                   window: int | None = None, confidence: float = CURVATURE_CONFIDENCE,
+                   window: int | None = None, confidence: float | None = None,
                    noise_filter_sigma: float = 0.0) -> dict:
     """:func:`choose_shape_functions` on grid-shaped arrays (positions, validity, affine gradients).
 
     ``noise_filter_sigma``: the prefilter (px) that blurred ``reference``, ``noise_sigma`` then being
-    the noise before it (:func:`dicpipe.score.noise.predicted_displacement_std`).
+    the noise before it (:func:`dicpipe.score.noise.predicted_displacement_std`). ``confidence``:
+    None for ``CURVATURE_CONFIDENCE``.
     """
     from dicpipe.correlate.curvature import affine_model_error
     from dicpipe.correlate.curvature_noise import model_error_noise_factor
     from dicpipe.score.noise import predicted_displacement_std
 
+    confidence = CURVATURE_CONFIDENCE if confidence is None else float(confidence)
     x = np.asarray(x, np.float64)
     y = np.asarray(y, np.float64)
     valid = np.asarray(valid, bool)
