@@ -195,8 +195,7 @@ def curvature_test(x: np.ndarray, y: np.ndarray, valid: np.ndarray, gradients: d
                                               noise_sigma=max(float(noise_sigma), 1e-12),
                                               noise_filter_sigma=noise_filter_sigma)
     predicted = np.fmax(std_u, std_v)
-    usable = valid & np.all([np.isfinite(gradients[name]) for name in ("dudx", "dudy", "dvdx", "dvdy")], axis=0)
-    estimate_std = predicted * model_error_noise_factor(usable, estimate.fit_models, estimate.window_points,
+    estimate_std = predicted * model_error_noise_factor(estimate.usable, estimate.fit_models, estimate.window_points,
                                                         steps=(step_x, step_y), subset_size=subset_size)
     quadratic = valid & np.isfinite(model_error) & (model_error - confidence * estimate_std > factor * predicted)
     return {"quadratic": quadratic, "model_error": model_error, "model_error_std": estimate_std,
@@ -246,20 +245,13 @@ def misfit_floor(reference: np.ndarray, x: np.ndarray, y: np.ndarray, zncc: np.n
     subset that the warp matches, so this is the noise the correlation itself sees (the
     image noise estimate is an upper one on fine speckle), plus the interpolation's floor.
     """
-    import cv2
+    from dicpipe.correlate.zncc import subset_std
 
-    data = np.asarray(reference, np.float64)
-    total, squares = cv2.integral2(data)[:2]
-    half = subset_size // 2
+    if not np.size(x):
+        return 0.0
     cols, rows = np.rint(x).astype(np.int64), np.rint(y).astype(np.int64)
-
-    def box(table):
-        return (table[rows + half + 1, cols + half + 1] - table[rows - half, cols + half + 1]
-                - table[rows + half + 1, cols - half] + table[rows - half, cols - half])
-
-    count = float(subset_size * subset_size)
-    variance = (box(squares) - box(total) ** 2 / count) / count
-    return float(np.median((1.0 - np.asarray(zncc, np.float64)) * variance)) if variance.size else 0.0
+    variance = subset_std(reference, cols, rows, subset_size) ** 2
+    return float(np.median((1.0 - np.asarray(zncc, np.float64)) * variance))
 
 
 def _explained_candidates(test: dict, index: np.ndarray, prepared_reference, reference: np.ndarray,
@@ -283,30 +275,28 @@ def _explained_candidates(test: dict, index: np.ndarray, prepared_reference, ref
     return index[keep], floor
 
 
-def textured_subsets(reference: np.ndarray, x: np.ndarray, y: np.ndarray, valid_x: np.ndarray, valid_y: np.ndarray, *,
-                     subset_size: int) -> np.ndarray:
-    """Which subsets (centres ``x, y``) have at most ``MAX_TEXTURELESS_FRACTION`` textureless pixels.
+def textured_subsets(reference: np.ndarray, x: np.ndarray, y: np.ndarray, *, subset_size: int) -> np.ndarray:
+    """Which subsets (centres ``x, y``: the valid points) have at most ``MAX_TEXTURELESS_FRACTION`` textureless pixels.
 
     A pixel is textureless where the grey-level std over the ``TEXTURE_WINDOW`` square around it is
-    below ``TEXTURELESS_LEVEL`` times the median of that std at the valid points (``valid_x, valid_y``),
-    or within a ``TEXTURE_DILATION`` square of such a pixel.
+    below ``TEXTURELESS_LEVEL`` times the median of that std at the points, or within a
+    ``TEXTURE_DILATION`` square of such a pixel.
     """
     import cv2
+
+    from dicpipe.correlate.boxsum import box_sums, integral_image
 
     data = np.asarray(reference, np.float64)
     size = (TEXTURE_WINDOW, TEXTURE_WINDOW)
     mean = cv2.boxFilter(data, -1, size, borderType=cv2.BORDER_REFLECT)
     mean_square = cv2.boxFilter(data * data, -1, size, borderType=cv2.BORDER_REFLECT)
     local_std = np.sqrt(np.clip(mean_square - mean * mean, 0.0, None))
-    typical = float(np.median(local_std[np.rint(valid_y).astype(np.int64), np.rint(valid_x).astype(np.int64)]))
+    cols, rows = np.rint(x).astype(np.int64), np.rint(y).astype(np.int64)
+    typical = float(np.median(local_std[rows, cols]))
     flat = (local_std < TEXTURELESS_LEVEL * typical).astype(np.uint8)
     if TEXTURE_DILATION > 1:
         flat = cv2.dilate(flat, np.ones((TEXTURE_DILATION, TEXTURE_DILATION), np.uint8))
-    flat = cv2.integral(flat.astype(np.float64))
-    half = subset_size // 2
-    cols, rows = np.asarray(x, np.int64), np.asarray(y, np.int64)
-    count = (flat[rows + half + 1, cols + half + 1] - flat[rows - half, cols + half + 1]
-             - flat[rows + half + 1, cols - half] + flat[rows - half, cols - half])
+    count = box_sums(integral_image(flat.astype(np.float64)), cols, rows, subset_size // 2)
     return count <= MAX_TEXTURELESS_FRACTION * subset_size * subset_size
 
 
@@ -349,8 +339,7 @@ def refine_curved_points(prepared_reference, reference: np.ndarray, deformed: np
     subset_size = icgn_options.subset_size
     # subsets with a textureless part neither take the quadratic nor enter the second derivatives' fits
     textured = valid.copy()
-    textured[valid] = textured_subsets(reference, grid_x[valid], grid_y[valid], grid_x[valid], grid_y[valid],
-                                       subset_size=subset_size)
+    textured[valid] = textured_subsets(reference, grid_x[valid], grid_y[valid], subset_size=subset_size)
     test = curvature_test(grid_x, grid_y, textured, gradients, reference, subset_size=subset_size, noise_sigma=sigma,
                           noise_filter_sigma=prefilter_sigma)
     candidates = np.flatnonzero(test["quadratic"].ravel())

@@ -103,6 +103,8 @@ class CurvatureCorrection:
         NaN likewise.
     window_points : int
         Half-width of the window in grid points.
+    usable : ndarray of bool
+        The points whose gradients entered the fits (valid, all four gradients finite).
     fit_models : ndarray of int
         The surface fitted at each point: 0 none, 1 a plane, 2 a quadratic surface
         (:func:`dicpipe.correlate.curvature_noise.model_error_noise_factor` propagates the
@@ -113,6 +115,7 @@ class CurvatureCorrection:
     error_v: np.ndarray
     second_derivatives: dict[str, np.ndarray]
     window_points: int
+    usable: np.ndarray
     fit_models: np.ndarray
 
 
@@ -514,7 +517,7 @@ def affine_model_error(x: np.ndarray, y: np.ndarray, valid: np.ndarray, gradient
             error[part] = np.einsum("kij,kj->ki", flat_sensitivity[part].astype(np.float64), flat_terms[part])
         error_u, error_v = error[:, 0].reshape(terms.shape[:-1]), error[:, 1].reshape(terms.shape[:-1])
     return CurvatureCorrection(error_u=error_u, error_v=error_v, second_derivatives=second, window_points=half,
-                               fit_models=fitter.models())
+                               usable=usable, fit_models=fitter.models())
 
 
 @dataclass(frozen=True)
