@@ -393,9 +393,10 @@ def _curvature_rule(values: dict) -> None:
 # --------------------------------------------------------------------------------------
 # correlate
 
-# The interpolants of the deformed image (dicpipe.correlate.interp describes each one and
-# why the default is the 6x up-sampled quintic B-spline).
-INTERPOLATIONS = ("bspline5-up4", "bspline5-up6", "bspline5-up8", "bspline3", "bspline5", "linear", "cubic")
+# The interpolants of the deformed image (dicpipe.correlate.interp describes each one;
+# dicpipe.correlate.polish what "auto", the default, does).
+INTERPOLATIONS = ("auto", "bspline5-up4", "bspline5-up6", "bspline5-up8", "bspline3", "bspline5", "bspline7", "linear",
+                  "cubic")
 INITIAL_GUESSES = ("auto", "search", "seeded", "features")
 
 # Extended DIC's convergence tolerance when none is given (dicpipe.correlate.icgn says what
@@ -437,8 +438,10 @@ CORRELATE = Registry("correlate", (
     Setting("search_radius", int, 6, unit="px", minimum=1, metavar="PX",
             help="Integer search window -R..R px around zero; larger displacements switch to a seeded search "
                  "automatically."),
-    Setting("interpolation", str, "bspline5-up6", choices=INTERPOLATIONS, metavar="NAME",
-            help="Interpolation of the deformed image (Extended DIC): " + ", ".join(INTERPOLATIONS) + "."),
+    Setting("interpolation", str, "auto", choices=INTERPOLATIONS, metavar="NAME",
+            help="Interpolation of the deformed image (Extended DIC): " + ", ".join(INTERPOLATIONS) + ". auto = "
+                 "bspline5-up6, then one step with the exact bspline7 where a trial at 256 points shows that the "
+                 "grid, not noise, limits (docs/defaults.md)."),
     PREFILTER_SIGMA,
     Setting("max_iterations", int, 40, minimum=1, maximum=_MAX_ITERATIONS, metavar="N",
             help=f"Gauss-Newton iteration limit per point (at most {_MAX_ITERATIONS}: iterations are stored as "

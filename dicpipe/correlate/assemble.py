@@ -52,6 +52,16 @@ def _warn_nothing_measured(state: GuessState) -> None:
                   f"{worst[1]} (are the images of the same specimen?){hint}.", stacklevel=4)
 
 
+def _count_iterations(state: GuessState, iterations: np.ndarray) -> None:
+    """A later stage's per-point ``iterations`` (the earlier ones included) into ``state``, the added ones into ``work``.
+
+    (``work["point_solves"]`` counts the guess strategies' solves only.)
+    """
+    iterations = np.asarray(iterations).astype(state.iterations.dtype)
+    state.work["iterations"] += int(np.sum(iterations, dtype=np.int64) - np.sum(state.iterations, dtype=np.int64))
+    state.iterations = iterations
+
+
 def _choose_shape_per_point(state: GuessState, valid: np.ndarray) -> None:
     """``--shape-function auto``: the quadratic subset where the affine solution is curved (in ``state``).
 
@@ -70,9 +80,30 @@ def _choose_shape_per_point(state: GuessState, valid: np.ndarray) -> None:
                                   icgn_options=solver.icgn_options, zncc_threshold=state.options.zncc_threshold,
                                   noise_sigma=prefilter.get("image_noise_sigma"), prefilter_sigma=prefilter["sigma"])
     state.params, state.zncc = chosen["params"], chosen["zncc"]
-    state.iterations = np.asarray(chosen["iterations"]).astype(state.iterations.dtype)
-    state.info["shape_function"] = chosen["info"]
+    info = chosen["info"]
+    _count_iterations(state, chosen["iterations"])
+    state.info["shape_function"] = info
     state.timings["shape_function"] = time.perf_counter() - tick
+
+
+def _polish_interpolation(state: GuessState) -> None:
+    """``--interpolation auto``: a last step with the exact septic spline where the grid limits (in ``state``).
+
+    :func:`dicpipe.correlate.polish.polish_with_exact_spline` decides on a sample of points;
+    ``state.info["interpolant"]`` says what it measured and why.
+    """
+    from dicpipe.correlate.polish import polish_with_exact_spline
+
+    tick = time.perf_counter()
+    solver = state.solver
+    polished = polish_with_exact_spline(solver.prepared if solver.prepared is not None else solver.reference,
+                                        state.reference, state.deformed, state.grid.x, state.grid.y, state.params,
+                                        state.zncc, state.status, state.iterations, icgn_options=solver.icgn_options,
+                                        zncc_threshold=state.options.zncc_threshold, border=state.border)
+    state.params, state.zncc = polished["params"], polished["zncc"]
+    _count_iterations(state, polished["iterations"])
+    state.info["interpolant"] = polished["info"]
+    state.timings["interpolation"] = time.perf_counter() - tick
 
 
 def _fields(state: GuessState, valid: np.ndarray, curvature_window: int | None):
@@ -85,6 +116,8 @@ def _fields(state: GuessState, valid: np.ndarray, curvature_window: int | None):
                           "of choosing the quadratic subset at some: affine everywhere."}
         else:
             _choose_shape_per_point(state, valid)
+    if state.extended and state.options.interpolation == "auto" and valid.any():
+        _polish_interpolation(state)
     params = state.params
     u = np.where(valid, params[:, :, 0], np.nan)
     v = np.where(valid, params[:, :, 1], np.nan)
@@ -156,6 +189,7 @@ def assemble_field(state: GuessState, *, strategy: str, checks: PointChecks, bac
         "curvature_correction": curvature_info,
         "prefilter": state.info.get("prefilter"),
         "shape_function": state.info.get("shape_function"),
+        "interpolant": state.info.get("interpolant"),
         "versions": versions(),
         "timings": timings,
     }

@@ -57,7 +57,7 @@ from typing import Callable
 import numpy as np
 
 from dicpipe import threads
-from dicpipe.correlate.interp import Interpolant, build_interpolant, reference_gradients
+from dicpipe.correlate.interp import Interpolant, build_interpolant, reference_gradients, septic_interpolant
 from dicpipe.errors import ParameterError
 from dicpipe.fields import Status
 from dicpipe.io.images import check_image_array
@@ -415,6 +415,9 @@ def warm_up_kernels() -> None:
     for count in (PARALLEL_MIN_POINTS, 2):
         x = np.full(count, side / 2)
         refine_points(reference, deformed, x, x.copy(), np.zeros((count, 6)), IcgnOptions(subset_size=subset))
+    # --interpolation auto's trial step samples the exact septic spline (dicpipe.correlate.polish)
+    septic_interpolant(reference, (8, 8, 40, 40)).sample_grid(np.full((2, 4), 20.5, np.float32),
+                                                              np.full((2, 4), 20.5, np.float32))
 
 
 def _refine_points_numpy(reference, deformed, x, y, initial, options, *, progress=None) -> IcgnResult:

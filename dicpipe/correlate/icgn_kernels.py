@@ -687,3 +687,70 @@ def gauss_newton_update_serial(active, inside, g, image, grad_x, grad_y, rows, c
                       constant, inv_scales, matrices, zncc, previous_zncc, previous_norm, iteration, paper, tolerance,
                       paper_parameter_change, paper_correlation_change, floor_start, stall_ratio, early_iteration,
                       early_zncc, outcome, vectors, matrices_work)
+
+
+# --- the exact septic B-spline (interp.Interpolant "bspline7") ---------------------------------
+
+@njit(**_OPTIONS)
+def _septic_weights(t, w):
+    """The eight septic B-spline weights at offsets -3..4 of a fraction ``t`` in [0, 1) (into ``w``).
+
+    The Cox-de Boor recursion for unit knots raised from degree 0: every term is a product of
+    non-negative factors (no cancellation), 
+    """
+    w[0] = 1.0
+    for degree in range(1, 8):
+        # in place from the right: w[j] of this degree uses w[j - 1] and w[j] of the last one
+        inverse = 1.0 / degree
+        w[degree] = t * w[degree - 1] * inverse
+        for j in range(degree - 1, 0, -1):
+            w[j] = ((t + (degree - j)) * w[j - 1] + ((j + 1) - t) * w[j]) * inverse
+        w[0] = (1.0 - t) * w[0] * inverse
+
+
+@njit(**_OPTIONS)
+def _mirror(i, n):
+    """Whole-sample symmetric extension of index ``i`` into ``0 .. n - 1`` (n >= 2)."""
+    period = 2 * (n - 1)
+    i = i % period
+    if i < 0:
+        i += period
+    return i if i < n else period - i
+
+
+@njit(**_OPTIONS)
+def _septic_value(coefficients, col0, row0, x, y, wx, wy):
+    height, width = coefficients.shape
+    ix = np.floor(x)
+    iy = np.floor(y)
+    _septic_weights(x - ix, wx)
+    _septic_weights(y - iy, wy)
+    col = int(ix) - 3 - col0
+    row = int(iy) - 3 - row0
+    total = 0.0
+    inside = col >= 0 and col + 8 <= width and row >= 0 and row + 8 <= height
+    for m in range(8):
+        r = row + m if inside else _mirror(row + m, height)
+        line = 0.0
+        for n in range(8):
+            c = col + n if inside else _mirror(col + n, width)
+            line += wx[n] * coefficients[r, c]
+        total += wy[m] * line
+    return total
+
+
+@njit(parallel=True, **_OPTIONS)
+def sample_septic(coefficients, col0, row0, map_x, map_y, out):
+    """The septic B-spline of ``coefficients`` (float64, mirror boundary) at each row of positions.
+
+    ``coefficients[0, 0]`` sits at column ``col0``, row ``row0`` of the image, whose
+    coordinates ``map_x, map_y`` are (float32, shape (rows, samples), like ``out``). Each
+    value is a float64 sum in a fixed order, computed by one thread: the same whatever the
+    number of threads.
+    """
+    rows, samples = map_x.shape
+    for p in prange(rows):
+        wx = np.empty(8)
+        wy = np.empty(8)
+        for s in range(samples):
+            out[p, s] = _septic_value(coefficients, col0, row0, np.float64(map_x[p, s]), np.float64(map_y[p, s]), wx, wy)

@@ -58,6 +58,9 @@ from dicpipe.io.images import check_image_array
 from dicpipe.settings import CORRELATE, INTERPOLATIONS
 
 DEFAULT_INTERPOLATION = CORRELATE.default("interpolation")  # declared in dicpipe.settings
+# What "auto" samples while Gauss-Newton iterates (dicpipe.correlate.polish may add a last step
+# with the exact septic spline).
+AUTO_GRID = "bspline5-up6"
 
 
 # cv2.remap refuses maps with a side of SHRT_MAX (32767) or more; tile below that.
@@ -200,6 +203,7 @@ class Interpolant:
     _scale: float = 1.0
     _offset: float = 0.0
     _border: float = 0.0
+    _origin: tuple[int, int] = (0, 0)  # "bspline7": (column, row) of the image where _source starts
 
     @property
     def x_range(self) -> tuple[float, float]:
@@ -239,6 +243,8 @@ class Interpolant:
         """Like :meth:`sample`, with positions already transformed by :attr:`grid_transform`."""
         if self.method.startswith("bspline5-up"):
             return _remap(self._source, grid_x, grid_y, cv2.INTER_LINEAR)
+        if self.method == "bspline7":
+            return self._sample_septic(grid_x, grid_y)
         return self.sample(grid_x, grid_y)
 
     def sample(self, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
@@ -266,8 +272,26 @@ class Interpolant:
         if method.startswith("bspline5-up"):
             scale, offset = np.float32(self._scale), np.float32(self._offset)
             return _remap(self._source, map_x * scale + offset, map_y * scale + offset, cv2.INTER_LINEAR)
-        order = 3 if method == "bspline3" else 5
-        return self._sample_bspline(map_x, map_y, order)
+        if method == "bspline7":
+            return self._sample_septic(map_x, map_y)
+        return self._sample_bspline(map_x, map_y, 3 if method == "bspline3" else 5)
+
+    def _sample_septic(self, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
+        # compiled (numba): 64 taps per value in float64, no fetch positions rounded to float32
+        from dicpipe import threads
+        from dicpipe.correlate import kernel_loader
+
+        kernel_loader.wait_for_kernels()
+        from dicpipe.correlate import icgn_kernels
+
+        threads.apply_numba_budget()
+        shape = np.shape(map_x)
+        columns = shape[-1] if len(shape) else 1
+        grid_x = np.ascontiguousarray(map_x, dtype=np.float32).reshape(-1, columns)
+        grid_y = np.ascontiguousarray(map_y, dtype=np.float32).reshape(-1, columns)
+        out = np.empty(grid_x.shape, dtype=np.float64)
+        icgn_kernels.sample_septic(self._source, self._origin[0], self._origin[1], grid_x, grid_y, out)
+        return out.astype(np.float32).reshape(shape)
 
     def _sample_bspline(self, map_x: np.ndarray, map_y: np.ndarray, order: int) -> np.ndarray:
         # Pairs of neighbouring taps (weights a, b >= 0) are one linear fetch at
@@ -307,12 +331,13 @@ class Interpolant:
 # The B-spline sampled at the integers (Unser 1999, table I): the image is this kernel
 # convolved with the coefficients, so the coefficients are the image filtered by its inverse.
 _BSPLINE_AT_INTEGERS = {3: (1.0 / 6.0, 4.0 / 6.0, 1.0 / 6.0),
-                        5: (1.0 / 120.0, 26.0 / 120.0, 66.0 / 120.0, 26.0 / 120.0, 1.0 / 120.0)}
+                        5: (1.0 / 120.0, 26.0 / 120.0, 66.0 / 120.0, 26.0 / 120.0, 1.0 / 120.0),
+                        7: tuple(v / 5040.0 for v in (1.0, 120.0, 1191.0, 2416.0, 1191.0, 120.0, 1.0))}
 # Half-length of the inverse filter kept: its taps decay as |z1|^k (z1 = sqrt(3) - 2 for the
 # cubic, -0.4306 for the quintic spline), so the first tap left out is below 1e-17 of the
 # centre one for double precision and below 1e-10 (float32 resolves 6e-8) for coefficients
 # that are stored as float32 (``single``).
-_INVERSE_HALF_LENGTH = {(3, False): 30, (5, False): 48, (3, True): 18, (5, True): 28}
+_INVERSE_HALF_LENGTH = {(3, False): 30, (5, False): 48, (7, False): 72, (3, True): 18, (5, True): 28, (7, True): 42}
 
 
 
@@ -325,7 +350,8 @@ def _pole(w: float) -> float:
 # The poles of the direct B-spline filter inside the unit circle (Unser 1999, table II): with
 # w = z + 1/z, the sampled cubic spline z + 4 + 1/z vanishes at w = -4, the quintic one
 # z^2 + 26 z + 66 + 26/z + 1/z^2 at w^2 + 26 w + 64 = 0.
-_POLES = {3: (_pole(-4.0),), 5: (_pole(-13.0 + math.sqrt(105.0)), _pole(-13.0 - math.sqrt(105.0)))}
+_POLES = {3: (_pole(-4.0),), 5: (_pole(-13.0 + math.sqrt(105.0)), _pole(-13.0 - math.sqrt(105.0))),
+          7: (-0.5352804307964382, -0.12255461519232669, -0.009148694809608277)}
 
 
 @functools.lru_cache(maxsize=None)
@@ -404,10 +430,14 @@ def build_interpolant(image: np.ndarray, method: str = DEFAULT_INTERPOLATION) ->
     shape = (int(array.shape[0]), int(array.shape[1]))
     if method in ("linear", "cubic"):
         return Interpolant(method, shape, np.ascontiguousarray(array, dtype=np.float32))
+    if method == "bspline7":
+        return septic_interpolant(array)
     if method in ("bspline3", "bspline5"):
         order = 3 if method == "bspline3" else 5
         coefficients = bspline_coefficients(array, order=order, single=True).astype(np.float32)
         return Interpolant(method, shape, coefficients)
+    if method == "auto":  # the grid; dicpipe.correlate.polish decides on the exact spline's last step
+        method = AUTO_GRID
     factor = int(method.removeprefix("bspline5-up"))
     margin = _UPSAMPLE_MARGIN
     up_shape = [factor * (n - 1 + 2 * margin) + 1 for n in shape]
@@ -422,6 +452,40 @@ def build_interpolant(image: np.ndarray, method: str = DEFAULT_INTERPOLATION) ->
     del coefficients
     fine = np.ascontiguousarray(_upsample_axis(rows_fine, factor, margin, 0))
     return Interpolant(method, shape, fine, float(factor), float(factor * margin))
+
+
+def septic_interpolant(image: np.ndarray, window: tuple[int, int, int, int] | None = None) -> Interpolant:
+    """The exact septic B-spline interpolant of an image, or of a window of it.
+
+    Parameters
+    ----------
+    image : ndarray, 2-D
+    window : (x0, y0, x1, y1), optional
+        Columns ``x0 .. x1 - 1`` and rows ``y0 .. y1 - 1``: the coefficients are computed
+        over this window only (mirror-extended at its edges), so samples are exact to float64
+        rounding where the window extends at least ``SEPTIC_WINDOW_MARGIN`` px beyond them
+        (the coefficients' dependence on a pixel decays as 0.535^distance) and at the image's
+        own edges. The domain (``x_range``, ``y_range``) stays the whole image's.
+
+    Returns
+    -------
+    Interpolant
+        Method ``"bspline7"``; sampled by a compiled loop
+        (:func:`dicpipe.correlate.icgn_kernels.sample_septic`), 8 x 8 taps per value.
+    """
+    array = check_image_array(image, "image to interpolate", min_side=4)
+    shape = (int(array.shape[0]), int(array.shape[1]))
+    x0, y0, x1, y1 = window if window is not None else (0, 0, shape[1], shape[0])
+    x0, y0, x1, y1 = max(0, int(x0)), max(0, int(y0)), min(shape[1], int(x1)), min(shape[0], int(y1))
+    if x1 - x0 < 4 or y1 - y0 < 4:
+        raise ParameterError(f"the septic B-spline's window must be at least 4 x 4 px inside the image, got {window}.")
+    coefficients = bspline_coefficients(array[y0:y1, x0:x1], order=7, single=True)
+    return Interpolant("bspline7", shape, coefficients, _origin=(x0, y0))
+
+
+# A window of septic_interpolant reproduces the whole image's spline to 0.535^32 = 2e-9 of the
+# grey levels' range at this distance from its edges.
+SEPTIC_WINDOW_MARGIN = 32
 
 
 def reference_gradients(image: np.ndarray, *, order: int = 5) -> tuple[np.ndarray, np.ndarray]:

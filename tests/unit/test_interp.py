@@ -9,6 +9,7 @@ from scipy import ndimage
 
 from dicpipe.correlate import interp
 from dicpipe.correlate.interp import (
+    AUTO_GRID,
     DEFAULT_INTERPOLATION,
     INTERPOLATIONS,
     build_interpolant,
@@ -65,8 +66,11 @@ def test_default_interpolant_value_error_over_subpixel_sweep(smooth_image):
     # would change these errors; the bound is the measured one with a margin.
     xs, ys = sweep_positions()
     truth = smooth(xs.astype(np.float64), ys.astype(np.float64))
-    assert DEFAULT_INTERPOLATION == "bspline5-up6"  # the bounds below were measured for it
-    error = build_interpolant(smooth_image).sample(xs, ys) - truth
+    # the bounds below were measured for bspline5-up6, the grid that the default "auto" iterates on
+    assert DEFAULT_INTERPOLATION == "auto" and AUTO_GRID == "bspline5-up6"
+    interpolant = build_interpolant(smooth_image)
+    assert interpolant.method == AUTO_GRID
+    error = interpolant.sample(xs, ys) - truth
     # measured 2026-12-13 (bspline5-up6, OpenCV 5.1): max |error| 1.42e-3, RMS 4.7e-4
     # (image amplitude ~1.5), mean over the points at each fraction at most 1.6e-5
     assert np.abs(error).max() < 2.0e-3
@@ -176,7 +180,7 @@ def test_every_listed_method_builds_and_samples(smooth_image):
     assert DEFAULT_INTERPOLATION in INTERPOLATIONS
     for method in INTERPOLATIONS:
         interpolant = build_interpolant(smooth_image, method)
-        assert interpolant.method == method
+        assert interpolant.method == (AUTO_GRID if method == "auto" else method)
         assert interpolant.x_range == (-0.5, 111.5) and interpolant.y_range == (-0.5, 95.5)
         values = interpolant.sample(xs, ys)
         assert values.dtype == np.float32 and values.shape == xs.shape

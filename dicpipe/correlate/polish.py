@@ -1,0 +1,180 @@
+"""``--interpolation auto``: the up-sampled grid while Gauss-Newton iterates, the exact septic spline last.
+
+Gauss-Newton iterates on the quintic B-spline sampled on a grid 6 times finer than the
+pixels and read bilinearly (``bspline5-up6``, :mod:`dicpipe.correlate.interp`): fast, and
+at most about 2e-4 px of bias. On noise-free, well-sampled images that bias is all the
+error, and the quintic spline itself stops at 4-8e-5 px (docs/defaults.md, "The
+interpolant"). The septic B-spline, evaluated exactly (``bspline7``), reaches 0.7-1.0e-5
+px on the same pairs, but costs about 9 times the grid's sampling.
+
+:func:`polish_with_exact_spline` therefore measures, on ``SAMPLE_POINTS`` valid points
+near the centre of the valid ones, what one more Gauss-Newton step with the exact septic
+spline does to the misfit floor (:func:`dicpipe.correlate.autochoice.misfit_floor`, the
+median of ``(1 - ZNCC)`` times the subset's grey-level variance). Where image noise or
+aliasing sets the floor, the exact spline leaves it nearly as it was (a factor 1.0-1.5 on
+noisy and camera images, 3.4 on the aliased 1000 px speed pair); where the grid's linear
+step sets it, the floor falls by a factor of 200 or more (the noise-free analytic pairs).
+Only when it falls by at least ``MIN_FLOOR_RATIO`` are all valid points refined again from
+their solution with the exact spline: one step, since the grid's solution is already within
+its 2e-4 px of the exact one (the step is below the convergence tolerance). The septic
+spline's coefficients are computed for the whole image only then; for the sample, over
+the window its subsets reach.
+
+References
+----------
+M. Unser, "Splines: a perfect fit for signal and image processing", IEEE Signal Processing
+Magazine 16(6), 22-38, 1999. doi:10.1109/79.799930 (the B-spline transform and its poles)
+
+H. W. Schreier, J. R. Braasch and M. A. Sutton, "Systematic errors in digital image
+correlation caused by intensity interpolation", Optical Engineering 39(11), 2915-2921,
+2000. doi:10.1117/1.1314593 (the interpolant's bias, and higher-order splines against it)
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from dicpipe.fields import Status
+
+# Points of the trial step, the valid points nearest the centre of the valid ones.
+SAMPLE_POINTS = 256
+# The exact spline is used everywhere when it lowers the trial points' misfit floor by at least
+# this factor (measured: 1.0-1.5 on noisy and camera images, 3.4 on the aliased speed pair,
+# 200-310 on noise-free analytic pairs; docs/defaults.md).
+MIN_FLOOR_RATIO = 10.0
+EXACT_INTERPOLATION = "bspline7"
+
+
+def _quadratic_points(params: np.ndarray) -> np.ndarray:
+    """Which flat points carry a quadratic warp (12 parameters, finite second derivatives)."""
+    if params.shape[-1] < 12:
+        return np.zeros(params.shape[0], dtype=bool)
+    return np.isfinite(params[:, 6])
+
+
+def refine_again(prepared_reference, interpolant, x: np.ndarray, y: np.ndarray, params: np.ndarray,
+                 icgn_options) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Refine points from their solution (flat ``params``, 6 or 12 columns) with ``interpolant``.
+
+    Each point keeps its shape function: quadratic where its second derivatives are finite.
+    Returns ``(params, zncc, status, iterations)`` with the columns of ``params``.
+    """
+    from dicpipe.correlate.icgn import refine_points
+
+    out = np.full_like(params, np.nan)
+    zncc = np.full(x.size, np.nan)
+    status = np.full(x.size, int(Status.NOT_CONVERGED), dtype=np.int8)
+    iterations = np.zeros(x.size, dtype=np.int64)
+    quadratic = _quadratic_points(params)
+    for shape, chosen in (("affine", ~quadratic), ("quadratic", quadratic)):
+        index = np.flatnonzero(chosen)
+        if not index.size:
+            continue
+        width = 12 if shape == "quadratic" else 6
+        result = refine_points(prepared_reference, interpolant, x[index], y[index], params[index, :width],
+                               replace(icgn_options, shape_function=shape))
+        out[index, :width] = result.params
+        zncc[index], status[index] = result.zncc, result.status
+        iterations[index] = result.iterations
+    return out, zncc, status, iterations
+
+
+def _central_sample(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Indices of the ``SAMPLE_POINTS`` points nearest the centre of ``x, y`` (ties in index order)."""
+    distance = (x - np.mean(x)) ** 2 + (y - np.mean(y)) ** 2
+    return np.sort(np.argsort(distance, kind="stable")[:SAMPLE_POINTS])
+
+
+def _reach_window(x: np.ndarray, y: np.ndarray, params: np.ndarray, subset_size: int,
+                  shape: tuple[int, int]) -> tuple[int, int, int, int]:
+    """The image window (x0, y0, x1, y1) that the points' warped subsets reach, with the septic margin."""
+    from dicpipe.correlate.interp import SEPTIC_WINDOW_MARGIN
+
+    half = subset_size // 2
+    stretch = 1.0 + float(np.max(np.abs(params[:, 2:6]))) * 2.0
+    reach = int(np.ceil(half * stretch)) + SEPTIC_WINDOW_MARGIN + 4
+    centre_x, centre_y = x + params[:, 0], y + params[:, 1]
+    return (int(np.floor(centre_x.min())) - reach, int(np.floor(centre_y.min())) - reach,
+            min(shape[1], int(np.ceil(centre_x.max())) + reach + 1), min(shape[0], int(np.ceil(centre_y.max())) + reach + 1))
+
+
+def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed: np.ndarray,
+                             grid_x: np.ndarray, grid_y: np.ndarray, params: np.ndarray, zncc: np.ndarray,
+                             status: np.ndarray, iterations: np.ndarray, *, icgn_options, zncc_threshold: float,
+                             border: int) -> dict:
+    """``--interpolation auto``'s last step: the exact septic spline where the grid's error sets the misfit.
+
+    Parameters
+    ----------
+    prepared_reference : PreparedReference or ndarray
+        What :func:`dicpipe.correlate.icgn.refine_points` takes as the reference.
+    reference, deformed : ndarray, 2-D
+        The (prefiltered) images the grid solution was measured on.
+    grid_x, grid_y, params, zncc, status, iterations : ndarray
+        The grid solution (``params`` grid-shaped, 6 or 12 parameters per point).
+    icgn_options : IcgnOptions
+    zncc_threshold : float
+        A polished point below it keeps the grid's solution.
+    border : int
+        The prefilter's border (pixels of the deformed image that are not measurements).
+
+    Returns
+    -------
+    dict
+        ``params``, ``zncc``, ``iterations`` (grid-shaped; the trial's and the polish's
+        iterations added), ``solves`` (the points refined again) and ``info`` for ``meta["interpolant"]``.
+    """
+    from dicpipe.correlate.autochoice import misfit_floor
+    from dicpipe.correlate.interp import AUTO_GRID, septic_interpolant
+
+    flat_params = params.reshape(-1, params.shape[-1])
+    params, zncc, iterations = params.copy(), zncc.copy(), iterations.copy()
+    out_params, out_zncc, out_iterations = (a.reshape(-1, a.shape[-1]) if a.ndim == 3 else a.ravel()
+                                            for a in (params, zncc, iterations))
+    index = np.flatnonzero(status.ravel() == Status.OK)
+    info = {"setting": "auto", "grid": AUTO_GRID, "exact": EXACT_INTERPOLATION, "polished": False,
+            "n_sampled": 0, "min_floor_ratio": MIN_FLOOR_RATIO}
+    if not index.size:
+        info["reason"] = f"{AUTO_GRID}: no valid point to test the exact spline on."
+        return {"params": params, "zncc": zncc, "iterations": iterations, "solves": 0, "info": info}
+    x, y = grid_x.ravel()[index], grid_y.ravel()[index]
+    sample = _central_sample(x, y)
+    window = _reach_window(x[sample], y[sample], flat_params[index[sample]], icgn_options.subset_size, deformed.shape)
+    trial_interpolant = septic_interpolant(deformed, window).without_border(border)
+    trial = refine_again(prepared_reference, trial_interpolant, x[sample], y[sample], flat_params[index[sample]],
+                         icgn_options)
+    floor_grid = misfit_floor(reference, x[sample], y[sample], zncc.ravel()[index[sample]],
+                              subset_size=icgn_options.subset_size)
+    kept = (trial[2] == Status.OK) & (trial[1] >= zncc_threshold)
+    trial_zncc = np.where(kept, trial[1], zncc.ravel()[index[sample]])
+    floor_exact = misfit_floor(reference, x[sample], y[sample], trial_zncc, subset_size=icgn_options.subset_size)
+    polish = floor_grid > MIN_FLOOR_RATIO * floor_exact
+    info.update(n_sampled=int(sample.size), misfit_floor_grid=floor_grid, misfit_floor_exact=floor_exact,
+                floor_ratio=floor_grid / floor_exact if floor_exact > 0 else (np.inf if floor_grid > 0 else 1.0))
+    out_iterations[index[sample]] += trial[3].astype(out_iterations.dtype)
+    if not polish:
+        info["reason"] = (f"{AUTO_GRID}: one Gauss-Newton step with the exact septic spline at {sample.size} central "
+                          f"points lowers their misfit floor from {floor_grid:.3g} to {floor_exact:.3g}, less than "
+                          f"{MIN_FLOOR_RATIO:g} times: noise or the images' sampling, not the grid, set the error.")
+        return {"params": params, "zncc": zncc, "iterations": iterations, "solves": int(sample.size), "info": info}
+    rest = np.setdiff1d(np.arange(index.size), sample, assume_unique=True)
+    exact = septic_interpolant(deformed).without_border(border)
+    result = refine_again(prepared_reference, exact, x[rest], y[rest], flat_params[index[rest]], icgn_options)
+    out_iterations[index[rest]] += result[3].astype(out_iterations.dtype)
+    order = np.concatenate([sample, rest])
+    new_params = np.concatenate([trial[0], result[0]])
+    new_zncc = np.concatenate([trial[1], result[1]])
+    good = np.concatenate([kept, (result[2] == Status.OK) & (result[1] >= zncc_threshold)])
+    width = new_params.shape[1]
+    targets = index[order[good]]
+    out_params[targets, :width] = new_params[good]
+    out_zncc[targets] = new_zncc[good]
+    n_kept = int(np.count_nonzero(~good))
+    info.update(polished=True, n_polished=int(np.count_nonzero(good)), n_kept_grid=n_kept,
+                reason=(f"{AUTO_GRID}, then one Gauss-Newton step with the exact septic spline at every valid point: "
+                        f"at {sample.size} central points it lowers the misfit floor from {floor_grid:.3g} to "
+                        f"{floor_exact:.3g} (by at least {MIN_FLOOR_RATIO:g} times), so the grid's interpolation, "
+                        f"not noise, set the error; {n_kept} points whose step failed keep the grid's solution."))
+    return {"params": params, "zncc": zncc, "iterations": iterations, "solves": int(index.size), "info": info}
