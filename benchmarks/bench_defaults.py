@@ -1,7 +1,7 @@
 """The correlator's defaults beside the recipes, on the same pairs (issue 15's figures).
 
 Run: ``python benchmarks/bench_defaults.py [--sections synthetic paper noisy interp strained-filter shape
-border occluder hole sample12 shape-cost real] [--step 10]``.
+border occluder hole sample12 shape-cost interp-cost real] [--step 10]``.
 
 Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
 
@@ -17,7 +17,8 @@ Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
   ``sqrt(2) sigma / sqrt(SSSIG)`` with the true sigma (the bound ``dicpipe score`` reports).
 - ``interp``: the synthetic noise-free pairs with each interpolant (item 3 of the issue:
   does the up-sampled grid's linear step or the spline order limit the default?), with the
-  refinement's seconds.
+  refinement's seconds; ``auto`` (the default since e8f561b) is the grid plus a last step with
+  the exact septic spline where a trial shows that the grid limits (:mod:`dicpipe.correlate.polish`).
 - ``strained-filter``: the 1 % strain pair blurred before correlation, by the same 1 px Gaussian
   on both images and by a kernel strained with the deformed image (1.01 px along x): why the
   prefilter costs under strain.
@@ -36,6 +37,8 @@ Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
   and auto there from an affine 17 px subset (0.30 of the model error).
 - ``shape-cost``: the seconds of ``auto`` against ``affine`` on ``bench_correlate.py``'s speed pair
   (1000 x 1000 translation) and on the analytic translation, subset 31, step 5, alternated, best of 5.
+- ``interp-cost``: the seconds of ``--interpolation auto`` against ``bspline5-up6`` on the speed pair
+  (the trial only) and on the analytic translation (the exact spline's step at every point), step 5.
 - ``real``: external sets in ../shared/realdata (skipped when absent): DIC Challenge 1.0
   Sample 3 (0.3 px shift), Sample 14 (L5), Sample 12 (no truth: the change against the
   defaults), DIC Challenge 2.0 Star 1, Star 3, and the noisy Star 2 (with its noise-floor image) and
@@ -89,6 +92,8 @@ RECIPES = {
     "bspline5-up8": {"interpolation": "bspline5-up8"},
     "bspline5 + prefilter 1": {"interpolation": "bspline5", "prefilter_sigma": 1.0},
     "quadratic + bspline5": {"shape_function": "quadratic", "interpolation": "bspline5"},
+    "bspline5-up6 (the default before e8f561b)": {"interpolation": "bspline5-up6"},
+    "bspline7": {"interpolation": "bspline7"},
 }
 # --shape-function auto's rule before 523b73d: no margin for the test's own noise, no misfit or texture test
 RULE_BEFORE = {"CURVATURE_CONFIDENCE": 0.0, "RESIDUAL_FLOOR_FACTOR": np.inf, "RESIDUAL_CURVATURE_FACTOR": np.inf,
@@ -230,7 +235,7 @@ def section_noisy(args, recipes):
 
 
 def section_interp(args):
-    methods = ["bspline5-up4", "bspline5-up6", "bspline5-up8", "bspline3", "bspline5"]
+    methods = ["auto", "bspline5-up4", "bspline5-up6", "bspline5-up8", "bspline3", "bspline5", "bspline7"]
     reference = analytic_speckle(None)
     rows = []
     for label, (name, params) in list(FIELDS.items())[:3]:
@@ -560,6 +565,39 @@ def section_shape_cost(args, rounds: int = 5):
            "auto's shape stage s (best)"], rows)
 
 
+def section_interp_cost(args, rounds: int = 5):
+    """Seconds of --interpolation auto against bspline5-up6, alternated, best of N, subset 31, step 5.
+
+    The speed pair (its trial step does not take the exact spline: the cost of the decision) and
+    the analytic noise-free translation (it does: the cost of the last step at every point).
+    """
+    speed = simulate_from_options(width=1000, field="translation", field_params={"u": 0.37, "v": -0.21},
+                                  blur_sigma=0.9, seed=1)  # bench_correlate.py --section speed
+    name, params = FIELDS["translation"]
+    pairs = {"speed pair, 1000 px translation": (speed.reference, speed.deformed),
+             "analytic translation, 512 px": (analytic_speckle(None),
+                                              analytic_speckle(make_field(name, params, width=SIZE, height=SIZE)))}
+    rows = []
+    for label, (reference, deformed) in pairs.items():
+        reference, deformed = np.asarray(reference, np.float32), np.asarray(deformed, np.float32)
+        correlate_pair(reference, deformed, CorrelateOptions())  # compiles the kernels
+        seconds = {"bspline5-up6": [], "auto": []}
+        stage = []
+        for _ in range(rounds):
+            for method in seconds:
+                field, elapsed = run(reference, deformed, {"interpolation": method}, subset=31, step=5)
+                seconds[method].append(elapsed)
+                if method == "auto":
+                    stage.append(field.meta["timings"]["interpolation"])
+                    info = field.meta["interpolant"]
+        best = {method: min(values) for method, values in seconds.items()}
+        rows.append([label, int(field.valid.sum()), f"{info['floor_ratio']:.3g}", info["polished"],
+                     best["bspline5-up6"], best["auto"], best["auto"] / best["bspline5-up6"], min(stage)])
+    table(f"--interpolation auto against bspline5-up6, subset 31, step 5 (best of {rounds}, alternated; wall clock)",
+          ["pair", "points", "trial floor ratio", "exact spline taken", "bspline5-up6 s", "auto s", "auto / grid",
+           "auto's stage s (best)"], rows)
+
+
 def _real_pairs():
     """(label, reference path, deformed path, subset, truth(x, y) -> (u, v) or None)."""
     s3 = REALDATA / "dicchallenge1_sample3_translation"
@@ -612,7 +650,8 @@ def section_real(args, recipes):
         return
     recipes = {k: v for k, v in recipes.items() if k in ("defaults", "affine (the default before 523b73d)",
                                                         "prefilter auto", "prefilter 1", "bspline5", "bspline5-up8",
-                                                        "quadratic + bspline5")}
+                                                        "quadratic + bspline5",
+                                                        "bspline5-up6 (the default before e8f561b)", "bspline7")}
     rows = []
     for label, ref_path, def_path, subset, truth in _real_pairs():
         if not (ref_path.is_file() and def_path.is_file()):
@@ -646,7 +685,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sections", nargs="+", default=["synthetic", "paper", "noisy", "interp", "strained-filter",
                                                           "shape", "border", "occluder", "hole", "sample12",
-                                                          "shape-cost", "real"])
+                                                          "shape-cost", "interp-cost", "real"])
     parser.add_argument("--step", type=int, default=10)
     args = parser.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
@@ -665,6 +704,7 @@ def main() -> None:
         "hole": lambda: section_hole(args),
         "sample12": lambda: section_sample12(args),
         "shape-cost": lambda: section_shape_cost(args),
+        "interp-cost": lambda: section_interp_cost(args),
         "real": lambda: section_real(args, RECIPES),
     }
     unknown = sorted(set(args.sections) - set(sections))

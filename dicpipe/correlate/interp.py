@@ -2,15 +2,22 @@
 
 An :class:`Interpolant` is built once per deformed image by :func:`build_interpolant` and
 then sampled at float positions (x = column, y = row, pixel centre (0, 0); see
-docs/conventions.md) with :meth:`Interpolant.sample`. Every method evaluates through
-``cv2.remap`` (OpenCV >= 5 evaluates linear and cubic interpolation at the exact float
+docs/conventions.md) with :meth:`Interpolant.sample`. Every method but ``bspline7`` evaluates
+through ``cv2.remap`` (OpenCV >= 5 evaluates linear and cubic interpolation at the exact float
 position; OpenCV 4.x snapped positions to 1/32 px, which ``tests/unit/test_interp.py``
 would catch).
 
 Methods (``INTERPOLATIONS``; the bias figures come from ``benchmarks/bench_interp_bias.py``,
 see ``docs/extended-dic.md``):
 
-``"bspline5-up6"`` (default), ``"bspline5-up4"``, ``"bspline5-up8"``
+``"auto"`` (default)
+    Builds ``AUTO_GRID`` (``bspline5-up6``); :mod:`dicpipe.correlate.polish` then decides from
+    a trial whether every point takes one more Gauss-Newton step with ``bspline7``.
+``"bspline7"``
+    Exact septic B-spline (:func:`septic_interpolant`): 8 x 8 taps per value summed in float64
+    by a compiled loop (:func:`dicpipe.correlate.icgn_kernels.sample_septic`), about 4-6 times
+    the grid's sampling time; IC-GN bias at most 2.9e-6 px. Memory: 8 bytes per pixel.
+``"bspline5-up6"``, ``"bspline5-up4"``, ``"bspline5-up8"``
     The image is represented by its quintic B-spline (coefficients by
     :func:`bspline_coefficients`, mirror boundary), evaluated once on a grid 6 (4, 8)
     times finer than the pixels; the correlator then samples that grid bilinearly, at

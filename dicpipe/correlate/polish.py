@@ -14,8 +14,10 @@ median of ``(1 - ZNCC)`` times the subset's grey-level variance). Where image no
 aliasing sets the floor, the exact spline leaves it nearly as it was (a factor 1.0-1.5 on
 noisy and camera images, 3.4 on the aliased 1000 px speed pair); where the grid's linear
 step sets it, the floor falls by a factor of 200 or more (the noise-free analytic pairs).
-Only when it falls by at least ``MIN_FLOOR_RATIO`` are all valid points refined again from
-their solution with the exact spline: one step, since the grid's solution is already within
+Only when it falls by at least ``MIN_FLOOR_RATIO`` are the valid points refined again from
+their solution with the exact spline (all but those whose warped subset comes within
+``EDGE_DISTANCE`` px of the image's edge, where the spline's mirror boundary sets the
+error): one step, since the grid's solution is already within
 its 2e-4 px of the exact one (the step is below the convergence tolerance). The septic
 spline's coefficients are computed for the whole image only then; for the sample, over
 the window its subsets reach.
@@ -45,6 +47,12 @@ SAMPLE_POINTS = 256
 # 200-310 on noise-free analytic pairs; docs/defaults.md).
 MIN_FLOOR_RATIO = 10.0
 EXACT_INTERPOLATION = "bspline7"
+# Points whose warped subset comes closer than this to the edge of the deformed image's domain keep
+# the grid: there the mirror boundary of the spline's coefficients (decaying as 0.535^distance for
+# the septic spline, 0.43^distance for the quintic one) sets the error. Measured on a noise-free
+# 300 px translation: subsets 0-2 px from the edge 3.3e-3 px (grid) against 3.5e-3 (septic),
+# 4-6 px 1.47e-4 against 1.45e-4, 8-12 px 1.36e-4 against 1.0e-5.
+EDGE_DISTANCE = 6.0
 
 
 def _quadratic_points(params: np.ndarray) -> np.ndarray:
@@ -85,6 +93,18 @@ def _central_sample(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Indices of the ``SAMPLE_POINTS`` points nearest the centre of ``x, y`` (ties in index order)."""
     distance = (x - np.mean(x)) ** 2 + (y - np.mean(y)) ** 2
     return np.sort(np.argsort(distance, kind="stable")[:SAMPLE_POINTS])
+
+
+def _far_from_edges(x: np.ndarray, y: np.ndarray, params: np.ndarray, subset_size: int, shape: tuple[int, int],
+                    border: int) -> np.ndarray:
+    """Which points' warped subsets (affine part) stay ``EDGE_DISTANCE`` px inside the domain's edges."""
+    half = subset_size // 2
+    reach_x = half * (1.0 + np.abs(params[:, 2]) + np.abs(params[:, 3]))
+    reach_y = half * (1.0 + np.abs(params[:, 4]) + np.abs(params[:, 5]))
+    centre_x, centre_y = x + params[:, 0], y + params[:, 1]
+    low, high_x, high_y = border - 0.5 + EDGE_DISTANCE, shape[1] - 0.5 - border - EDGE_DISTANCE, shape[0] - 0.5 - border - EDGE_DISTANCE
+    return ((centre_x - reach_x >= low) & (centre_x + reach_x <= high_x) & (centre_y - reach_y >= low)
+            & (centre_y + reach_y <= high_y))
 
 
 def _reach_window(x: np.ndarray, y: np.ndarray, params: np.ndarray, subset_size: int,
@@ -159,7 +179,9 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
                           f"points lowers their misfit floor from {floor_grid:.3g} to {floor_exact:.3g}, less than "
                           f"{MIN_FLOOR_RATIO:g} times: noise or the images' sampling, not the grid, set the error.")
         return {"params": params, "zncc": zncc, "iterations": iterations, "solves": int(sample.size), "info": info}
-    rest = np.setdiff1d(np.arange(index.size), sample, assume_unique=True)
+    inside = _far_from_edges(x, y, flat_params[index], icgn_options.subset_size, deformed.shape, border)
+    kept &= inside[sample]
+    rest = np.setdiff1d(np.flatnonzero(inside), sample, assume_unique=True)
     exact = septic_interpolant(deformed).without_border(border)
     result = refine_again(prepared_reference, exact, x[rest], y[rest], flat_params[index[rest]], icgn_options)
     out_iterations[index[rest]] += result[3].astype(out_iterations.dtype)
@@ -171,10 +193,15 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
     targets = index[order[good]]
     out_params[targets, :width] = new_params[good]
     out_zncc[targets] = new_zncc[good]
-    n_kept = int(np.count_nonzero(~good))
-    info.update(polished=True, n_polished=int(np.count_nonzero(good)), n_kept_grid=n_kept,
-                reason=(f"{AUTO_GRID}, then one Gauss-Newton step with the exact septic spline at every valid point: "
-                        f"at {sample.size} central points it lowers the misfit floor from {floor_grid:.3g} to "
-                        f"{floor_exact:.3g} (by at least {MIN_FLOOR_RATIO:g} times), so the grid's interpolation, "
-                        f"not noise, set the error; {n_kept} points whose step failed keep the grid's solution."))
+    n_polished = int(np.count_nonzero(good))
+    n_edge = int(np.count_nonzero(~inside))
+    n_failed = index.size - n_edge - n_polished
+    info.update(polished=True, n_polished=n_polished, n_near_edge_kept_grid=n_edge, n_failed_kept_grid=n_failed,
+                edge_distance_px=EDGE_DISTANCE,
+                reason=(f"{AUTO_GRID}, then one Gauss-Newton step with the exact septic spline: at {sample.size} "
+                        f"central points it lowers the misfit floor from {floor_grid:.3g} to {floor_exact:.3g} (by at "
+                        f"least {MIN_FLOOR_RATIO:g} times), so the grid's interpolation, not noise, set the error. "
+                        f"Taken at {n_polished} of {index.size} valid points; {n_edge} whose warped subset comes "
+                        f"within {EDGE_DISTANCE:g} px of the image's edge and {n_failed} whose step failed keep the "
+                        f"grid's solution."))
     return {"params": params, "zncc": zncc, "iterations": iterations, "solves": int(index.size), "info": info}

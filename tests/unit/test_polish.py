@@ -108,13 +108,15 @@ def test_auto_takes_the_exact_spline_on_a_noise_free_smooth_pair(name):
     info = auto.meta["interpolant"]
     assert auto.meta["options"]["interpolation"] == "auto" and grid.meta["interpolant"] is None
     assert info["polished"] and info["floor_ratio"] > 3 * polish.MIN_FLOOR_RATIO
-    assert info["n_polished"] == int(auto.valid.sum()) and info["n_kept_grid"] == 0
+    near_edge = info["n_near_edge_kept_grid"]
+    assert info["n_polished"] + near_edge == int(auto.valid.sum()) and info["n_failed_kept_grid"] == 0
+    assert 0 < near_edge < 0.3 * auto.valid.sum()
     np.testing.assert_array_equal(auto.valid, grid.valid)
     assert _inner_error(auto, forward) < 2e-5 < 5e-5 < _inner_error(grid, forward)
-    # the step is counted, in the result and in the work done: measured one more iteration at 288
-    # of the 289 points, two at one (its step above the 1e-3 px tolerance)
+    # the step is counted, in the result and in the work done: one more iteration at the points
+    # refined again (measured: two at one point, its step above the 1e-3 px tolerance)
     added = auto.iterations[auto.valid] - grid.iterations[auto.valid]
-    assert added.min() == 1 and np.count_nonzero(added > 1) <= 0.05 * added.size
+    assert np.count_nonzero(added >= 1) >= info["n_polished"] and np.count_nonzero(added > 1) <= 0.05 * added.size
     assert auto.meta["work"]["iterations"] == grid.meta["work"]["iterations"] + int(added.sum())
 
 
