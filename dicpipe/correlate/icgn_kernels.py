@@ -711,10 +711,17 @@ def _septic_weights(t, w):
 @njit(**_OPTIONS)
 def _mirror(i, n):
     """Whole-sample symmetric extension of index ``i`` into ``0 .. n - 1`` (n >= 2)."""
+    if 0 <= i < n:
+        return i
     period = 2 * (n - 1)
-    i = i % period
-    if i < 0:
-        i += period
+    if -period < i < 0:  # one reflection (no integer division: the taps are at most 4 px outside)
+        i = -i
+    elif n <= i < 2 * period:
+        i = period - i if i <= period else i - period
+    else:
+        i = i % period
+        if i < 0:
+            i += period
     return i if i < n else period - i
 
 

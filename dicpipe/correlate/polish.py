@@ -144,7 +144,7 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
     -------
     dict
         ``params``, ``zncc``, ``iterations`` (grid-shaped; the trial's and the polish's
-        iterations added), ``solves`` (the points refined again) and ``info`` for ``meta["interpolant"]``.
+        iterations added) and ``info`` for ``meta["interpolant"]``.
     """
     from dicpipe.correlate.autochoice import misfit_floor
     from dicpipe.correlate.interp import AUTO_GRID, septic_interpolant
@@ -158,17 +158,17 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
             "n_sampled": 0, "min_floor_ratio": MIN_FLOOR_RATIO}
     if not index.size:
         info["reason"] = f"{AUTO_GRID}: no valid point to test the exact spline on."
-        return {"params": params, "zncc": zncc, "iterations": iterations, "solves": 0, "info": info}
+        return {"params": params, "zncc": zncc, "iterations": iterations, "info": info}
     x, y = grid_x.ravel()[index], grid_y.ravel()[index]
     sample = _central_sample(x, y)
     window = _reach_window(x[sample], y[sample], flat_params[index[sample]], icgn_options.subset_size, deformed.shape)
     trial_interpolant = septic_interpolant(deformed, window).without_border(border)
+    # one iteration that always stops: its ZNCC is that of the subset sampled at the grid's solution
     trial = refine_again(prepared_reference, trial_interpolant, x[sample], y[sample], flat_params[index[sample]],
-                         icgn_options)
-    floor_grid = misfit_floor(reference, x[sample], y[sample], zncc.ravel()[index[sample]],
-                              subset_size=icgn_options.subset_size)
-    kept = (trial[2] == Status.OK) & (trial[1] >= zncc_threshold)
-    trial_zncc = np.where(kept, trial[1], zncc.ravel()[index[sample]])
+                         replace(icgn_options, max_iterations=1, tolerance=1.0))
+    grid_zncc = zncc.ravel()[index[sample]]
+    floor_grid = misfit_floor(reference, x[sample], y[sample], grid_zncc, subset_size=icgn_options.subset_size)
+    trial_zncc = np.where(trial[2] == Status.OK, trial[1], grid_zncc)
     floor_exact = misfit_floor(reference, x[sample], y[sample], trial_zncc, subset_size=icgn_options.subset_size)
     polish = floor_grid > MIN_FLOOR_RATIO * floor_exact
     info.update(n_sampled=int(sample.size), misfit_floor_grid=floor_grid, misfit_floor_exact=floor_exact,
@@ -178,23 +178,18 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
         info["reason"] = (f"{AUTO_GRID}: one Gauss-Newton step with the exact septic spline at {sample.size} central "
                           f"points lowers their misfit floor from {floor_grid:.3g} to {floor_exact:.3g}, less than "
                           f"{MIN_FLOOR_RATIO:g} times: noise or the images' sampling, not the grid, set the error.")
-        return {"params": params, "zncc": zncc, "iterations": iterations, "solves": int(sample.size), "info": info}
-    inside = _far_from_edges(x, y, flat_params[index], icgn_options.subset_size, deformed.shape, border)
-    kept &= inside[sample]
-    rest = np.setdiff1d(np.flatnonzero(inside), sample, assume_unique=True)
+        return {"params": params, "zncc": zncc, "iterations": iterations, "info": info}
+    chosen = np.flatnonzero(_far_from_edges(x, y, flat_params[index], icgn_options.subset_size, deformed.shape,
+                                            border))
     exact = septic_interpolant(deformed).without_border(border)
-    result = refine_again(prepared_reference, exact, x[rest], y[rest], flat_params[index[rest]], icgn_options)
-    out_iterations[index[rest]] += result[3].astype(out_iterations.dtype)
-    order = np.concatenate([sample, rest])
-    new_params = np.concatenate([trial[0], result[0]])
-    new_zncc = np.concatenate([trial[1], result[1]])
-    good = np.concatenate([kept, (result[2] == Status.OK) & (result[1] >= zncc_threshold)])
-    width = new_params.shape[1]
-    targets = index[order[good]]
-    out_params[targets, :width] = new_params[good]
-    out_zncc[targets] = new_zncc[good]
+    result = refine_again(prepared_reference, exact, x[chosen], y[chosen], flat_params[index[chosen]], icgn_options)
+    out_iterations[index[chosen]] += result[3].astype(out_iterations.dtype)
+    good = (result[2] == Status.OK) & (result[1] >= zncc_threshold)
+    targets = index[chosen[good]]
+    out_params[targets, :result[0].shape[1]] = result[0][good]
+    out_zncc[targets] = result[1][good]
     n_polished = int(np.count_nonzero(good))
-    n_edge = int(np.count_nonzero(~inside))
+    n_edge = index.size - chosen.size
     n_failed = index.size - n_edge - n_polished
     info.update(polished=True, n_polished=n_polished, n_near_edge_kept_grid=n_edge, n_failed_kept_grid=n_failed,
                 edge_distance_px=EDGE_DISTANCE,
@@ -204,4 +199,4 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
                         f"Taken at {n_polished} of {index.size} valid points; {n_edge} whose warped subset comes "
                         f"within {EDGE_DISTANCE:g} px of the image's edge and {n_failed} whose step failed keep the "
                         f"grid's solution."))
-    return {"params": params, "zncc": zncc, "iterations": iterations, "solves": int(index.size), "info": info}
+    return {"params": params, "zncc": zncc, "iterations": iterations, "info": info}

@@ -113,10 +113,11 @@ def test_auto_takes_the_exact_spline_on_a_noise_free_smooth_pair(name):
     assert 0 < near_edge < 0.3 * auto.valid.sum()
     np.testing.assert_array_equal(auto.valid, grid.valid)
     assert _inner_error(auto, forward) < 2e-5 < 5e-5 < _inner_error(grid, forward)
-    # the step is counted, in the result and in the work done: one more iteration at the points
-    # refined again (measured: two at one point, its step above the 1e-3 px tolerance)
+    # the trial's sampling and the refinement are counted, in the result and in the work done: one
+    # iteration at each of the trial's points, one (at one point two) at each point refined again
     added = auto.iterations[auto.valid] - grid.iterations[auto.valid]
-    assert np.count_nonzero(added >= 1) >= info["n_polished"] and np.count_nonzero(added > 1) <= 0.05 * added.size
+    assert np.count_nonzero(added >= 1) >= info["n_polished"] and added.max() <= 3
+    assert int(added.sum()) <= info["n_sampled"] + info["n_polished"] + 5
     assert auto.meta["work"]["iterations"] == grid.meta["work"]["iterations"] + int(added.sum())
 
 
