@@ -440,8 +440,8 @@ CORRELATE = Registry("correlate", (
                  "automatically."),
     Setting("interpolation", str, "auto", choices=INTERPOLATIONS, metavar="NAME",
             help="Interpolation of the deformed image (Extended DIC): " + ", ".join(INTERPOLATIONS) + ". auto = "
-                 "bspline5-up6, then one step with the exact bspline7 where a trial at 256 points shows that the "
-                 "grid, not noise, limits (docs/defaults.md)."),
+                 "bspline5-up6, then refined again with the exact bspline7 where sampling 256 subsets with it shows "
+                 "that the grid, not noise, limits (docs/defaults.md)."),
     PREFILTER_SIGMA,
     Setting("max_iterations", int, 40, minimum=1, maximum=_MAX_ITERATIONS, metavar="N",
             help=f"Gauss-Newton iteration limit per point (at most {_MAX_ITERATIONS}: iterations are stored as "

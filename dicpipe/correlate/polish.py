@@ -5,22 +5,23 @@ pixels and read bilinearly (``bspline5-up6``, :mod:`dicpipe.correlate.interp`): 
 at most about 2e-4 px of bias. On noise-free, well-sampled images that bias is all the
 error, and the quintic spline itself stops at 4-8e-5 px (docs/defaults.md, "The
 interpolant"). The septic B-spline, evaluated exactly (``bspline7``), reaches 0.7-1.0e-5
-px on the same pairs, but costs about 9 times the grid's sampling.
+px on the same pairs, but its sampling costs 4-6 times the grid's.
 
-:func:`polish_with_exact_spline` therefore measures, on ``SAMPLE_POINTS`` valid points
-near the centre of the valid ones, what one more Gauss-Newton step with the exact septic
-spline does to the misfit floor (:func:`dicpipe.correlate.autochoice.misfit_floor`, the
-median of ``(1 - ZNCC)`` times the subset's grey-level variance). Where image noise or
-aliasing sets the floor, the exact spline leaves it nearly as it was (a factor 1.0-1.5 on
-noisy and camera images, 3.4 on the aliased 1000 px speed pair); where the grid's linear
-step sets it, the floor falls by a factor of 200 or more (the noise-free analytic pairs).
-Only when it falls by at least ``MIN_FLOOR_RATIO`` are the valid points refined again from
-their solution with the exact spline (all but those whose warped subset comes within
-``EDGE_DISTANCE`` px of the image's edge, where the spline's mirror boundary sets the
-error): one step, since the grid's solution is already within
-its 2e-4 px of the exact one (the step is below the convergence tolerance). The septic
-spline's coefficients are computed for the whole image only then; for the sample, over
-the window its subsets reach.
+:func:`polish_with_exact_spline` therefore samples, at ``SAMPLE_POINTS`` valid points near
+the centre of the valid ones, the warped subsets of the grid's solution with the exact
+septic spline instead of the grid (one iteration of :func:`dicpipe.correlate.icgn.refine_points`
+that always stops: its ZNCC is that of the sampled subset), and compares the two misfit
+floors (:func:`dicpipe.correlate.autochoice.misfit_floor`, the median of ``(1 - ZNCC)``
+times the subset's grey-level variance). Where image noise or aliasing sets the floor, the
+exact spline leaves it nearly as it was (a factor 0.96-3.4 on every noisy, camera or aliased
+image measured); where the grid's linear step sets it, the floor falls 66-114 times (the
+noise-free analytic pairs). Only when it falls at least ``MIN_FLOOR_RATIO`` times are the
+valid points refined again from their solution with the exact spline (all but those whose
+warped subset comes within ``EDGE_DISTANCE`` px of the image's edge, where the spline's
+mirror boundary sets the error): one iteration mostly, since the grid's solution is already
+within its 2e-4 px of the exact one (the step is below the convergence tolerance). The
+septic spline's coefficients are computed for the whole image only then; for the sample,
+over the window its subsets reach.
 
 References
 ----------
@@ -42,9 +43,9 @@ from dicpipe.fields import Status
 
 # Points of the trial step, the valid points nearest the centre of the valid ones.
 SAMPLE_POINTS = 256
-# The exact spline is used everywhere when it lowers the trial points' misfit floor by at least
-# this factor (measured: 1.0-1.5 on noisy and camera images, 3.4 on the aliased speed pair,
-# 200-310 on noise-free analytic pairs; docs/defaults.md).
+# The exact spline is used when it lowers the trial points' misfit floor at least this many times
+# (measured: 0.96-3.4 on noisy, camera and aliased images, 66-114 on noise-free analytic pairs;
+# docs/defaults.md).
 MIN_FLOOR_RATIO = 10.0
 EXACT_INTERPOLATION = "bspline7"
 # Points whose warped subset comes closer than this to the edge of the deformed image's domain keep
@@ -175,9 +176,10 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
                 floor_ratio=floor_grid / floor_exact if floor_exact > 0 else (np.inf if floor_grid > 0 else 1.0))
     out_iterations[index[sample]] += trial[3].astype(out_iterations.dtype)
     if not polish:
-        info["reason"] = (f"{AUTO_GRID}: one Gauss-Newton step with the exact septic spline at {sample.size} central "
-                          f"points lowers their misfit floor from {floor_grid:.3g} to {floor_exact:.3g}, less than "
-                          f"{MIN_FLOOR_RATIO:g} times: noise or the images' sampling, not the grid, set the error.")
+        info["reason"] = (f"{AUTO_GRID}: at {sample.size} central points, their subsets sampled at the grid's solution "
+                          f"with the exact septic spline instead of the grid have a misfit floor of {floor_exact:.3g} "
+                          f"against {floor_grid:.3g}, less than {MIN_FLOOR_RATIO:g} times lower: noise or the images' "
+                          f"sampling, not the grid, set the error.")
         return {"params": params, "zncc": zncc, "iterations": iterations, "info": info}
     chosen = np.flatnonzero(_far_from_edges(x, y, flat_params[index], icgn_options.subset_size, deformed.shape,
                                             border))
@@ -193,9 +195,10 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
     n_failed = index.size - n_edge - n_polished
     info.update(polished=True, n_polished=n_polished, n_near_edge_kept_grid=n_edge, n_failed_kept_grid=n_failed,
                 edge_distance_px=EDGE_DISTANCE,
-                reason=(f"{AUTO_GRID}, then one Gauss-Newton step with the exact septic spline: at {sample.size} "
-                        f"central points it lowers the misfit floor from {floor_grid:.3g} to {floor_exact:.3g} (by at "
-                        f"least {MIN_FLOOR_RATIO:g} times), so the grid's interpolation, not noise, set the error. "
+                reason=(f"{AUTO_GRID}, then Gauss-Newton from its solution with the exact septic spline: at "
+                        f"{sample.size} central points, sampling the subsets with it instead of the grid lowers the "
+                        f"misfit floor from {floor_grid:.3g} to {floor_exact:.3g} (at least {MIN_FLOOR_RATIO:g} times), "
+                        f"so the grid's interpolation, not noise, set the error. "
                         f"Taken at {n_polished} of {index.size} valid points; {n_edge} whose warped subset comes "
                         f"within {EDGE_DISTANCE:g} px of the image's edge and {n_failed} whose step failed keep the "
                         f"grid's solution."))
