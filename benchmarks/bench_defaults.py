@@ -94,6 +94,7 @@ RECIPES = {
     "quadratic + bspline5": {"shape_function": "quadratic", "interpolation": "bspline5"},
     "bspline5-up6 (the default before e8f561b)": {"interpolation": "bspline5-up6"},
     "bspline7": {"interpolation": "bspline7"},
+    "prefilter 0 (the default before --prefilter-sigma auto)": {"prefilter_sigma": 0.0},
 }
 # --shape-function auto's rule before 523b73d: no margin for the test's own noise, no misfit or texture test
 RULE_BEFORE = {"CURVATURE_CONFIDENCE": 0.0, "RESIDUAL_FLOOR_FACTOR": np.inf, "RESIDUAL_CURVATURE_FACTOR": np.inf,
@@ -651,7 +652,8 @@ def section_real(args, recipes):
     recipes = {k: v for k, v in recipes.items() if k in ("defaults", "affine (the default before 523b73d)",
                                                         "prefilter auto", "prefilter 1", "bspline5", "bspline5-up8",
                                                         "quadratic + bspline5",
-                                                        "bspline5-up6 (the default before e8f561b)", "bspline7")}
+                                                        "bspline5-up6 (the default before e8f561b)", "bspline7",
+                                                        "prefilter 0 (the default before --prefilter-sigma auto)")}
     rows = []
     for label, ref_path, def_path, subset, truth in _real_pairs():
         if not (ref_path.is_file() and def_path.is_file()):

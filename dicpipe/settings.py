@@ -410,7 +410,7 @@ TOLERANCE = Setting(
          f"DISTRESS paper's criteria. Default: {DEFAULT_TOLERANCE:g} px.")
 
 PREFILTER_SIGMA = Setting(
-    "prefilter_sigma", float, 0.0, unit="px", minimum=0.0, maximum=100.0, metavar="PX|auto",
+    "prefilter_sigma", float, "auto", unit="px", minimum=0.0, maximum=100.0, metavar="PX|auto",
     parse=_parse_prefilter, validate=_check_prefilter,
     help="Gaussian prefilter of both images, px; 0 = off; auto = 1 px where the reference is aliased (its "
          "spectrum near Nyquist, docs/defaults.md), else off.")

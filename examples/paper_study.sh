@@ -6,8 +6,10 @@
 # Image sets: the paper's presets (cantilever, r_a = r_d = 0.01) at 500, 1000 and 2000 px.
 # Subset sizes 21 to 101 in steps of 10. Variants:
 #   basic           Basic DIC (integer ZNCC search + quadratic peak fit)
-#   extended        Extended DIC with dicpipe's defaults (quintic B-spline up-sampled 6x, tolerance 1e-3 px) and
-#                   the paper's first-order subsets (--shape-function affine, as every variant but extended-quadratic)
+#   extended        Extended DIC with dicpipe's defaults when the study was made (quintic B-spline up-sampled 6x,
+#                   tolerance 1e-3 px, no prefilter: named by every variant, --interpolation bspline5-up6
+#                   --prefilter-sigma 0) and the paper's first-order subsets (--shape-function affine, as every
+#                   variant but extended-quadratic)
 #   extended-cubic  Extended DIC with plain cv2.remap cubic (--interpolation cubic)
 #   extended-paper  Extended DIC as the paper: bicubic spline (--interpolation bspline3), --tolerance paper
 #   extended-dense  Extended DIC with the defaults on a dense grid (step 2 px at 500 px, 4 px at 1000 px),
@@ -121,18 +123,21 @@ sizes_for() {
 radius_for() { echo $(($1 / 100 + 3)); }
 
 options_for() {
+    # every variant names the interpolation and the prefilter it was measured with (the defaults before
+    # --interpolation auto and --prefilter-sigma auto), so that the committed figures stay reproducible
+    pinned="--interpolation bspline5-up6 --prefilter-sigma 0"
     case "$1" in
-        basic) echo "--method basic" ;;
-        extended) echo "--method extended --shape-function affine" ;;
-        extended-cubic) echo "--method extended --interpolation cubic --shape-function affine" ;;
-        extended-paper) echo "--method extended --interpolation bspline3 --tolerance paper --shape-function affine" ;;
-        extended-dense|extended-small) echo "--method extended --shape-function affine" ;;
-        extended-bspline3) echo "--method extended --interpolation bspline3 --shape-function affine" ;;
-        basic-8bit) echo "--method basic" ;;
-        extended-8bit) echo "--method extended --shape-function affine" ;;
-        extended-quadratic) echo "--method extended --shape-function quadratic" ;;
-        extended-prefilter) echo "--method extended --prefilter-sigma 1 --shape-function affine" ;;
-        extended-corrected) echo "--method extended --prefilter-sigma 1 --curvature-correction --shape-function affine" ;;
+        basic) echo "--method basic --prefilter-sigma 0" ;;
+        extended) echo "--method extended --shape-function affine $pinned" ;;
+        extended-cubic) echo "--method extended --interpolation cubic --shape-function affine --prefilter-sigma 0" ;;
+        extended-paper) echo "--method extended --interpolation bspline3 --tolerance paper --shape-function affine --prefilter-sigma 0" ;;
+        extended-dense|extended-small) echo "--method extended --shape-function affine $pinned" ;;
+        extended-bspline3) echo "--method extended --interpolation bspline3 --shape-function affine --prefilter-sigma 0" ;;
+        basic-8bit) echo "--method basic --prefilter-sigma 0" ;;
+        extended-8bit) echo "--method extended --shape-function affine $pinned" ;;
+        extended-quadratic) echo "--method extended --shape-function quadratic $pinned" ;;
+        extended-prefilter) echo "--method extended --prefilter-sigma 1 --shape-function affine --interpolation bspline5-up6" ;;
+        extended-corrected) echo "--method extended --prefilter-sigma 1 --curvature-correction --shape-function affine --interpolation bspline5-up6" ;;
     esac
 }
 

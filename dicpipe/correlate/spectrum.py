@@ -52,17 +52,25 @@ def nyquist_measures(image: np.ndarray, *, band_start: float = NYQUIST_BAND_STAR
     data = data - data.mean()
     height, width = data.shape
     window = np.outer(np.hanning(height), np.hanning(width))
-    power = np.abs(np.fft.fft2(data * window)) ** 2
+    # the half spectrum of the real image (half the work of the full one): every column but the
+    # zero one (and, for an even width, the Nyquist one) stands for itself and its mirror image
+    half = np.fft.rfft2(data * window)
+    weight = np.full(half.shape[1], 2.0)
+    weight[0] = 1.0
+    if width % 2 == 0:
+        weight[-1] = 1.0
+    power = (half.real ** 2 + half.imag ** 2) * weight
     total = float(power.sum())
     if total <= 0:
         return {"fraction": 0.0, "flatness": 0.0}
     fy = np.abs(np.fft.fftfreq(height))[:, None]
-    fx = np.abs(np.fft.fftfreq(width))[None, :]
+    fx = np.fft.rfftfreq(width)[None, :]
     radius = np.maximum(fx, fy)
     band = radius >= band_start
     middle = (radius >= 0.2) & (radius < 0.3)
-    middle_power = float(power[middle].mean()) if middle.any() else 0.0
-    flatness = float(power[band].mean() / middle_power) if middle_power > 0 and band.any() else 0.0
+    counts = np.broadcast_to(weight, power.shape)  # the full spectrum's bins each half-spectrum bin stands for
+    middle_power = float(power[middle].sum() / counts[middle].sum()) if middle.any() else 0.0
+    flatness = float(power[band].sum() / counts[band].sum() / middle_power) if middle_power > 0 and band.any() else 0.0
     return {"fraction": float(power[band].sum() / total), "flatness": flatness}
 
 

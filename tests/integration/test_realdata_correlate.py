@@ -135,31 +135,43 @@ def test_opencorr_boolean_tension_45_percent(realdata):
         np.testing.assert_allclose(field.gradients[name][field.valid], value, rtol=0, atol=0.008)
 
 
-def test_openpiv_particle_pair_needs_lower_thresholds(realdata):
+def test_openpiv_particle_pair_needs_lower_thresholds_or_the_prefilter(realdata):
     """Particle images (PIV) correlate less than speckle: flagged by default, measured when asked.
 
-    SOURCE.md: about 5 px of flow (u -0.15, v +5.3 px). Measured (step 10, 1632 measurable):
-    the defaults give no valid point (the search's integer ZNCC peaks are below 0.8; the seeds'
-    whole-image peaks 0.40-0.56 over 4 seeding rounds; the warning names the best); with --zncc-threshold 0.4 --seed-zncc-threshold 0.5 the 93 px seed window
-    has a unique peak (0.46 against 0.08 elsewhere), its IC-GN ZNCC is 0.56, the seed-centred
-    search takes over and 1575 points are valid (median u -0.14, v 5.21 px; median ZNCC 0.64).
+    SOURCE.md: about 5 px of flow (u -0.15, v +5.3 px). Measured (step 10, 1632 measurable), the
+    images unfiltered (--prefilter-sigma 0): no valid point with the thresholds' defaults (the
+    search's integer ZNCC peaks are below 0.8; the seeds' whole-image peaks 0.40-0.56 over 4
+    seeding rounds; the warning names the best); with --zncc-threshold 0.4 --seed-zncc-threshold 0.5
+    the 93 px seed window has a unique peak (0.46 against 0.08 elsewhere), its IC-GN ZNCC is 0.56,
+    the seed-centred search takes over and 1575 points are valid (median u -0.14, v 5.21 px; median
+    ZNCC 0.64). With the defaults, --prefilter-sigma auto finds the particle images aliased (12.9 %
+    of the energy near Nyquist) and blurs them by 1 px: 122 points then pass ZNCC 0.8 (median 0.84),
+    at a median of (-0.0002, 0.0014) px from the unfiltered lower-threshold run at the same points
+    (RMS 0.25 px: the particles' own scatter).
     """
     folder = realdata / "openpiv_exp1_pair"
     reference = read_image(folder / "exp1_001_a.bmp").data
     deformed = read_image(folder / "exp1_001_b.bmp").data
     with pytest.warns(UserWarning, match=r"best seed.s whole-image peak reached ZNCC 0\.[3-6]"):
-        flagged = correlate_pair(reference, deformed, CorrelateOptions(step=10))
+        flagged = correlate_pair(reference, deformed, CorrelateOptions(step=10, prefilter_sigma=0))
     assert not flagged.valid.any() and np.isnan(flagged.u).all()
     field = correlate_pair(reference, deformed,
-                           CorrelateOptions(step=10, zncc_threshold=0.4, seed_zncc_threshold=0.5))
+                           CorrelateOptions(step=10, zncc_threshold=0.4, seed_zncc_threshold=0.5, prefilter_sigma=0))
     assert field.meta["initial_guess_strategy"] == "seeded" and field.meta["seed"]["centred_search"]
     seed = field.meta["seed"]["tries"][0]
     assert seed["status"] == "OK" and seed["zncc"] - seed["second_zncc"] > 0.3
     assert field.valid.sum() > 0.9 * field.meta["n_measurable"]
     np.testing.assert_allclose([np.nanmedian(field.u), np.nanmedian(field.v)], [-0.14, 5.21], rtol=0, atol=0.1)
+    defaults = correlate_pair(reference, deformed, CorrelateOptions(step=10))
+    assert defaults.meta["prefilter"]["sigma"] == 1.0 and defaults.meta["prefilter"]["aliased"] is True
+    chosen = defaults.valid
+    assert 60 < chosen.sum() < 0.2 * defaults.meta["n_measurable"] and np.all(field.valid[chosen])
+    assert np.median(defaults.zncc[chosen]) > 0.8
+    np.testing.assert_allclose([np.median(defaults.u[chosen] - field.u[chosen]),
+                                np.median(defaults.v[chosen] - field.v[chosen])], [0, 0], rtol=0, atol=0.01)
     # a seed below --seed-zncc-threshold is not accepted, however the field threshold is set
     with pytest.warns(UserWarning, match="No point could be measured"):
-        strict = correlate_pair(reference, deformed, CorrelateOptions(step=10, zncc_threshold=0.4,
+        strict = correlate_pair(reference, deformed, CorrelateOptions(step=10, zncc_threshold=0.4, prefilter_sigma=0,
                                                                      initial_guess="seeded", seed_zncc_threshold=0.7))
     assert all(entry["status"] != "OK" for entry in strict.meta["seed"]["tries"])
 
