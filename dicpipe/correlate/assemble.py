@@ -53,7 +53,7 @@ def _warn_nothing_measured(state: GuessState) -> None:
 
 
 def _count_iterations(state: GuessState, iterations: np.ndarray) -> None:
-    """A later stage's per-point ``iterations`` (the earlier ones included) into ``state``, the added ones into ``work``.
+    """A later stage's per-point ``iterations`` (earlier ones included) into ``state``, the added ones into ``work``.
 
     (``work["point_solves"]`` counts the guess strategies' solves only.)
     """

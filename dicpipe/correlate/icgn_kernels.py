@@ -766,4 +766,5 @@ def sample_septic(coefficients, col0, row0, map_x, map_y, out):
         wx = np.empty(8)
         wy = np.empty(8)
         for s in range(samples):
-            out[p, s] = _septic_value(coefficients, col0, row0, np.float64(map_x[p, s]), np.float64(map_y[p, s]), wx, wy)
+            x, y = np.float64(map_x[p, s]), np.float64(map_y[p, s])
+            out[p, s] = _septic_value(coefficients, col0, row0, x, y, wx, wy)

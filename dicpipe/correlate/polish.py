@@ -103,8 +103,9 @@ def _far_from_edges(x: np.ndarray, y: np.ndarray, params: np.ndarray, subset_siz
     reach_x = half * (1.0 + np.abs(params[:, 2]) + np.abs(params[:, 3]))
     reach_y = half * (1.0 + np.abs(params[:, 4]) + np.abs(params[:, 5]))
     centre_x, centre_y = x + params[:, 0], y + params[:, 1]
-    low, high_x, high_y = border - 0.5 + EDGE_DISTANCE, shape[1] - 0.5 - border - EDGE_DISTANCE, shape[0] - 0.5 - border - EDGE_DISTANCE
-    return ((centre_x - reach_x >= low) & (centre_x + reach_x <= high_x) & (centre_y - reach_y >= low)
+    margin = border - 0.5 + EDGE_DISTANCE  # from the pixel centres 0 and n - 1
+    high_x, high_y = shape[1] - 1 - margin, shape[0] - 1 - margin
+    return ((centre_x - reach_x >= margin) & (centre_x + reach_x <= high_x) & (centre_y - reach_y >= margin)
             & (centre_y + reach_y <= high_y))
 
 
@@ -117,8 +118,9 @@ def _reach_window(x: np.ndarray, y: np.ndarray, params: np.ndarray, subset_size:
     stretch = 1.0 + float(np.max(np.abs(params[:, 2:6]))) * 2.0
     reach = int(np.ceil(half * stretch)) + SEPTIC_WINDOW_MARGIN + 4
     centre_x, centre_y = x + params[:, 0], y + params[:, 1]
-    return (int(np.floor(centre_x.min())) - reach, int(np.floor(centre_y.min())) - reach,
-            min(shape[1], int(np.ceil(centre_x.max())) + reach + 1), min(shape[0], int(np.ceil(centre_y.max())) + reach + 1))
+    x0, y0 = int(np.floor(centre_x.min())) - reach, int(np.floor(centre_y.min())) - reach
+    x1, y1 = int(np.ceil(centre_x.max())) + reach + 1, int(np.ceil(centre_y.max())) + reach + 1
+    return (x0, y0, min(shape[1], x1), min(shape[0], y1))
 
 
 def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed: np.ndarray,
@@ -197,7 +199,8 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
                 edge_distance_px=EDGE_DISTANCE,
                 reason=(f"{AUTO_GRID}, then Gauss-Newton from its solution with the exact septic spline: at "
                         f"{sample.size} central points, sampling the subsets with it instead of the grid lowers the "
-                        f"misfit floor from {floor_grid:.3g} to {floor_exact:.3g} (at least {MIN_FLOOR_RATIO:g} times), "
+                        f"misfit floor from {floor_grid:.3g} to {floor_exact:.3g} (at least {MIN_FLOOR_RATIO:g} "
+                        f"times), "
                         f"so the grid's interpolation, not noise, set the error. "
                         f"Taken at {n_polished} of {index.size} valid points; {n_edge} whose warped subset comes "
                         f"within {EDGE_DISTANCE:g} px of the image's edge and {n_failed} whose step failed keep the "
