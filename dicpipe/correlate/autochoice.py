@@ -238,20 +238,39 @@ def residual_explained(reference: np.ndarray, gradient_images, x: np.ndarray, y:
     return misfit <= allowed
 
 
-def misfit_floor(reference: np.ndarray, x: np.ndarray, y: np.ndarray, zncc: np.ndarray, *, subset_size: int) -> float:
+def misfit_floor(reference: np.ndarray, x: np.ndarray, y: np.ndarray, zncc: np.ndarray, *, subset_size: int,
+                 variance: np.ndarray | None = None) -> float:
     """The median over the points of ``(1 - ZNCC) * subset grey variance`` (grey levels squared).
 
     With noise of std sigma in both images ``1 - ZNCC`` is about ``sigma^2 / variance`` for a
     subset that the warp matches, so this is the noise the correlation itself sees (the
     image noise estimate is an upper one on fine speckle), plus the interpolation's floor.
+    ``variance``: the reference subsets' grey-level variances at the points, when the caller
+    has them (:func:`subset_variance`); otherwise they are computed here.
+    """
+    if not np.size(x):
+        return 0.0
+    if variance is None:
+        variance = subset_variance(reference, x, y, subset_size=subset_size)
+    return float(np.median((1.0 - np.asarray(zncc, np.float64)) * variance))
+
+
+def subset_variance(reference: np.ndarray, x: np.ndarray, y: np.ndarray, *, subset_size: int,
+                    crop: bool = False) -> np.ndarray:
+    """Grey-level variance of the reference subsets centred on the (rounded) points.
+
+    With ``crop``, from the integral images of the points' bounding box only (for a few points
+    of a large image; the sums then start elsewhere, so the last bits can differ).
     """
     from dicpipe.correlate.zncc import subset_std
 
-    if not np.size(x):
-        return 0.0
     cols, rows = np.rint(x).astype(np.int64), np.rint(y).astype(np.int64)
-    variance = subset_std(reference, cols, rows, subset_size) ** 2
-    return float(np.median((1.0 - np.asarray(zncc, np.float64)) * variance))
+    if crop:
+        half = subset_size // 2
+        x0, y0 = int(cols.min()) - half, int(rows.min()) - half
+        reference = reference[y0:int(rows.max()) + half + 1, x0:int(cols.max()) + half + 1]
+        cols, rows = cols - x0, rows - y0
+    return subset_std(reference, cols, rows, subset_size) ** 2
 
 
 def _explained_candidates(test: dict, index: np.ndarray, prepared_reference, reference: np.ndarray,

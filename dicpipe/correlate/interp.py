@@ -341,9 +341,10 @@ _BSPLINE_AT_INTEGERS = {3: (1.0 / 6.0, 4.0 / 6.0, 1.0 / 6.0),
                         5: (1.0 / 120.0, 26.0 / 120.0, 66.0 / 120.0, 26.0 / 120.0, 1.0 / 120.0),
                         7: tuple(v / 5040.0 for v in (1.0, 120.0, 1191.0, 2416.0, 1191.0, 120.0, 1.0))}
 # Half-length of the inverse filter kept: its taps decay as |z1|^k (z1 = sqrt(3) - 2 for the
-# cubic, -0.4306 for the quintic spline), so the first tap left out is below 1e-17 of the
-# centre one for double precision and below 1e-10 (float32 resolves 6e-8) for coefficients
-# that are stored as float32 (``single``).
+# cubic, -0.4306 for the quintic, -0.5353 for the septic spline), so the first tap left out is
+# below 1e-17 of the centre one for double precision and below 1e-10 (float32 resolves 6e-8)
+# for coefficients that are stored as float32 (``single``; the septic spline's are float64, but
+# to 4e-12 only).
 _INVERSE_HALF_LENGTH = {(3, False): 30, (5, False): 48, (7, False): 72, (3, True): 18, (5, True): 28, (7, True): 42}
 
 
@@ -356,7 +357,8 @@ def _pole(w: float) -> float:
 
 # The poles of the direct B-spline filter inside the unit circle (Unser 1999, table II): with
 # w = z + 1/z, the sampled cubic spline z + 4 + 1/z vanishes at w = -4, the quintic one
-# z^2 + 26 z + 66 + 26/z + 1/z^2 at w^2 + 26 w + 64 = 0.
+# z^2 + 26 z + 66 + 26/z + 1/z^2 at w^2 + 26 w + 64 = 0, the septic one at
+# w^3 + 120 w^2 + 1188 w + 2176 = 0 (its three poles, to double precision, from the same table).
 _POLES = {3: (_pole(-4.0),), 5: (_pole(-13.0 + math.sqrt(105.0)), _pole(-13.0 - math.sqrt(105.0))),
           7: (-0.5352804307964382, -0.12255461519232669, -0.009148694809608277)}
 
@@ -469,10 +471,11 @@ def septic_interpolant(image: np.ndarray, window: tuple[int, int, int, int] | No
     image : ndarray, 2-D
     window : (x0, y0, x1, y1), optional
         Columns ``x0 .. x1 - 1`` and rows ``y0 .. y1 - 1``: the coefficients are computed
-        over this window only (mirror-extended at its edges), so samples are exact to float64
-        rounding where the window extends at least ``SEPTIC_WINDOW_MARGIN`` px beyond them
-        (the coefficients' dependence on a pixel decays as 0.535^distance) and at the image's
-        own edges. The domain (``x_range``, ``y_range``) stays the whole image's.
+        over this window only (mirror-extended at its edges), so samples agree with the whole
+        image's spline to about 2e-9 of the grey levels' range where the window extends at least
+        ``SEPTIC_WINDOW_MARGIN`` px beyond their taps (the coefficients' dependence on a pixel
+        decays as 0.535^distance), and exactly at the image's own edges. The domain
+        (``x_range``, ``y_range``) stays the whole image's.
 
     Returns
     -------

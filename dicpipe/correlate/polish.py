@@ -149,7 +149,7 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
         ``params``, ``zncc``, ``iterations`` (grid-shaped; the trial's and the polish's
         iterations added) and ``info`` for ``meta["interpolant"]``.
     """
-    from dicpipe.correlate.autochoice import misfit_floor
+    from dicpipe.correlate.autochoice import misfit_floor, subset_variance
     from dicpipe.correlate.interp import AUTO_GRID, septic_interpolant
 
     flat_params = params.reshape(-1, params.shape[-1])
@@ -170,9 +170,11 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
     trial = refine_again(prepared_reference, trial_interpolant, x[sample], y[sample], flat_params[index[sample]],
                          replace(icgn_options, max_iterations=1, tolerance=1.0))
     grid_zncc = zncc.ravel()[index[sample]]
-    floor_grid = misfit_floor(reference, x[sample], y[sample], grid_zncc, subset_size=icgn_options.subset_size)
     trial_zncc = np.where(trial[2] == Status.OK, trial[1], grid_zncc)
-    floor_exact = misfit_floor(reference, x[sample], y[sample], trial_zncc, subset_size=icgn_options.subset_size)
+    size = icgn_options.subset_size
+    variance = subset_variance(reference, x[sample], y[sample], subset_size=size, crop=True)
+    floor_grid = misfit_floor(reference, x[sample], y[sample], grid_zncc, subset_size=size, variance=variance)
+    floor_exact = misfit_floor(reference, x[sample], y[sample], trial_zncc, subset_size=size, variance=variance)
     polish = floor_grid > MIN_FLOOR_RATIO * floor_exact
     info.update(n_sampled=int(sample.size), misfit_floor_grid=floor_grid, misfit_floor_exact=floor_exact,
                 floor_ratio=floor_grid / floor_exact if floor_exact > 0 else (np.inf if floor_grid > 0 else 1.0))
