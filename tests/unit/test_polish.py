@@ -134,3 +134,29 @@ def test_auto_keeps_the_grid_where_noise_sets_the_error(name):
     np.testing.assert_array_equal(auto.u, grid.u)
     np.testing.assert_array_equal(auto.v, grid.v)
     assert "not the grid" in info["reason"]
+
+
+def test_the_command_line_records_the_choice_and_the_exact_spline_halves_the_error(tmp_path):
+    # measured 2026-12-18: simulate 200 px, discs blurred 1.5 px, 16-bit, noise-free, a translation;
+    # the trial's floor falls 21.7 times; e2e mean 1.85e-4 px with bspline5-up6, 7.2e-5 with auto
+    import json
+
+    from dicpipe.io.fieldfiles import load_result
+    from tests._cli import invoke
+
+    pair = tmp_path / "pair"
+    res = invoke("simulate", "-o", pair, "--size", "200", "--field", "translation", "--param", "u=0.37",
+                 "--param", "v=-0.21", "--blur-sigma", "1.5", "--seed", "2", "--quiet")
+    assert res.exit_code == 0, res.output
+    errors = {}
+    for name, extra in (("auto", []), ("grid", ["--interpolation", "bspline5-up6"])):
+        result = tmp_path / f"{name}.npz"
+        res = invoke("correlate", pair / "reference.tif", pair / "deformed.tif", "-o", result, "--step", "10",
+                     "--quiet", *extra)
+        assert res.exit_code == 0, res.output
+        res = invoke("score", result, "--truth", pair / "truth.json", "--json", "--quiet")
+        errors[name] = json.loads(res.output)["displacement"]["e2e"]["mean"]
+    info = load_result(tmp_path / "auto.npz").meta["interpolant"]
+    assert info["polished"] and info["floor_ratio"] > 15 and "not noise" in info["reason"]
+    assert load_result(tmp_path / "grid.npz").meta["interpolant"] is None
+    assert errors["auto"] < 0.5 * errors["grid"] and errors["auto"] < 1e-4
