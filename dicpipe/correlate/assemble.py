@@ -80,9 +80,8 @@ def _choose_shape_per_point(state: GuessState, valid: np.ndarray) -> None:
                                   icgn_options=solver.icgn_options, zncc_threshold=state.options.zncc_threshold,
                                   noise_sigma=prefilter.get("image_noise_sigma"), prefilter_sigma=prefilter["sigma"])
     state.params, state.zncc = chosen["params"], chosen["zncc"]
-    info = chosen["info"]
     _count_iterations(state, chosen["iterations"])
-    state.info["shape_function"] = info
+    state.info["shape_function"] = chosen["info"]
     state.timings["shape_function"] = time.perf_counter() - tick
 
 
