@@ -98,7 +98,8 @@ def _polish_interpolation(state: GuessState) -> None:
     polished = polish_with_exact_spline(solver.prepared if solver.prepared is not None else solver.reference,
                                         state.reference, state.deformed, state.grid.x, state.grid.y, state.params,
                                         state.zncc, state.status, state.iterations, icgn_options=solver.icgn_options,
-                                        zncc_threshold=state.options.zncc_threshold, border=state.border)
+                                        zncc_threshold=state.options.zncc_threshold, border=state.border,
+                                        grid=solver.interpolant.method)
     state.params, state.zncc = polished["params"], polished["zncc"]
     _count_iterations(state, polished["iterations"])
     state.info["interpolant"] = polished["info"]

@@ -11,8 +11,9 @@ Methods (``INTERPOLATIONS``; the bias figures come from ``benchmarks/bench_inter
 see ``docs/extended-dic.md``):
 
 ``"auto"`` (default)
-    Builds ``AUTO_GRID`` (``bspline5-up6``); :mod:`dicpipe.correlate.polish` then decides from
-    a trial whether every point takes one more Gauss-Newton step with ``bspline7``.
+    Builds ``AUTO_GRID`` (``bspline5-up6``), or ``AUTO_LARGE`` (``bspline5``) for an image
+    beyond that grid's size limit; :mod:`dicpipe.correlate.polish` then decides from a trial
+    whether every point takes one more Gauss-Newton step with ``bspline7``.
 ``"bspline7"``
     Exact septic B-spline (:func:`septic_interpolant`): 8 x 8 taps per value summed in float64
     by a compiled loop (:func:`dicpipe.correlate.icgn_kernels.sample_septic`), about 4-6 times
@@ -68,6 +69,9 @@ DEFAULT_INTERPOLATION = CORRELATE.default("interpolation")  # declared in dicpip
 # What "auto" samples while Gauss-Newton iterates (dicpipe.correlate.polish may add a last step
 # with the exact septic spline).
 AUTO_GRID = "bspline5-up6"
+# ... and for an image too large for that grid (wider than about 5457 px): the exact quintic spline
+# that the grid samples.
+AUTO_LARGE = "bspline5"
 
 
 # cv2.remap refuses maps with a side of SHRT_MAX (32767) or more; tile below that.
@@ -437,6 +441,8 @@ def build_interpolant(image: np.ndarray, method: str = DEFAULT_INTERPOLATION) ->
         raise ParameterError(msg)
     array = check_image_array(image, "image to interpolate", min_side=4)
     shape = (int(array.shape[0]), int(array.shape[1]))
+    if method == "auto":  # the grid; dicpipe.correlate.polish decides on the exact spline's last step
+        method = AUTO_GRID if _fits_remap(shape, AUTO_GRID) else AUTO_LARGE
     if method in ("linear", "cubic"):
         return Interpolant(method, shape, np.ascontiguousarray(array, dtype=np.float32))
     if method == "bspline7":
@@ -445,12 +451,10 @@ def build_interpolant(image: np.ndarray, method: str = DEFAULT_INTERPOLATION) ->
         order = 3 if method == "bspline3" else 5
         coefficients = bspline_coefficients(array, order=order, single=True).astype(np.float32)
         return Interpolant(method, shape, coefficients)
-    if method == "auto":  # the grid; dicpipe.correlate.polish decides on the exact spline's last step
-        method = AUTO_GRID
     factor = int(method.removeprefix("bspline5-up"))
     margin = _UPSAMPLE_MARGIN
-    up_shape = [factor * (n - 1 + 2 * margin) + 1 for n in shape]
-    if max(up_shape) >= _MAP_SIDE_LIMIT:
+    up_shape = _upsampled_shape(shape, method)
+    if not _fits_remap(shape, method):
         msg = (
             f"interpolation {method!r} would need a {up_shape[0]} x {up_shape[1]} up-sampled image, "
             f"beyond OpenCV's 32767 px limit; use 'bspline3' or 'bspline5' for an image of {shape[0]} x {shape[1]}."
@@ -461,6 +465,16 @@ def build_interpolant(image: np.ndarray, method: str = DEFAULT_INTERPOLATION) ->
     del coefficients
     fine = np.ascontiguousarray(_upsample_axis(rows_fine, factor, margin, 0))
     return Interpolant(method, shape, fine, float(factor), float(factor * margin))
+
+
+def _upsampled_shape(shape: tuple[int, int], method: str) -> list[int]:
+    factor = int(method.removeprefix("bspline5-up"))
+    return [factor * (n - 1 + 2 * _UPSAMPLE_MARGIN) + 1 for n in shape]
+
+
+def _fits_remap(shape: tuple[int, int], method: str) -> bool:
+    """Whether an up-sampled method's grid stays below OpenCV's ``remap`` limit for an image of ``shape``."""
+    return max(_upsampled_shape(shape, method)) < _MAP_SIDE_LIMIT
 
 
 def septic_interpolant(image: np.ndarray, window: tuple[int, int, int, int] | None = None) -> Interpolant:

@@ -126,7 +126,7 @@ def _reach_window(x: np.ndarray, y: np.ndarray, params: np.ndarray, subset_size:
 def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed: np.ndarray,
                              grid_x: np.ndarray, grid_y: np.ndarray, params: np.ndarray, zncc: np.ndarray,
                              status: np.ndarray, iterations: np.ndarray, *, icgn_options, zncc_threshold: float,
-                             border: int) -> dict:
+                             border: int, grid: str) -> dict:
     """``--interpolation auto``'s last step: the exact septic spline where the grid's error sets the misfit.
 
     Parameters
@@ -142,6 +142,9 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
         A polished point below it keeps the grid's solution.
     border : int
         The prefilter's border (pixels of the deformed image that are not measurements).
+    grid : str
+        The interpolation the solution was measured with (``interp.AUTO_GRID``, or
+        ``interp.AUTO_LARGE`` for a large image), for the record.
 
     Returns
     -------
@@ -150,17 +153,17 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
         iterations added) and ``info`` for ``meta["interpolant"]``.
     """
     from dicpipe.correlate.autochoice import misfit_floor, subset_variance
-    from dicpipe.correlate.interp import AUTO_GRID, septic_interpolant
+    from dicpipe.correlate.interp import septic_interpolant
 
     flat_params = params.reshape(-1, params.shape[-1])
     params, zncc, iterations = params.copy(), zncc.copy(), iterations.copy()
     out_params, out_zncc, out_iterations = (a.reshape(-1, a.shape[-1]) if a.ndim == 3 else a.ravel()
                                             for a in (params, zncc, iterations))
     index = np.flatnonzero(status.ravel() == Status.OK)
-    info = {"setting": "auto", "grid": AUTO_GRID, "exact": EXACT_INTERPOLATION, "polished": False,
+    info = {"setting": "auto", "grid": grid, "exact": EXACT_INTERPOLATION, "polished": False,
             "n_sampled": 0, "min_floor_ratio": MIN_FLOOR_RATIO}
     if not index.size:
-        info["reason"] = f"{AUTO_GRID}: no valid point to test the exact spline on."
+        info["reason"] = f"{grid}: no valid point to test the exact spline on."
         return {"params": params, "zncc": zncc, "iterations": iterations, "info": info}
     x, y = grid_x.ravel()[index], grid_y.ravel()[index]
     sample = _central_sample(x, y)
@@ -180,10 +183,10 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
                 floor_ratio=floor_grid / floor_exact if floor_exact > 0 else (np.inf if floor_grid > 0 else 1.0))
     out_iterations[index[sample]] += trial[3].astype(out_iterations.dtype)
     if not polish:
-        info["reason"] = (f"{AUTO_GRID}: at {sample.size} central points, their subsets sampled at the grid's solution "
-                          f"with the exact septic spline instead of the grid have a misfit floor of {floor_exact:.3g} "
-                          f"against {floor_grid:.3g}, less than {MIN_FLOOR_RATIO:g} times lower: noise or the images' "
-                          f"sampling, not the grid, set the error.")
+        info["reason"] = (f"{grid}: at {sample.size} central points, their subsets sampled at its solution with the "
+                          f"exact septic spline instead have a misfit floor of {floor_exact:.3g} against "
+                          f"{floor_grid:.3g}, less than {MIN_FLOOR_RATIO:g} times lower: noise or the images' "
+                          f"sampling, not the interpolant, set the error.")
         return {"params": params, "zncc": zncc, "iterations": iterations, "info": info}
     chosen = np.flatnonzero(_far_from_edges(x, y, flat_params[index], icgn_options.subset_size, deformed.shape,
                                             border))
@@ -199,12 +202,10 @@ def polish_with_exact_spline(prepared_reference, reference: np.ndarray, deformed
     n_failed = index.size - n_edge - n_polished
     info.update(polished=True, n_polished=n_polished, n_near_edge_kept_grid=n_edge, n_failed_kept_grid=n_failed,
                 edge_distance_px=EDGE_DISTANCE,
-                reason=(f"{AUTO_GRID}, then Gauss-Newton from its solution with the exact septic spline: at "
-                        f"{sample.size} central points, sampling the subsets with it instead of the grid lowers the "
-                        f"misfit floor from {floor_grid:.3g} to {floor_exact:.3g} (at least {MIN_FLOOR_RATIO:g} "
-                        f"times), "
-                        f"so the grid's interpolation, not noise, set the error. "
-                        f"Taken at {n_polished} of {index.size} valid points; {n_edge} whose warped subset comes "
-                        f"within {EDGE_DISTANCE:g} px of the image's edge and {n_failed} whose step failed keep the "
-                        f"grid's solution."))
+                reason=(f"{grid}, then Gauss-Newton from its solution with the exact septic spline: at "
+                        f"{sample.size} central points, sampling the subsets with it instead lowers the misfit floor "
+                        f"from {floor_grid:.3g} to {floor_exact:.3g} (at least {MIN_FLOOR_RATIO:g} times), so the "
+                        f"interpolant, not noise, set the error. Taken at {n_polished} of {index.size} valid points; "
+                        f"{n_edge} whose warped subset comes within {EDGE_DISTANCE:g} px of the image's edge and "
+                        f"{n_failed} whose step failed keep the solution of {grid}."))
     return {"params": params, "zncc": zncc, "iterations": iterations, "info": info}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -11,6 +12,7 @@ from dicpipe import threads
 from dicpipe.correlate import CorrelateOptions, correlate_pair
 from dicpipe.correlate import polish
 from dicpipe.correlate.interp import SEPTIC_WINDOW_MARGIN, build_interpolant, septic_interpolant
+from dicpipe.errors import ParameterError
 from tests.unit._blobs import affine_field, pair
 
 
@@ -133,7 +135,7 @@ def test_auto_keeps_the_grid_where_noise_sets_the_error(name):
     assert info["n_sampled"] == min(polish.SAMPLE_POINTS, int(grid.valid.sum()))
     np.testing.assert_array_equal(auto.u, grid.u)
     np.testing.assert_array_equal(auto.v, grid.v)
-    assert "not the grid" in info["reason"]
+    assert "not the interpolant" in info["reason"] and info["grid"] == "bspline5-up6"
 
 
 def test_the_command_line_records_the_choice_and_the_exact_spline_halves_the_error(tmp_path):
@@ -160,3 +162,17 @@ def test_the_command_line_records_the_choice_and_the_exact_spline_halves_the_err
     assert info["polished"] and info["floor_ratio"] > 15 and "not noise" in info["reason"]
     assert load_result(tmp_path / "grid.npz").meta["interpolant"] is None
     assert errors["auto"] < 0.5 * errors["grid"] and errors["auto"] < 1e-4
+
+
+def test_auto_takes_the_exact_quintic_spline_where_the_grid_would_pass_opencvs_limit():
+    # a 6x grid of a 5500 px wide image would be 33,019 px wide: beyond cv2.remap's 32,767
+    rng = np.random.default_rng(6)
+    wide = cv2.GaussianBlur(rng.random((100, 5520)), (0, 0), 1.5)
+    with pytest.raises(ParameterError, match="beyond OpenCV's 32767 px limit"):
+        build_interpolant(wide, "bspline5-up6")
+    assert build_interpolant(wide).method == "bspline5"  # the default, auto
+    reference, deformed = (np.ascontiguousarray(wide[:, 10:5510]), np.ascontiguousarray(wide[:, 12:5512]))
+    # the deformed image's column x holds the reference's column x + 2: u = -2 px
+    field = correlate_pair(reference.astype(np.float32), deformed.astype(np.float32), CorrelateOptions(step=25))
+    assert field.meta["interpolant"]["grid"] == "bspline5" and field.valid.sum() >= 500
+    np.testing.assert_allclose(field.u[field.valid], -2.0, rtol=0, atol=1e-3)
