@@ -98,7 +98,7 @@ RECIPES = {
 }
 # --shape-function auto's rule before 523b73d: no margin for the test's own noise, no misfit or texture test
 RULE_BEFORE = {"CURVATURE_CONFIDENCE": 0.0, "RESIDUAL_FLOOR_FACTOR": np.inf, "RESIDUAL_CURVATURE_FACTOR": np.inf,
-               "MAX_TEXTURELESS_FRACTION": 1.0}
+               "MAX_TEXTURELESS_FRACTION": 1.0, "CORRECTION_CONFIDENCE": np.inf}
 
 
 @contextlib.contextmanager

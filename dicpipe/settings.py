@@ -450,7 +450,8 @@ CORRELATE = Registry("correlate", (
     Setting("shape_function", str, "auto", choices=("affine", "quadratic", "auto"), metavar="NAME",
             help="affine, quadratic or auto subset shape function (Extended DIC); auto: affine, then quadratic at "
                  "the points whose affine solution is curved beyond its predicted random error and the test's "
-                 "own noise, and not across an edge (docs/defaults.md). With --curvature-correction: affine."),
+                 "own noise, and not across an edge; at the other points the affine model error is subtracted "
+                 "where it exceeds twice its own noise (docs/defaults.md). With --curvature-correction: affine."),
     Setting("seed_point", tuple, None, unit="px", metavar="X,Y", parse=_numbers("--seed-point", 2, float),
             validate=_check_point,
             help="X,Y of the seed for the seeded search. Default: a well-textured point near the ROI centre."),
@@ -484,9 +485,9 @@ CORRELATE = Registry("correlate", (
                  "Basic DIC."),
     Setting("curvature_correction", bool, False, flags=("--curvature-correction/--no-curvature-correction",),
             help="Extended DIC, affine: subtract the shape function's model error on a curved field, "
-                 "1/2 (u_xx + u_yy) (S^2 - 1)/12, with the second derivatives fitted to the measured gradients. "
-                 "For smooth fields in low-noise images (with --prefilter-sigma 1 on unblurred synthetic "
-                 "images)."),
+                 "1/2 (u_xx + u_yy) (S^2 - 1)/12, with the second derivatives fitted to the measured gradients, at "
+                 "every point (--shape-function auto does so only where it is significant). For smooth fields in "
+                 "low-noise images (with --prefilter-sigma 1 on unblurred synthetic images)."),
     Setting("curvature_window", int, None, unit="px", minimum=1, metavar="PX",
             help="Width (px) of the window the second derivatives are fitted over (at least two steps). "
                  "Default: three subsets."),

@@ -62,7 +62,7 @@ def _count_iterations(state: GuessState, iterations: np.ndarray) -> None:
     state.iterations = iterations
 
 
-def _choose_shape_per_point(state: GuessState, valid: np.ndarray) -> None:
+def _choose_shape_per_point(state: GuessState, valid: np.ndarray) -> dict:
     """``--shape-function auto``: the quadratic subset where the affine solution is curved (in ``state``).
 
     :func:`dicpipe.correlate.autochoice.refine_curved_points` refines those points again;
@@ -83,6 +83,24 @@ def _choose_shape_per_point(state: GuessState, valid: np.ndarray) -> None:
     _count_iterations(state, chosen["iterations"])
     state.info["shape_function"] = chosen["info"]
     state.timings["shape_function"] = time.perf_counter() - tick
+    return chosen
+
+
+def _correct_affine_points(state: GuessState, chosen: dict, u: np.ndarray, v: np.ndarray, extras: dict):
+    """``--shape-function auto``: the affine points' model error subtracted where significant (u, v, info)."""
+    from dicpipe.correlate.autochoice import correct_significant_model_error
+
+    tick = time.perf_counter()
+    solver = state.solver
+    corrected = correct_significant_model_error(
+        solver.prepared if solver.prepared is not None else solver.reference, state.reference, state.grid.x,
+        state.grid.y, state.params, state.zncc, chosen["textured"], chosen["predicted_std"],
+        subset_size=state.options.subset_size, floor=chosen["info"]["misfit_floor"])
+    error_u, error_v = corrected["error_u"], corrected["error_v"]
+    extras["model_error_u"], extras["model_error_v"] = error_u, error_v  # the choice per point: finite where corrected
+    u, v = u - np.nan_to_num(error_u), v - np.nan_to_num(error_v)
+    state.timings["curvature_correction"] = time.perf_counter() - tick
+    return u, v, corrected["info"]
 
 
 def _polish_interpolation(state: GuessState) -> None:
@@ -108,6 +126,7 @@ def _polish_interpolation(state: GuessState) -> None:
 
 def _fields(state: GuessState, valid: np.ndarray, curvature_window: int | None):
     """u, v, the gradients, the extras and ``meta["curvature_correction"]``."""
+    chosen = None
     if state.extended and state.options.shape_function == "auto" and valid.any():
         if state.options.curvature_correction:
             state.info["shape_function"] = {
@@ -115,7 +134,7 @@ def _fields(state: GuessState, valid: np.ndarray, curvature_window: int | None):
                 "reason": "--curvature-correction corrects the affine subset's model error at every point instead "
                           "of choosing the quadratic subset at some: affine everywhere."}
         else:
-            _choose_shape_per_point(state, valid)
+            chosen = _choose_shape_per_point(state, valid)
     if state.extended and state.options.interpolation == "auto" and valid.any():
         _polish_interpolation(state)
     params = state.params
@@ -128,6 +147,9 @@ def _fields(state: GuessState, valid: np.ndarray, curvature_window: int | None):
         if params.shape[-1] == 12:  # quadratic, or auto (NaN at its affine points)
             extras = {name: np.where(valid, params[:, :, 6 + k], np.nan)
                       for k, name in enumerate(SECOND_DERIVATIVE_NAMES)}
+    if chosen is not None:
+        u, v, info = _correct_affine_points(state, chosen, u, v, extras)
+        return u, v, gradients, extras, info
     if not (state.options.curvature_correction and valid.any()):
         return u, v, gradients, extras, None
     # SciPy deferred: the CLI's --help and usage errors, which import the pipeline, load no numerical library

@@ -125,6 +125,20 @@ TEXTURE_WINDOW = 31
 TEXTURELESS_LEVEL = 0.2
 MAX_TEXTURELESS_FRACTION = 0.05
 TEXTURE_DILATION = TEXTURE_WINDOW + 14
+# At the points left affine, the affine subset's model error estimated over the correction's window
+# (curvature.DEFAULT_WINDOW_FACTOR subsets) is subtracted where it exceeds CORRECTION_CONFIDENCE times its
+# own std (the gradients' noise carried through the fit, as in the curvature test). Inside the grid that
+# std is 0.03-0.05 of the random error, so the correction costs little noise where the quadratic would
+# cost 1.9 times the random error. Where the fit is one-sided (the grid's border) it is up to 0.35: a false
+# alarm there adds (2 std)^2, so no point is corrected whose std exceeds MAX_CORRECTION_NOISE times its
+# predicted random error (a false alarm then adds at most 4 % to its mean square error). The misfit test
+# allows CORRECTION_FLOOR_FACTOR times the floor: smooth fields leave up to 2.1 times it (the aliased paper
+# images, OpenCorr's tension), noise-free subsets across an edge 58-2450 times, and noisy ones cannot be
+# told apart by their misfit (1.1-3.1; the texture test excludes them). docs/defaults.md, "The model
+# error corrected where it is significant".
+CORRECTION_CONFIDENCE = CURVATURE_CONFIDENCE
+MAX_CORRECTION_NOISE = 0.1
+CORRECTION_FLOOR_FACTOR = 3.0
 
 
 def choose_shape_functions(field, reference: np.ndarray, *, subset_size: int, noise_sigma: float,
@@ -204,7 +218,8 @@ def curvature_test(x: np.ndarray, y: np.ndarray, valid: np.ndarray, gradients: d
 
 
 def residual_explained(reference: np.ndarray, gradient_images, x: np.ndarray, y: np.ndarray, second: np.ndarray,
-                       misfit: np.ndarray, floor: float, *, subset_size: int) -> np.ndarray:
+                       misfit: np.ndarray, floor: float, *, subset_size: int,
+                       floor_factor: float | None = None) -> np.ndarray:
     """Which candidates' affine misfit (``1 - ZNCC``) the noise floor and their curvature explain.
 
     Parameters
@@ -223,6 +238,8 @@ def residual_explained(reference: np.ndarray, gradient_images, x: np.ndarray, y:
         The grid's typical ``(1 - ZNCC)`` times subset grey variance (grey levels squared):
         the noise and interpolation floor, :func:`misfit_floor`.
     subset_size : int
+    floor_factor : float, optional
+        The floor's factor; None for ``RESIDUAL_FLOOR_FACTOR``.
 
     Returns
     -------
@@ -234,7 +251,8 @@ def residual_explained(reference: np.ndarray, gradient_images, x: np.ndarray, y:
     grad_x, grad_y = gradient_images
     curvature, variance = curvature_residual(reference, grad_x, grad_y, x, y, second, subset_size=subset_size)
     with np.errstate(divide="ignore", invalid="ignore"):
-        allowed = RESIDUAL_FLOOR_FACTOR * floor / variance + RESIDUAL_CURVATURE_FACTOR * curvature
+        allowed = ((RESIDUAL_FLOOR_FACTOR if floor_factor is None else floor_factor) * floor / variance
+                   + RESIDUAL_CURVATURE_FACTOR * curvature)
     return misfit <= allowed
 
 
@@ -271,27 +289,6 @@ def subset_variance(reference: np.ndarray, x: np.ndarray, y: np.ndarray, *, subs
         reference = reference[y0:int(rows.max()) + half + 1, x0:int(cols.max()) + half + 1]
         cols, rows = cols - x0, rows - y0
     return subset_std(reference, cols, rows, subset_size) ** 2
-
-
-def _explained_candidates(test: dict, index: np.ndarray, prepared_reference, reference: np.ndarray,
-                          grid_x: np.ndarray, grid_y: np.ndarray, zncc: np.ndarray, valid: np.ndarray,
-                          subset_size: int) -> tuple[np.ndarray, float]:
-    """The curvature test's candidates (flat ``index``) that :func:`residual_explained` keeps, and the floor."""
-    from dicpipe.fields import SECOND_DERIVATIVE_NAMES
-
-    floor = misfit_floor(reference, grid_x[valid], grid_y[valid], zncc[valid], subset_size=subset_size)
-    if not index.size:
-        return index, floor
-    if hasattr(prepared_reference, "grad_x"):
-        gradient_images = (prepared_reference.grad_x, prepared_reference.grad_y)
-    else:
-        from dicpipe.correlate.interp import reference_gradients
-        gradient_images = reference_gradients(np.asarray(reference, np.float64), order=5)
-    second = np.stack([test["second_derivatives"][name].ravel()[index] for name in SECOND_DERIVATIVE_NAMES], axis=-1)
-    x, y = (np.rint(grid.ravel()[index]).astype(np.int64) for grid in (grid_x, grid_y))
-    keep = residual_explained(reference, gradient_images, x, y, second, 1.0 - zncc.ravel()[index], floor,
-                              subset_size=subset_size)
-    return index[keep], floor
 
 
 def textured_subsets(reference: np.ndarray, x: np.ndarray, y: np.ndarray, *, subset_size: int) -> np.ndarray:
@@ -359,11 +356,13 @@ def refine_curved_points(prepared_reference, reference: np.ndarray, deformed: np
     # subsets with a textureless part neither take the quadratic nor enter the second derivatives' fits
     textured = valid.copy()
     textured[valid] = textured_subsets(reference, grid_x[valid], grid_y[valid], subset_size=subset_size)
+    misfits = (1.0 - zncc[valid]) * subset_variance(reference, grid_x[valid], grid_y[valid], subset_size=subset_size)
+    floor = float(np.median(misfits)) if misfits.size else 0.0
     test = curvature_test(grid_x, grid_y, textured, gradients, reference, subset_size=subset_size, noise_sigma=sigma,
                           noise_filter_sigma=prefilter_sigma)
     candidates = np.flatnonzero(test["quadratic"].ravel())
-    index, floor = _explained_candidates(test, candidates, prepared_reference, reference, grid_x, grid_y, zncc, valid,
-                                         subset_size)
+    index = _explained(candidates, test["second_derivatives"], prepared_reference, reference, grid_x, grid_y, zncc,
+                       floor, subset_size)
     extended = np.full(params.shape[:2] + (12,), np.nan)
     extended[:, :, :6] = params[:, :, :6]
     zncc, iterations = zncc.copy(), iterations.copy()
@@ -380,7 +379,8 @@ def refine_curved_points(prepared_reference, reference: np.ndarray, deformed: np
         kept = int(np.count_nonzero(~good))
     info = _shape_info(test, n_valid=int(np.count_nonzero(valid)), n_candidates=int(candidates.size),
                        n_refined=int(index.size), kept=kept, sigma=sigma, floor=floor)
-    return {"params": extended, "zncc": zncc, "status": status, "iterations": iterations, "info": info}
+    return {"params": extended, "zncc": zncc, "status": status, "iterations": iterations, "info": info,
+            "textured": textured, "predicted_std": test["predicted_std"]}
 
 
 def _shape_info(test: dict, *, n_valid: int, n_candidates: int, n_refined: int, kept: int, sigma: float,
@@ -400,3 +400,101 @@ def _shape_info(test: dict, *, n_valid: int, n_candidates: int, n_refined: int, 
                        f"and that curvature (not a subset across an edge: {n_candidates - n_refined} kept affine); "
                        f"affine elsewhere. The choice per point: finite d2udx2 ... d2vdy2 at the quadratic points, "
                        f"NaN at the affine ones.")}
+
+
+def correct_significant_model_error(prepared_reference, reference: np.ndarray, grid_x: np.ndarray, grid_y: np.ndarray,
+                                    params: np.ndarray, zncc: np.ndarray, usable: np.ndarray,
+                                    predicted_std: np.ndarray, *, subset_size: int, floor: float) -> dict:
+    """``--shape-function auto``'s last step: the affine points' model error, subtracted where it is significant.
+
+    The second derivatives are fitted to the measured gradients over a window of
+    ``curvature.DEFAULT_WINDOW_FACTOR`` subsets (:func:`dicpipe.correlate.curvature.affine_model_error`,
+    the points ``usable``: valid and textured). A point left affine (NaN second derivatives in
+    ``params``, or 6 parameters) is corrected where the texture-free model error
+    ``1/2 (u_xx + u_yy) (S^2 - 1) / 12`` (and v's) exceeds ``CORRECTION_CONFIDENCE`` times its
+    std (``predicted_std`` times :func:`dicpipe.correlate.curvature_noise.model_error_noise_factor`)
+    and its affine misfit is explained (:func:`residual_explained`: not a subset across an edge).
+    The value subtracted is the subset's own response (:func:`dicpipe.correlate.curvature.subset_model_sensitivity`),
+    computed at those points only. Schreier & Sutton (2002) give the model error; the module's
+    docstring the rest.
+
+    Returns
+    -------
+    dict
+        ``error_u``, ``error_v`` (grid-shaped, px: subtracted where finite) and ``info`` for
+        ``meta["curvature_correction"]``.
+    """
+    from dicpipe.correlate.curvature import affine_model_error, default_window, subset_model_sensitivity
+    from dicpipe.correlate.curvature_noise import interior_noise_factor, model_error_noise_factor
+    from dicpipe.fields import GRADIENT_NAMES, SECOND_DERIVATIVE_NAMES
+
+    step_x = float(grid_x[0, 1] - grid_x[0, 0]) if grid_x.shape[1] > 1 else float(grid_y[1, 0] - grid_y[0, 0])
+    step_y = float(grid_y[1, 0] - grid_y[0, 0]) if grid_y.shape[0] > 1 else step_x
+    window = max(default_window(subset_size), int(np.ceil(2 * max(step_x, step_y))))
+    gradients = {name: np.where(usable, params[:, :, 2 + k], np.nan) for k, name in enumerate(GRADIENT_NAMES)}
+    estimate = affine_model_error(np.asarray(grid_x, np.float64), np.asarray(grid_y, np.float64), usable, gradients,
+                                  subset_size=subset_size, window=window)
+    affine = usable if params.shape[-1] == 6 else usable & np.isnan(params[:, :, 6])
+    magnitude = np.hypot(estimate.error_u, estimate.error_v)
+    least = CORRECTION_CONFIDENCE * predicted_std * interior_noise_factor(
+        estimate.window_points, steps=(step_x, step_y), subset_size=subset_size)
+    candidates = affine & np.isfinite(magnitude) & (magnitude > least)
+    models = np.where(candidates, estimate.fit_models, 0)
+    std = predicted_std * model_error_noise_factor(estimate.usable, models, estimate.window_points,
+                                                   steps=(step_x, step_y), subset_size=subset_size)
+    index = np.flatnonzero((candidates & (magnitude > CORRECTION_CONFIDENCE * std)
+                            & (std <= MAX_CORRECTION_NOISE * predicted_std)).ravel())
+    index = _explained(index, estimate.second_derivatives, prepared_reference, reference, grid_x, grid_y, zncc,
+                       floor, subset_size, CORRECTION_FLOOR_FACTOR)
+    error_u, error_v = np.full(usable.shape, np.nan), np.full(usable.shape, np.nan)
+    if index.size:
+        grad_x, grad_y = _gradient_images(prepared_reference, reference)
+        x, y = (np.rint(grid.ravel()[index]).astype(np.int64) for grid in (grid_x, grid_y))
+        sensitivity = subset_model_sensitivity(grad_x, grad_y, x, y, subset_size=subset_size)
+        second = np.stack([estimate.second_derivatives[name].ravel()[index] for name in SECOND_DERIVATIVE_NAMES],
+                          axis=-1)
+        error = np.einsum("kij,kj->ki", sensitivity, second)
+        error_u.ravel()[index], error_v.ravel()[index] = error[:, 0], error[:, 1]
+    return {"error_u": error_u, "error_v": error_v,
+            "info": _correction_info(error_u, error_v, n_affine=int(np.count_nonzero(affine)),
+                                     n_candidates=int(np.count_nonzero(candidates)), window=window,
+                                     window_points=estimate.window_points)}
+
+
+def _gradient_images(prepared_reference, reference: np.ndarray):
+    if hasattr(prepared_reference, "grad_x"):
+        return prepared_reference.grad_x, prepared_reference.grad_y
+    from dicpipe.correlate.interp import reference_gradients
+    return reference_gradients(np.asarray(reference, np.float64), order=5)
+
+
+def _explained(index: np.ndarray, second_derivatives: dict, prepared_reference, reference: np.ndarray,
+               grid_x: np.ndarray, grid_y: np.ndarray, zncc: np.ndarray, floor: float, subset_size: int,
+               floor_factor: float | None = None) -> np.ndarray:
+    """The points (flat ``index``) whose affine misfit the floor and their curvature explain (:func:`residual_explained`)."""
+    from dicpipe.fields import SECOND_DERIVATIVE_NAMES
+
+    if not index.size:
+        return index
+    second = np.stack([second_derivatives[name].ravel()[index] for name in SECOND_DERIVATIVE_NAMES], axis=-1)
+    x, y = (np.rint(grid.ravel()[index]).astype(np.int64) for grid in (grid_x, grid_y))
+    keep = residual_explained(reference, _gradient_images(prepared_reference, reference), x, y, second,
+                              1.0 - zncc.ravel()[index], floor, subset_size=subset_size, floor_factor=floor_factor)
+    return index[keep]
+
+
+def _correction_info(error_u: np.ndarray, error_v: np.ndarray, *, n_affine: int, n_candidates: int, window: int,
+                     window_points: int) -> dict:
+    """``meta["curvature_correction"]`` of :func:`correct_significant_model_error`."""
+    magnitude = np.hypot(error_u, error_v)
+    magnitude = magnitude[np.isfinite(magnitude)]
+    return {"setting": "auto", "window_px": int(window), "window_points": int(window_points),
+            "confidence": CORRECTION_CONFIDENCE, "n_corrected": int(magnitude.size),
+            "n_affine_uncorrected": n_affine - int(magnitude.size),
+            "mean_correction_px": float(magnitude.mean()) if magnitude.size else 0.0,
+            "max_correction_px": float(magnitude.max()) if magnitude.size else 0.0,
+            "reason": (f"the affine subset's model error subtracted at {magnitude.size} of {n_affine} affine points: "
+                       f"where the error estimated from the measured gradients' second derivatives ({window} px "
+                       f"window) exceeds {CORRECTION_CONFIDENCE:g} times its own std ({n_candidates} before the "
+                       f"misfit test) and the affine misfit is explained by the noise floor and that curvature. "
+                       f"The choice per point: finite model_error_u / model_error_v.")}

@@ -578,6 +578,7 @@ def correct_measured_field(x: np.ndarray, y: np.ndarray, valid: np.ndarray, u: n
     v = np.where(corrected, v - np.nan_to_num(correction.error_v), v)
     magnitude = np.hypot(correction.error_u, correction.error_v)[corrected]
     info = {
+        "setting": "every point",
         "window_px": int(window),
         "window_points": int(correction.window_points),
         "n_corrected": int(np.count_nonzero(corrected)),

@@ -177,6 +177,16 @@ def model_error_noise_factor(usable: np.ndarray, models: np.ndarray, half: int, 
     return out.reshape(models.shape)
 
 
+def interior_noise_factor(half: int, *, steps: tuple[float, float], subset_size: int) -> float:
+    """The smallest :func:`model_error_noise_factor` of a point: a whole window, either fit.
+
+    Partial or one-sided windows give larger factors, so a test against this one finds every
+    point that a test against the point's own factor could pass.
+    """
+    full = np.ones((2, 2 * half + 1, 2 * half + 1), bool)
+    return float(np.min(_pattern_factors(full, np.array([1, 2]), half, float(steps[0]), float(steps[1]), subset_size)))
+
+
 def _pattern_factors(patterns: np.ndarray, models: np.ndarray, half: int, step_x: float, step_y: float,
                      subset_size: int) -> np.ndarray:
     """:func:`model_error_noise_factor` for each distinct window pattern and fit."""

@@ -101,10 +101,11 @@ def test_paper_500_targets_through_the_command_line(tmp_path):
     """Issue #3's targets on the paper's own images (preset paper-500, no blur, subset 41).
 
     Measured (benchmarks/bench_correlate.py --section paper, speckle seed 0, step 10):
-    Extended DIC mean e2e 0.0057 px without a prefilter, 0.0032 with --prefilter-sigma 1 and
-    with the defaults (--prefilter-sigma auto finds the images aliased and applies 1 px),
-    0.0020 with --prefilter-sigma 1 --curvature-correction (target 0.003); Basic DIC 0.034,
-    0.0175 with --prefilter-sigma 1 (target 0.03).
+    Extended DIC mean e2e 0.0057 px without a prefilter, 0.0032 with --prefilter-sigma 1 and the
+    affine subset, 0.00243 with the defaults (--prefilter-sigma auto finds the images aliased and
+    applies 1 px; --shape-function auto subtracts the affine model error at 1275 of 2025 points;
+    issue 15's target 0.0025), 0.0020 with --prefilter-sigma 1 --curvature-correction (target 0.003);
+    Basic DIC 0.034, 0.0175 with --prefilter-sigma 1 (target 0.03).
     """
     run(["simulate", "-o", tmp_path, "--preset", "paper-500", "--seed", "0", "-q"])
     cases = {
@@ -122,6 +123,6 @@ def test_paper_500_targets_through_the_command_line(tmp_path):
         assert report["n_scored"] > 2000  # measured 2025-2052 of 2500 (the rest is background)
         means[name] = report["displacement"]["e2e"]["mean"]
     assert 0.004 < means["extended-unfiltered"] < 0.007
-    assert 0.0028 < means["extended-defaults"] < 0.0036
+    assert 0.0020 < means["extended-defaults"] < 0.0025
     assert means["extended-recipe"] < 0.0024
     assert means["basic-prefilter"] < 0.021

@@ -84,13 +84,19 @@ def _three_shape_functions(field_name, params, noise):
 
 
 def test_shape_function_auto_no_false_alarm_on_a_noisy_translation():
-    # measured: 0 of 729 points quadratic (affine 0.0068 px RMS, quadratic 0.0131)
+    # measured: 0 of 729 points quadratic (affine 0.006825 px RMS, quadratic 0.0131); the model error
+    # corrected at 27 points (false alarms of the 2-std test, at most 0.0012 px): auto 0.006833, 1.0012 times
+    # the affine; every other point is the affine result bit for bit
     errors, fields = _three_shape_functions("translation", {"u": 0.3, "v": -0.2}, 3.0)
-    info = fields["auto"].meta["shape_function"]
-    assert info["n_quadratic"] == 0 and info["n_affine"] == int(fields["auto"].valid.sum())
-    np.testing.assert_array_equal(fields["auto"].u, fields["affine"].u)
+    auto, affine = fields["auto"], fields["affine"]
+    info = auto.meta["shape_function"]
+    assert info["n_quadratic"] == 0 and info["n_affine"] == int(auto.valid.sum())
+    corrected = np.isfinite(auto.extras["model_error_u"])
+    assert auto.meta["curvature_correction"]["n_corrected"] == int(corrected.sum()) < 0.08 * auto.valid.sum()
+    np.testing.assert_array_equal(np.where(corrected, 0.0, auto.u), np.where(corrected, 0.0, affine.u))
+    assert errors["auto"] < 1.003 * errors["affine"]
     assert errors["auto"] < 0.6 * errors["quadratic"]
-    assert fields["affine"].meta["shape_function"] is None
+    assert affine.meta["shape_function"] is None and affine.meta["curvature_correction"] is None
 
 
 @pytest.mark.parametrize("noise", [0.0, 3.0])
@@ -189,7 +195,9 @@ def test_subsets_across_an_edge_keep_the_affine_subset(noise, monkeypatch):
     # measured RMS error (px), affine / auto / auto without the texture and misfit tests: within a
     # subset of the object's edge, noise 0: 0.4173 / 0.4173 / 0.6333; noise 3: 0.4208 / 0.4208 / 0.6385
     # (these points do not measure the specimen; auto must not make them worse); elsewhere, noise 0:
-    # 0.000757 / 0.000757 / 0.000826 (the edge's wrong gradients had entered the neighbours' fits)
+    # 0.000757 / 0.000757 / 0.000826 (the edge's wrong gradients had entered the neighbours' fits). The
+    # model error correction takes no point within 70 px of the edge; elsewhere, with noise 3, it corrects
+    # 65 false alarms of its 2-std test (auto 1.0021 times the affine there), none noise-free
     import dicpipe.correlate.autochoice as autochoice
 
     ref, defo = _occluded_translation(noise)
@@ -205,15 +213,17 @@ def test_subsets_across_an_edge_keep_the_affine_subset(noise, monkeypatch):
         return float(np.sqrt(np.mean((field.u[zone] - 0.3) ** 2 + (field.v[zone] + 0.2) ** 2)))
 
     assert rms(auto, near) <= rms(affine, near) * 1.001
-    assert rms(auto, both & ~near) <= rms(affine, both & ~near) * 1.001
+    assert rms(auto, both & ~near) <= rms(affine, both & ~near) * (1.001 if noise == 0 else 1.004)
+    assert not np.any(np.isfinite(auto.extras["model_error_u"]) & (auto.x < 60 + 16 + 31))
     assert rms(unguarded, near) > 1.3 * rms(affine, near)
     assert auto.meta["shape_function"]["n_quadratic"] < 0.5 * unguarded.meta["shape_function"]["n_quadratic"]
 
 
 def test_with_a_prefilter_the_curvature_test_takes_the_noise_from_before_the_filter(monkeypatch):
-    # measured (300 px, noise 3, step 10, --prefilter-sigma 1): no quadratic point, the affine result;
-    # with the prefiltered images' own noise estimate (0.49 against 3.31 before the filter) 44 points
-    # took the quadratic and the RMS error rose from 0.00698 to 0.00765 px
+    # measured (300 px, noise 3, step 10, --prefilter-sigma 1): no quadratic point, the affine result but
+    # at 18 points whose model error the correction subtracts (RMS 1.0006 times the affine's); with the
+    # prefiltered images' own noise estimate (0.49 against 3.31 before the filter) 44 points took the
+    # quadratic and the RMS error rose from 0.00698 to 0.00765 px
     import dicpipe.correlate.autochoice as autochoice
 
     pair = simulate_from_options(width=300, speckle_size=0.02, speckle_spacing=0.02, blur_sigma=1.0, noise_sigma=3.0,
@@ -224,7 +234,9 @@ def test_with_a_prefilter_the_curvature_test_takes_the_noise_from_before_the_fil
     affine = correlate_pair(ref, defo, CorrelateOptions(step=10, prefilter_sigma=1.0, shape_function="affine"))
     auto = correlate_pair(ref, defo, options)
     assert auto.meta["shape_function"]["n_quadratic"] == 0
-    np.testing.assert_array_equal(auto.u, affine.u)
+    corrected = np.isfinite(auto.extras["model_error_u"])
+    assert corrected.sum() < 0.05 * auto.valid.sum()
+    np.testing.assert_array_equal(np.where(corrected, 0.0, auto.u), np.where(corrected, 0.0, affine.u))
     assert auto.meta["prefilter"]["image_noise_sigma"] == pytest.approx(3.31, abs=0.05)
     original = autochoice.refine_curved_points
 
@@ -234,3 +246,35 @@ def test_with_a_prefilter_the_curvature_test_takes_the_noise_from_before_the_fil
     monkeypatch.setattr(autochoice, "refine_curved_points", filtered_noise)
     before = correlate_pair(ref, defo, options)
     assert before.meta["shape_function"]["n_quadratic"] > 10
+
+
+def test_shape_function_auto_corrects_a_gentle_curvature_that_the_quadratic_would_not_pay_for():
+    # A parabolic field (u_xx = 3e-5, v_yy = -2e-5 /px: the affine subset of 41 px reports about 0.004 px
+    # too much) on band-limited blobs with noise of 5 % of the pattern's std. Measured (step 8, 729 points):
+    # affine 0.00750 px RMS, quadratic everywhere 0.01067, auto 0.00650: no quadratic point, the model
+    # error subtracted at 421 points.
+    from tests.unit._blobs import pair
+
+    def forward(x, y):
+        return 3e-5 * (x - 130.0) ** 2 + 0.3, -2e-5 * (y - 130.0) ** 2 - 0.2
+
+    reference, deformed = pair((260, 260), forward, sigma=1.6, seed=4)
+    rng = np.random.default_rng(9)
+    noise = 0.05 * reference.std()
+    reference = (reference + noise * rng.standard_normal(reference.shape)).astype(np.float32)
+    deformed = (deformed + noise * rng.standard_normal(deformed.shape)).astype(np.float32)
+    errors, fields = {}, {}
+    for shape in ("affine", "auto", "quadratic"):
+        fields[shape] = correlate_pair(reference, deformed, CorrelateOptions(subset_size=41, step=8, shape_function=shape))
+        u, v = forward(fields[shape].x, fields[shape].y)
+        ok = fields[shape].valid
+        errors[shape] = float(np.sqrt(np.mean((fields[shape].u - u)[ok] ** 2 + (fields[shape].v - v)[ok] ** 2)))
+    auto = fields["auto"]
+    info = auto.meta["curvature_correction"]
+    corrected = np.isfinite(auto.extras["model_error_u"])
+    assert auto.meta["shape_function"]["n_quadratic"] == 0
+    assert info["setting"] == "auto" and info["n_corrected"] == int(corrected.sum()) > 0.4 * auto.valid.sum()
+    assert info["window_px"] == 123 and "model error subtracted" in info["reason"]
+    np.testing.assert_allclose(auto.u[corrected], fields["affine"].u[corrected] - auto.extras["model_error_u"][corrected],
+                               rtol=0, atol=1e-12)
+    assert errors["auto"] < 0.9 * errors["affine"] and errors["auto"] < 0.7 * errors["quadratic"]
