@@ -494,8 +494,8 @@ def section_sample12(args):
 
     An affine subset of 17 px has (17^2 - 1) / (31^2 - 1) = 0.30 of the 31 px subset's model
     error (Schreier & Sutton 2002), at about twice its random error: a referee for the points
-    where affine and quadratic disagree by more than the noise, with and without the set's
-    region-of-interest mask (plate minus hole).
+    where affine and quadratic disagree by more than the noise, and for the points whose model
+    error auto subtracts, with and without the set's region-of-interest mask (plate minus hole).
     """
     folder = REALDATA / "dicchallenge1_sample12_openhole_cfrp"
     if not folder.is_dir():
@@ -518,7 +518,9 @@ def section_sample12(args):
             both = runs["affine"].valid & auto.valid & runs["referee"].valid
             row = [frame, "ROI" if masked else "none", f"{int(np.count_nonzero(switched))} of {int(auto.valid.sum())}",
                    int(np.count_nonzero(switched & near_hole))]
-            for group in (both & switched & near_hole, both & switched & ~near_hole):
+            corrected = np.isfinite(auto.extras["model_error_u"]) if "model_error_u" in auto.extras else ~auto.valid
+            row.append(f"{int(np.count_nonzero(corrected))}")
+            for group in (both & switched & near_hole, both & switched & ~near_hole, both & corrected):
                 for name in ("affine", "auto"):
                     if not group.any():
                         row.append("-")
@@ -528,9 +530,12 @@ def section_sample12(args):
                     row.append(f"{np.sqrt(np.mean(distance ** 2)):.4f} ({np.median(distance):.4f})")
             rows.append(row)
     table(f"DIC Challenge 1.0 Sample 12 (frames 5 and 11 against 0), subset 31, step {args.step}: RMS (median) "
-          "distance (px) from an affine 17 px subset at the points auto measured with the quadratic",
-          ["frame", "mask", "auto: quadratic points", "of them within 71 px of the hole's edge",
-           "near the hole: affine", "auto", "elsewhere (the plate's edges): affine", "auto"], rows)
+          "distance (px) from an affine 17 px subset at the points auto measured with the quadratic, and at those "
+          "whose affine model error it subtracted", ["frame", "mask", "auto: quadratic points",
+                                                    "of them within 71 px of the hole's edge", "corrected points",
+                                                    "near the hole: affine", "auto",
+                                                    "elsewhere (the plate's edges): affine", "auto",
+                                                    "corrected: affine", "auto"], rows)
 
 
 def section_shape_cost(args, rounds: int = 5):

@@ -84,11 +84,13 @@ def gradient_covariance(subset_size: int, shifts_x: np.ndarray, shifts_y: np.nda
     pairs = {"xx": ((moment, moment), (flat, flat)), "yy": ((flat, flat), (moment, moment)),
              "xy": ((moment, flat), (flat, moment))}
     scale = float(subset_size) ** 2
+    unique_x, index_x = np.unique(sx, return_inverse=True)
+    unique_y, index_y = np.unique(sy, return_inverse=True)
     for name, ((ax, bx), (ay, by)) in pairs.items():
         # the kernel of the first centre at p, the second's at p - d: overlap sums per axis
-        along_x = {s: _overlap_sums(ax, bx, s) for s in np.unique(sx)}
-        along_y = {s: _overlap_sums(ay, by, s) for s in np.unique(sy)}
-        out[name] = scale * np.vectorize(lambda a, b: along_x[a] * along_y[b], otypes=[float])(sx, sy)
+        along_x = np.array([_overlap_sums(ax, bx, int(shift)) for shift in unique_x])
+        along_y = np.array([_overlap_sums(ay, by, int(shift)) for shift in unique_y])
+        out[name] = scale * (along_x[index_x.reshape(sx.shape)] * along_y[index_y.reshape(sy.shape)])
     return out
 
 
