@@ -19,8 +19,9 @@ def test_demo_on_sample_data_writes_every_stage_and_a_summary(tmp_path):
         assert (tmp_path / name).is_file()
     assert any((tmp_path / "maps").glob("*.png"))
     report = json.loads((tmp_path / "report.json").read_text())
-    # Measured on sample_data (256 px cantilever, continuous blur 0.8, subset 31, step 4): mean e2e 0.0030 px.
-    assert report["displacement"]["e2e"]["mean"] < 0.008
+    # Measured on sample_data (256 px cantilever, continuous blur 0.8, subset 31, step 4): mean e2e 0.0013 px
+    # (0.0030 px before --shape-function auto subtracted the affine model error where significant, 36838c5).
+    assert report["displacement"]["e2e"]["mean"] < 0.002
     assert "demo done" in outcome.stdout and "mean end-to-end error" in outcome.stdout
 
 
