@@ -199,8 +199,7 @@ def curvature_test(x: np.ndarray, y: np.ndarray, valid: np.ndarray, gradients: d
     x = np.asarray(x, np.float64)
     y = np.asarray(y, np.float64)
     valid = np.asarray(valid, bool)
-    step_x = float(x[0, 1] - x[0, 0]) if x.shape[1] > 1 else float(y[1, 0] - y[0, 0])
-    step_y = float(y[1, 0] - y[0, 0]) if y.shape[0] > 1 else step_x
+    step_x, step_y = _grid_steps(x, y)
     if window is None:
         window = int(max(subset_size + step_x, 2 * step_x))
     estimate = affine_model_error(x, y, valid, gradients, subset_size=subset_size, window=window)
@@ -412,11 +411,12 @@ def correct_significant_model_error(prepared_reference, reference: np.ndarray, g
     the points ``usable``: valid and textured). A point left affine (NaN second derivatives in
     ``params``, or 6 parameters) is corrected where the texture-free model error
     ``1/2 (u_xx + u_yy) (S^2 - 1) / 12`` (and v's) exceeds ``CORRECTION_CONFIDENCE`` times its
-    std (``predicted_std`` times :func:`dicpipe.correlate.curvature_noise.model_error_noise_factor`)
-    and its affine misfit is explained (:func:`residual_explained`: not a subset across an edge).
-    The value subtracted is the subset's own response (:func:`dicpipe.correlate.curvature.subset_model_sensitivity`),
-    computed at those points only. Schreier & Sutton (2002) give the model error; the module's
-    docstring the rest.
+    std (``predicted_std`` times :func:`dicpipe.correlate.curvature_noise.model_error_noise_factor`),
+    that std is at most ``MAX_CORRECTION_NOISE`` times ``predicted_std``, and its affine misfit is
+    explained (:func:`residual_explained` with ``CORRECTION_FLOOR_FACTOR``: not a subset across an
+    edge). The value subtracted is the subset's own response
+    (:func:`dicpipe.correlate.curvature.subset_model_sensitivity`), computed at those points only.
+    Schreier & Sutton (2002) give the model error; docs/defaults.md the evidence for each limit.
 
     Returns
     -------
@@ -424,41 +424,66 @@ def correct_significant_model_error(prepared_reference, reference: np.ndarray, g
         ``error_u``, ``error_v`` (grid-shaped, px: subtracted where finite) and ``info`` for
         ``meta["curvature_correction"]``.
     """
-    from dicpipe.correlate.curvature import affine_model_error, default_window, subset_model_sensitivity
-    from dicpipe.correlate.curvature_noise import interior_noise_factor, model_error_noise_factor
-    from dicpipe.fields import GRADIENT_NAMES, SECOND_DERIVATIVE_NAMES
+    from dicpipe.correlate.curvature import affine_model_error, default_window
+    from dicpipe.fields import GRADIENT_NAMES
 
-    step_x = float(grid_x[0, 1] - grid_x[0, 0]) if grid_x.shape[1] > 1 else float(grid_y[1, 0] - grid_y[0, 0])
-    step_y = float(grid_y[1, 0] - grid_y[0, 0]) if grid_y.shape[0] > 1 else step_x
-    window = max(default_window(subset_size), int(np.ceil(2 * max(step_x, step_y))))
+    steps = _grid_steps(grid_x, grid_y)
+    window = max(default_window(subset_size), int(np.ceil(2 * max(steps))))
     gradients = {name: np.where(usable, params[:, :, 2 + k], np.nan) for k, name in enumerate(GRADIENT_NAMES)}
     estimate = affine_model_error(np.asarray(grid_x, np.float64), np.asarray(grid_y, np.float64), usable, gradients,
                                   subset_size=subset_size, window=window)
     affine = usable if params.shape[-1] == 6 else usable & np.isnan(params[:, :, 6])
-    magnitude = np.hypot(estimate.error_u, estimate.error_v)
-    least = CORRECTION_CONFIDENCE * predicted_std * interior_noise_factor(
-        estimate.window_points, steps=(step_x, step_y), subset_size=subset_size)
-    candidates = affine & np.isfinite(magnitude) & (magnitude > least)
-    models = np.where(candidates, estimate.fit_models, 0)
-    std = predicted_std * model_error_noise_factor(estimate.usable, models, estimate.window_points,
-                                                   steps=(step_x, step_y), subset_size=subset_size)
-    index = np.flatnonzero((candidates & (magnitude > CORRECTION_CONFIDENCE * std)
-                            & (std <= MAX_CORRECTION_NOISE * predicted_std)).ravel())
+    index, n_candidates = _significant(estimate, affine, predicted_std, steps=steps, subset_size=subset_size)
     index = _explained(index, estimate.second_derivatives, prepared_reference, reference, grid_x, grid_y, zncc,
                        floor, subset_size, CORRECTION_FLOOR_FACTOR)
     error_u, error_v = np.full(usable.shape, np.nan), np.full(usable.shape, np.nan)
     if index.size:
-        grad_x, grad_y = _gradient_images(prepared_reference, reference)
-        x, y = (np.rint(grid.ravel()[index]).astype(np.int64) for grid in (grid_x, grid_y))
-        sensitivity = subset_model_sensitivity(grad_x, grad_y, x, y, subset_size=subset_size)
-        second = np.stack([estimate.second_derivatives[name].ravel()[index] for name in SECOND_DERIVATIVE_NAMES],
-                          axis=-1)
-        error = np.einsum("kij,kj->ki", sensitivity, second)
+        error = _subset_responses(index, estimate.second_derivatives, prepared_reference, reference, grid_x, grid_y,
+                                  subset_size)
         error_u.ravel()[index], error_v.ravel()[index] = error[:, 0], error[:, 1]
     return {"error_u": error_u, "error_v": error_v,
             "info": _correction_info(error_u, error_v, n_affine=int(np.count_nonzero(affine)),
-                                     n_candidates=int(np.count_nonzero(candidates)), window=window,
+                                     n_candidates=n_candidates, window=window,
                                      window_points=estimate.window_points)}
+
+
+def _grid_steps(grid_x: np.ndarray, grid_y: np.ndarray) -> tuple[float, float]:
+    """The grid's steps along x and y (px); one of them for a grid one point wide."""
+    step_x = float(grid_x[0, 1] - grid_x[0, 0]) if grid_x.shape[1] > 1 else float(grid_y[1, 0] - grid_y[0, 0])
+    step_y = float(grid_y[1, 0] - grid_y[0, 0]) if grid_y.shape[0] > 1 else step_x
+    return step_x, step_y
+
+
+def _significant(estimate, affine: np.ndarray, predicted_std: np.ndarray, *, steps: tuple[float, float],
+                 subset_size: int) -> tuple[np.ndarray, int]:
+    """The affine points (flat index) whose estimated model error passes the confidence and noise limits.
+
+    The estimate's std is computed only where the error exceeds the limit that the smallest std (a
+    whole window) gives: partial windows have larger ones. Also returns that candidates' count.
+    """
+    from dicpipe.correlate.curvature_noise import interior_noise_factor, model_error_noise_factor
+
+    magnitude = np.hypot(estimate.error_u, estimate.error_v)
+    least = CORRECTION_CONFIDENCE * predicted_std * interior_noise_factor(estimate.window_points, steps=steps,
+                                                                          subset_size=subset_size)
+    candidates = affine & np.isfinite(magnitude) & (magnitude > least)
+    std = predicted_std * model_error_noise_factor(estimate.usable, np.where(candidates, estimate.fit_models, 0),
+                                                   estimate.window_points, steps=steps, subset_size=subset_size)
+    chosen = candidates & (magnitude > CORRECTION_CONFIDENCE * std) & (std <= MAX_CORRECTION_NOISE * predicted_std)
+    return np.flatnonzero(chosen.ravel()), int(np.count_nonzero(candidates))
+
+
+def _subset_responses(index: np.ndarray, second_derivatives: dict, prepared_reference, reference: np.ndarray,
+                      grid_x: np.ndarray, grid_y: np.ndarray, subset_size: int) -> np.ndarray:
+    """Each chosen subset's own model error (px, shape (k, 2)) under the fitted second derivatives."""
+    from dicpipe.correlate.curvature import subset_model_sensitivity
+    from dicpipe.fields import SECOND_DERIVATIVE_NAMES
+
+    grad_x, grad_y = _gradient_images(prepared_reference, reference)
+    x, y = (np.rint(grid.ravel()[index]).astype(np.int64) for grid in (grid_x, grid_y))
+    sensitivity = subset_model_sensitivity(grad_x, grad_y, x, y, subset_size=subset_size)
+    second = np.stack([second_derivatives[name].ravel()[index] for name in SECOND_DERIVATIVE_NAMES], axis=-1)
+    return np.einsum("kij,kj->ki", sensitivity, second)
 
 
 def _gradient_images(prepared_reference, reference: np.ndarray):

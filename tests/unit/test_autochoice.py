@@ -278,3 +278,46 @@ def test_shape_function_auto_corrects_a_gentle_curvature_that_the_quadratic_woul
     np.testing.assert_allclose(auto.u[corrected], fields["affine"].u[corrected] - auto.extras["model_error_u"][corrected],
                                rtol=0, atol=1e-12)
     assert errors["auto"] < 0.9 * errors["affine"] and errors["auto"] < 0.7 * errors["quadratic"]
+
+
+def test_the_model_error_is_corrected_only_where_significant_and_its_noise_is_low():
+    # A parabolic field's gradients (u_xx = k) on a 29 x 29 grid at step 5, subset 31: the texture-free
+    # model error is k (31^2 - 1) / 24 = 4e-3 px. With a negligible random error every point whose
+    # estimate's std is at most MAX_CORRECTION_NOISE of it is corrected (the grid's interior; the border's
+    # one-sided fits are noisier), none where the random error makes the error insignificant, and never a
+    # point already measured with the quadratic subset. Measured: 420 of 841 points corrected, median
+    # 0.00390 px.
+    from dicpipe.correlate.autochoice import MAX_CORRECTION_NOISE, correct_significant_model_error
+    from dicpipe.correlate.curvature import affine_model_error
+    from dicpipe.correlate.curvature_noise import model_error_noise_factor
+    from tests.unit._blobs import pair
+
+    reference, _ = pair((200, 200), lambda x, y: (0.0 * x, 0.0 * y), sigma=1.6, seed=3)
+    y, x = np.mgrid[30:171:5, 30:171:5].astype(np.float64)
+    k = 1e-4
+    params = np.full(x.shape + (12,), np.nan)
+    params[:, :, :6] = 0.0
+    params[:, :, 2] = k * (x - 100.0)  # dudx
+    params[5, 5, 6:] = 0.0  # one point measured with the quadratic subset
+    usable = np.ones(x.shape, bool)
+    zncc = np.ones(x.shape)
+    expected = k * (31 ** 2 - 1) / 24.0
+    tiny = correct_significant_model_error(None, reference, x, y, params, zncc, usable, np.full(x.shape, 1e-6),
+                                           subset_size=31, floor=1.0)
+    corrected = np.isfinite(tiny["error_u"])
+    estimate = affine_model_error(x, y, usable, {"dudx": params[:, :, 2], "dudy": 0 * x, "dvdx": 0 * x, "dvdy": 0 * x},
+                                  subset_size=31, window=93)
+    factor = model_error_noise_factor(estimate.usable, estimate.fit_models, estimate.window_points, steps=(5.0, 5.0),
+                                      subset_size=31)
+    quiet = factor <= MAX_CORRECTION_NOISE
+    quiet[5, 5] = False
+    np.testing.assert_array_equal(corrected, quiet)
+    assert corrected[14, 14] and not corrected[0, 0] and not corrected[5, 5]  # centre; corner; quadratic
+    assert 0.3 * corrected.size < corrected.sum() < 0.9 * corrected.size
+    assert tiny["info"]["n_corrected"] == int(corrected.sum()) and tiny["info"]["setting"] == "auto"
+    # each subset's own weighting spreads the error around the texture-free value
+    assert np.median(tiny["error_u"][corrected]) == pytest.approx(expected, rel=0.15)
+    assert np.all(np.isfinite(tiny["error_v"][corrected]))
+    huge = correct_significant_model_error(None, reference, x, y, params, zncc, usable, np.full(x.shape, 1.0),
+                                           subset_size=31, floor=1.0)
+    assert huge["info"]["n_corrected"] == 0 and np.all(np.isnan(huge["error_u"]))
