@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -111,3 +112,21 @@ def test_a_sequence_records_its_budget(pair, tmp_path):
     assert result.exit_code == 0, result.output
     summary = json.loads((out / "sequence.json").read_text())
     assert summary["jobs"] == 2 and summary["threads"] == 2 and summary["n_failed"] == 0
+
+
+def test_the_model_error_correction_gives_the_same_arrays_with_one_and_two_threads(tmp_path):
+    # the bundled cantilever pair: --shape-function auto subtracts the affine model error at 1374 points
+    # (measured); its fits, noise propagation and subset sums must not depend on the thread budget
+    sample = Path(__file__).resolve().parents[2] / "sample_data"
+    arrays = {}
+    for threads in (1, 2):
+        output = tmp_path / f"s{threads}.npz"
+        result = invoke("correlate", sample / "reference.tif", sample / "deformed.tif", "-o", output,
+                        "--threads", threads, "--quiet")
+        assert result.exit_code == 0, result.output
+        with np.load(output) as data:
+            arrays[threads] = {name: data[name] for name in data.files if name != "meta"}
+            corrected = json.loads(str(data["meta"]))["curvature_correction"]["n_corrected"]
+    assert corrected > 1000 and np.isfinite(arrays[2]["model_error_u"]).sum() == corrected
+    for name in arrays[1]:
+        np.testing.assert_array_equal(arrays[1][name], arrays[2][name], err_msg=name)
