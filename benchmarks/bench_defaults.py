@@ -538,34 +538,46 @@ def section_sample12(args):
                                                     "corrected: affine", "auto"], rows)
 
 
-def section_shape_cost(args, rounds: int = 5):
-    """Seconds of --shape-function auto against affine, alternated, best of N, subset 31, step 5.
-
-    Two translations: bench_correlate.py's speed pair (1000 x 1000) and the analytic pair
-    (512 px). At step 5 a few points at the grid's border choose the quadratic on both.
-    """
+def _cost_pairs() -> dict:
+    """The two translations the cost sections time: bench_correlate.py's speed pair and the analytic pair."""
     speed = simulate_from_options(width=1000, field="translation", field_params={"u": 0.37, "v": -0.21},
                                   blur_sigma=0.9, seed=1)  # bench_correlate.py --section speed
     name, params = FIELDS["translation"]
     pairs = {"speed pair, 1000 px translation": (speed.reference, speed.deformed),
              "analytic translation, 512 px": (analytic_speckle(None),
                                               analytic_speckle(make_field(name, params, width=SIZE, height=SIZE)))}
+    return {label: tuple(np.asarray(image, np.float32) for image in pair) for label, pair in pairs.items()}
+
+
+def _alternated(reference, deformed, option: str, choices: tuple[str, str], stage: str, rounds: int):
+    """Best seconds of ``correlate_pair`` per value of ``option`` (alternated, subset 31, step 5), the second
+    value's best ``meta["timings"][stage]`` and its last field."""
+    correlate_pair(reference, deformed, CorrelateOptions())  # compiles the kernels
+    seconds = {choice: [] for choice in choices}
+    stages = []
+    for _ in range(rounds):
+        for choice in choices:
+            field, elapsed = run(reference, deformed, {option: choice}, subset=31, step=5)
+            seconds[choice].append(elapsed)
+            if choice == choices[1]:
+                stages.append(field.meta["timings"][stage])
+                last = field
+    return {choice: min(values) for choice, values in seconds.items()}, min(stages), last
+
+
+def section_shape_cost(args, rounds: int = 5):
+    """Seconds of --shape-function auto against affine, alternated, best of N, subset 31, step 5.
+
+    Two translations: bench_correlate.py's speed pair (1000 x 1000) and the analytic pair
+    (512 px). At step 5 a few points at the grid's border choose the quadratic on both.
+    """
     rows = []
-    for label, (reference, deformed) in pairs.items():
-        reference, deformed = np.asarray(reference, np.float32), np.asarray(deformed, np.float32)
-        correlate_pair(reference, deformed, CorrelateOptions(shape_function="auto"))  # compiles the kernels
-        seconds = {"affine": [], "auto": []}
-        stage = []
-        for _ in range(rounds):
-            for shape in seconds:
-                field, elapsed = run(reference, deformed, {"shape_function": shape}, subset=31, step=5)
-                seconds[shape].append(elapsed)
-                if shape == "auto":
-                    stage.append(field.meta["timings"]["shape_function"])
-                    info = field.meta["shape_function"]
-        best = {shape: min(values) for shape, values in seconds.items()}
+    for label, (reference, deformed) in _cost_pairs().items():
+        best, stage, field = _alternated(reference, deformed, "shape_function", ("affine", "auto"), "shape_function",
+                                         rounds)
+        info = field.meta["shape_function"]
         rows.append([label, info["n_quadratic"] + info["n_affine"], info["n_quadratic"], best["affine"], best["auto"],
-                     best["auto"] / best["affine"], min(stage)])
+                     best["auto"] / best["affine"], stage])
     table(f"--shape-function auto against affine, subset 31, step 5 (best of {rounds}, alternated; wall clock)",
           ["pair", "points", "auto: quadratic points", "affine s", "auto s", "auto / affine",
            "auto's shape stage s (best)"], rows)
@@ -577,28 +589,13 @@ def section_interp_cost(args, rounds: int = 5):
     The speed pair (its trial step does not take the exact spline: the cost of the decision) and
     the analytic noise-free translation (it does: the cost of the last step at every point).
     """
-    speed = simulate_from_options(width=1000, field="translation", field_params={"u": 0.37, "v": -0.21},
-                                  blur_sigma=0.9, seed=1)  # bench_correlate.py --section speed
-    name, params = FIELDS["translation"]
-    pairs = {"speed pair, 1000 px translation": (speed.reference, speed.deformed),
-             "analytic translation, 512 px": (analytic_speckle(None),
-                                              analytic_speckle(make_field(name, params, width=SIZE, height=SIZE)))}
     rows = []
-    for label, (reference, deformed) in pairs.items():
-        reference, deformed = np.asarray(reference, np.float32), np.asarray(deformed, np.float32)
-        correlate_pair(reference, deformed, CorrelateOptions())  # compiles the kernels
-        seconds = {"bspline5-up6": [], "auto": []}
-        stage = []
-        for _ in range(rounds):
-            for method in seconds:
-                field, elapsed = run(reference, deformed, {"interpolation": method}, subset=31, step=5)
-                seconds[method].append(elapsed)
-                if method == "auto":
-                    stage.append(field.meta["timings"]["interpolation"])
-                    info = field.meta["interpolant"]
-        best = {method: min(values) for method, values in seconds.items()}
+    for label, (reference, deformed) in _cost_pairs().items():
+        best, stage, field = _alternated(reference, deformed, "interpolation", ("bspline5-up6", "auto"),
+                                         "interpolation", rounds)
+        info = field.meta["interpolant"]
         rows.append([label, int(field.valid.sum()), f"{info['floor_ratio']:.3g}", info["polished"],
-                     best["bspline5-up6"], best["auto"], best["auto"] / best["bspline5-up6"], min(stage)])
+                     best["bspline5-up6"], best["auto"], best["auto"] / best["bspline5-up6"], stage])
     table(f"--interpolation auto against bspline5-up6, subset 31, step 5 (best of {rounds}, alternated; wall clock)",
           ["pair", "points", "trial floor ratio", "exact spline taken", "bspline5-up6 s", "auto s", "auto / grid",
            "auto's stage s (best)"], rows)

@@ -74,9 +74,8 @@ def _choose_shape_per_point(state: GuessState, valid: np.ndarray) -> dict:
     tick = time.perf_counter()
     solver = state.solver
     prefilter = state.info.get("prefilter") or {"sigma": 0.0}
-    chosen = refine_curved_points(solver.prepared if solver.prepared is not None else solver.reference,
-                                  state.reference, state.deformed, solver.interpolant, state.grid.x, state.grid.y,
-                                  state.params, state.zncc, state.status, state.iterations,
+    chosen = refine_curved_points(solver.source, state.reference, state.deformed, solver.interpolant, state.grid.x,
+                                  state.grid.y, state.params, state.zncc, state.status, state.iterations,
                                   icgn_options=solver.icgn_options, zncc_threshold=state.options.zncc_threshold,
                                   noise_sigma=prefilter.get("image_noise_sigma"), prefilter_sigma=prefilter["sigma"])
     state.params, state.zncc = chosen["params"], chosen["zncc"]
@@ -91,11 +90,10 @@ def _correct_affine_points(state: GuessState, chosen: dict, u: np.ndarray, v: np
     from dicpipe.correlate.autochoice import correct_significant_model_error
 
     tick = time.perf_counter()
-    solver = state.solver
     corrected = correct_significant_model_error(
-        solver.prepared if solver.prepared is not None else solver.reference, state.reference, state.grid.x,
-        state.grid.y, state.params, state.zncc, chosen["textured"], chosen["predicted_std"],
-        subset_size=state.options.subset_size, floor=chosen["info"]["misfit_floor"])
+        state.solver.source, state.reference, state.grid.x, state.grid.y, state.params, state.zncc,
+        chosen["textured"], chosen["predicted_std"], subset_size=state.options.subset_size,
+        floor=chosen["info"]["misfit_floor"])
     error_u, error_v = corrected["error_u"], corrected["error_v"]
     extras["model_error_u"], extras["model_error_v"] = error_u, error_v  # the choice per point: finite where corrected
     u, v = u - np.nan_to_num(error_u), v - np.nan_to_num(error_v)
@@ -113,11 +111,10 @@ def _polish_interpolation(state: GuessState) -> None:
 
     tick = time.perf_counter()
     solver = state.solver
-    polished = polish_with_exact_spline(solver.prepared if solver.prepared is not None else solver.reference,
-                                        state.reference, state.deformed, state.grid.x, state.grid.y, state.params,
-                                        state.zncc, state.status, state.iterations, icgn_options=solver.icgn_options,
-                                        zncc_threshold=state.options.zncc_threshold, border=state.border,
-                                        grid=solver.interpolant.method)
+    polished = polish_with_exact_spline(solver.source, state.reference, state.deformed, state.grid.x, state.grid.y,
+                                        state.params, state.zncc, state.status, state.iterations,
+                                        icgn_options=solver.icgn_options, zncc_threshold=state.options.zncc_threshold,
+                                        border=state.border, grid=solver.interpolant.method)
     state.params, state.zncc = polished["params"], polished["zncc"]
     _count_iterations(state, polished["iterations"])
     state.info["interpolant"] = polished["info"]

@@ -355,13 +355,14 @@ def refine_curved_points(prepared_reference, reference: np.ndarray, deformed: np
     # subsets with a textureless part neither take the quadratic nor enter the second derivatives' fits
     textured = valid.copy()
     textured[valid] = textured_subsets(reference, grid_x[valid], grid_y[valid], subset_size=subset_size)
-    misfits = (1.0 - zncc[valid]) * subset_variance(reference, grid_x[valid], grid_y[valid], subset_size=subset_size)
-    floor = float(np.median(misfits)) if misfits.size else 0.0
+    floor = misfit_floor(reference, grid_x[valid], grid_y[valid], zncc[valid], subset_size=subset_size)
     test = curvature_test(grid_x, grid_y, textured, gradients, reference, subset_size=subset_size, noise_sigma=sigma,
                           noise_filter_sigma=prefilter_sigma)
     candidates = np.flatnonzero(test["quadratic"].ravel())
-    index = _explained(candidates, test["second_derivatives"], prepared_reference, reference, grid_x, grid_y, zncc,
-                       floor, subset_size)
+    index = candidates
+    if candidates.size:
+        index = _explained(candidates, test["second_derivatives"], _gradient_images(prepared_reference, reference),
+                           reference, grid_x, grid_y, zncc, floor, subset_size)
     extended = np.full(params.shape[:2] + (12,), np.nan)
     extended[:, :, :6] = params[:, :, :6]
     zncc, iterations = zncc.copy(), iterations.copy()
@@ -434,12 +435,13 @@ def correct_significant_model_error(prepared_reference, reference: np.ndarray, g
                                   subset_size=subset_size, window=window)
     affine = usable if params.shape[-1] == 6 else usable & np.isnan(params[:, :, 6])
     index, n_candidates = _significant(estimate, affine, predicted_std, steps=steps, subset_size=subset_size)
-    index = _explained(index, estimate.second_derivatives, prepared_reference, reference, grid_x, grid_y, zncc,
-                       floor, subset_size, CORRECTION_FLOOR_FACTOR)
     error_u, error_v = np.full(usable.shape, np.nan), np.full(usable.shape, np.nan)
     if index.size:
-        error = _subset_responses(index, estimate.second_derivatives, prepared_reference, reference, grid_x, grid_y,
-                                  subset_size)
+        gradient_images = _gradient_images(prepared_reference, reference)
+        index = _explained(index, estimate.second_derivatives, gradient_images, reference, grid_x, grid_y, zncc,
+                           floor, subset_size, CORRECTION_FLOOR_FACTOR)
+    if index.size:
+        error = _subset_responses(index, estimate.second_derivatives, gradient_images, grid_x, grid_y, subset_size)
         error_u.ravel()[index], error_v.ravel()[index] = error[:, 0], error[:, 1]
     return {"error_u": error_u, "error_v": error_v,
             "info": _correction_info(error_u, error_v, n_affine=int(np.count_nonzero(affine)),
@@ -473,13 +475,13 @@ def _significant(estimate, affine: np.ndarray, predicted_std: np.ndarray, *, ste
     return np.flatnonzero(chosen.ravel()), int(np.count_nonzero(candidates))
 
 
-def _subset_responses(index: np.ndarray, second_derivatives: dict, prepared_reference, reference: np.ndarray,
-                      grid_x: np.ndarray, grid_y: np.ndarray, subset_size: int) -> np.ndarray:
+def _subset_responses(index: np.ndarray, second_derivatives: dict, gradient_images, grid_x: np.ndarray,
+                      grid_y: np.ndarray, subset_size: int) -> np.ndarray:
     """Each chosen subset's own model error (px, shape (k, 2)) under the fitted second derivatives."""
     from dicpipe.correlate.curvature import subset_model_sensitivity
     from dicpipe.fields import SECOND_DERIVATIVE_NAMES
 
-    grad_x, grad_y = _gradient_images(prepared_reference, reference)
+    grad_x, grad_y = gradient_images
     x, y = (np.rint(grid.ravel()[index]).astype(np.int64) for grid in (grid_x, grid_y))
     sensitivity = subset_model_sensitivity(grad_x, grad_y, x, y, subset_size=subset_size)
     second = np.stack([second_derivatives[name].ravel()[index] for name in SECOND_DERIVATIVE_NAMES], axis=-1)
@@ -493,18 +495,16 @@ def _gradient_images(prepared_reference, reference: np.ndarray):
     return reference_gradients(np.asarray(reference, np.float64), order=5)
 
 
-def _explained(index: np.ndarray, second_derivatives: dict, prepared_reference, reference: np.ndarray,
+def _explained(index: np.ndarray, second_derivatives: dict, gradient_images, reference: np.ndarray,
                grid_x: np.ndarray, grid_y: np.ndarray, zncc: np.ndarray, floor: float, subset_size: int,
                floor_factor: float | None = None) -> np.ndarray:
-    """The points (flat ``index``) whose affine misfit the floor and their curvature explain (:func:`residual_explained`)."""
+    """The points (flat ``index``) whose affine misfit the floor and curvature explain: :func:`residual_explained`."""
     from dicpipe.fields import SECOND_DERIVATIVE_NAMES
 
-    if not index.size:
-        return index
     second = np.stack([second_derivatives[name].ravel()[index] for name in SECOND_DERIVATIVE_NAMES], axis=-1)
     x, y = (np.rint(grid.ravel()[index]).astype(np.int64) for grid in (grid_x, grid_y))
-    keep = residual_explained(reference, _gradient_images(prepared_reference, reference), x, y, second,
-                              1.0 - zncc.ravel()[index], floor, subset_size=subset_size, floor_factor=floor_factor)
+    keep = residual_explained(reference, gradient_images, x, y, second, 1.0 - zncc.ravel()[index], floor,
+                              subset_size=subset_size, floor_factor=floor_factor)
     return index[keep]
 
 

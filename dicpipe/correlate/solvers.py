@@ -101,9 +101,13 @@ class ExtendedSolver:
             self.prepared = prepare_reference(reference)
             timings["reference_gradients"] = time.perf_counter() - tick
 
+    @property
+    def source(self):
+        """What IC-GN refines against: the whole reference's gradients once prepared, else the reference."""
+        return self.reference if self.prepared is None else self.prepared
+
     def __call__(self, index: np.ndarray, initial: np.ndarray, report: Report = None):
-        source = self.reference if self.prepared is None else self.prepared
-        result = self._refine_points(source, self.interpolant, self.flat_x[index], self.flat_y[index], initial,
+        result = self._refine_points(self.source, self.interpolant, self.flat_x[index], self.flat_y[index], initial,
                                      self.icgn_options, progress=report)
         code = np.asarray(result.status, dtype=np.int8).copy()
         code[(code == Status.OK) & ~(result.zncc >= self.zncc_threshold)] = Status.LOW_CORRELATION
