@@ -69,7 +69,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _table import table  # noqa: E402
 
 from dicpipe.correlate import CorrelateOptions, correlate_pair  # noqa: E402
-from dicpipe.correlate import autochoice  # noqa: E402
+from dicpipe.correlate import autochoice, quadratic_error  # noqa: E402
 from dicpipe.correlate.autochoice import choose_prefilter  # noqa: E402
 from dicpipe.io.images import read_image  # noqa: E402
 from dicpipe.score.noise import predicted_displacement_std  # noqa: E402
@@ -105,13 +105,16 @@ RULE_BEFORE = {"CURVATURE_CONFIDENCE": 0.0, "RESIDUAL_FLOOR_FACTOR": np.inf, "RE
 def rule_before():
     """``--shape-function auto`` as it chose before 523b73d (RULE_BEFORE), for one block."""
     saved = {name: getattr(autochoice, name) for name in RULE_BEFORE}
+    saved_quadratic = quadratic_error.CONFIDENCE
     for name, value in RULE_BEFORE.items():
         setattr(autochoice, name, value)
+    quadratic_error.CONFIDENCE = np.inf  # nor the quadratic points' model error correction
     try:
         yield
     finally:
         for name, value in saved.items():
             setattr(autochoice, name, value)
+        quadratic_error.CONFIDENCE = saved_quadratic
 FIELDS = {
     "translation": ("translation", {"u": 0.37, "v": -0.21}),
     "rotation 0.5 deg": ("rotation", {"angle": 0.5}),

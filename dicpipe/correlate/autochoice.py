@@ -443,10 +443,40 @@ def correct_significant_model_error(prepared_reference, reference: np.ndarray, g
     if index.size:
         error = _subset_responses(index, estimate.second_derivatives, gradient_images, grid_x, grid_y, subset_size)
         error_u.ravel()[index], error_v.ravel()[index] = error[:, 0], error[:, 1]
-    return {"error_u": error_u, "error_v": error_v,
-            "info": _correction_info(error_u, error_v, n_affine=int(np.count_nonzero(affine)),
-                                     n_candidates=n_candidates, window=window,
-                                     window_points=estimate.window_points)}
+    info = _correction_info(error_u, error_v, n_affine=int(np.count_nonzero(affine)), n_candidates=n_candidates,
+                            window=window, window_points=estimate.window_points)
+    if params.shape[-1] == 12:
+        quadratic = usable & np.isfinite(params[:, :, 6])
+        info["quadratic_points"] = _correct_quadratic_points(params, quadratic, steps, subset_size, error_u, error_v)
+    return {"error_u": error_u, "error_v": error_v, "info": info}
+
+
+def _correct_quadratic_points(params: np.ndarray, quadratic: np.ndarray, steps: tuple[float, float], subset_size: int,
+                              error_u: np.ndarray, error_v: np.ndarray) -> dict:
+    """The quadratic points' model error (:mod:`dicpipe.correlate.quadratic_error`), into ``error_u, error_v``.
+
+    Returns its part of ``meta["curvature_correction"]``.
+    """
+    from dicpipe.correlate import quadratic_error
+    from dicpipe.fields import SECOND_DERIVATIVE_NAMES
+
+    second = {name: params[:, :, 6 + k] for k, name in enumerate(SECOND_DERIVATIVE_NAMES)}
+    estimate = quadratic_error.quadratic_model_error(quadratic, second, steps=steps, subset_size=subset_size)
+    corrected = np.isfinite(estimate.error_u)
+    error_u[corrected], error_v[corrected] = estimate.error_u[corrected], estimate.error_v[corrected]
+    n_quadratic, n_corrected = int(np.count_nonzero(quadratic)), int(np.count_nonzero(corrected))
+    window = int(round(quadratic_error.WINDOW_FACTOR * subset_size))
+    if not estimate.window_points:
+        reason = (f"no quadratic point corrected: a {window} px window spans fewer than "
+                  f"{2 * quadratic_error.MIN_HALF_POINTS + 1} grid points along each axis at this step.")
+    else:
+        reason = (f"the quadratic subset's model error subtracted at {n_corrected} of {n_quadratic} quadratic points: "
+                  f"the fourth derivatives from quadratic surfaces fitted to the measured second derivatives "
+                  f"({window} px window), each term where it exceeds {quadratic_error.CONFIDENCE:g} times its std "
+                  f"from the fit's residuals.")
+    return {"n_quadratic": n_quadratic, "n_corrected": n_corrected, "window_px": window,
+            "window_points": estimate.window_points, "confidence": quadratic_error.CONFIDENCE,
+            "terms_kept": estimate.kept, "reason": reason}
 
 
 def _grid_steps(grid_x: np.ndarray, grid_y: np.ndarray) -> tuple[float, float]:

@@ -274,8 +274,8 @@ class _QuadraticFit:
 
     _CHUNK = 200_000
 
-    def __init__(self, usable: np.ndarray, half: int):
-        self.usable, self.half = usable, half
+    def __init__(self, usable: np.ndarray, half: int, rows: tuple[int, ...] = (1, 2)):
+        self.usable, self.half, self.wanted = usable, half, list(rows)
         sums = _WindowSums(usable.astype(np.float64), half)
         self.plane = _PlaneFit(usable, half, sums)
         self.scale = float(max(half, 1))
@@ -304,10 +304,14 @@ class _QuadraticFit:
         rows = rows[shared]
         keep = np.isfinite(rows[:, 0, 0])
         self.index, self.rows = index[keep], rows[keep]
+        self.count = moments[(0, 0)].ravel()[self.index]
 
     def _inverse_rows(self, flat: dict, count: int) -> np.ndarray:
-        """Rows 1 and 2 of each normal matrix's inverse (NaN where ill-conditioned), from its moments."""
-        rows = np.full((count, 2, 6), np.nan)
+        """The wanted rows of each normal matrix's inverse (NaN where ill-conditioned), from its moments.
+
+        The slopes need rows 1 and 2 (the default); the curvatures and their stds all six.
+        """
+        rows = np.full((count, len(self.wanted), 6), np.nan)
         for begin in range(0, count, self._CHUNK):
             points = slice(begin, min(begin + self._CHUNK, count))
             system = np.stack([np.stack([flat[(a[0] + b[0], a[1] + b[1])][points] for b in _QUADRATIC_TERMS],
@@ -319,7 +323,7 @@ class _QuadraticFit:
             if np.any(good):
                 inverse = np.linalg.inv(scaled[good]) / (diag[good][:, :, None] * diag[good][:, None, :])
                 block = rows[points]
-                block[good] = inverse[:, 1:3, :]
+                block[good] = inverse[:, self.wanted, :]
                 rows[points] = block
         return rows
 
@@ -330,6 +334,29 @@ class _QuadraticFit:
         quadratic[self.index] = True
         models.ravel()[quadratic & (models.ravel() > 0)] = 2
         return models
+
+    def second_derivatives(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The fitted surfaces' second derivatives along columns and rows at each point, and their stds.
+
+        Per grid step squared; NaN where no quadratic surface was fitted. The stds are those of
+        least-squares coefficients with independent residuals: the residuals' mean square (over
+        ``n - 6`` degrees of freedom) times the inverse normal matrix's diagonal. Needs all six
+        rows of the inverse (``rows=range(6)``).
+        """
+        if self.wanted != list(range(6)):
+            raise ValueError("second_derivatives needs the fit's six inverse rows")
+        sums = _WindowSums(np.where(self.usable, values, 0.0), self.half)
+        squares = _WindowSums(np.where(self.usable, values, 0.0) ** 2, self.half)(0, 0).ravel()[self.index]
+        rhs = np.stack([(sums(*a) / self.scale ** sum(a)).ravel()[self.index] for a in _QUADRATIC_TERMS], axis=-1)
+        coefficients = np.einsum("kij,kj->ki", self.rows, rhs)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean_square = np.clip(squares - np.einsum("ki,ki->k", coefficients, rhs), 0.0, None) / (self.count - 6)
+        out = [np.full(values.shape, np.nan) for _ in range(4)]
+        for k, term in enumerate((3, 5)):
+            # a + ... + d i^2 + ... + f j^2 in offsets / scale: the second derivative is 2 d / scale^2
+            out[k].ravel()[self.index] = 2.0 * coefficients[:, term] / self.scale**2
+            out[k + 2].ravel()[self.index] = 2.0 * np.sqrt(mean_square * self.rows[:, term, term]) / self.scale**2
+        return out[0], out[1], out[2], out[3]
 
     def slopes(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         sums = _WindowSums(np.where(self.usable, values, 0.0), self.half)

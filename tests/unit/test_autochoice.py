@@ -101,13 +101,31 @@ def test_shape_function_auto_no_false_alarm_on_a_noisy_translation():
 
 @pytest.mark.parametrize("noise", [0.0, 3.0])
 def test_shape_function_auto_takes_the_quadratic_on_a_wave(noise):
-    # measured: 594 of 729 points (81 %) quadratic; RMS affine 0.050 / 0.051, quadratic 0.0043 /
-    # 0.0136, auto 0.0040 / 0.0126 px (noise-free / 3 grey levels)
-    errors, fields = _three_shape_functions("sinusoid", {"amplitude": 0.5, "period": 100.0, "component": "u"}, noise)
+    # u = 0.5 sin(2 pi x / 100) on exact Gaussian-blob images (tests/unit/_blobs.py: the simulator's
+    # discs carry such a wave with a 1 % larger amplitude, docs/defaults.md). Measured: 594 of 729
+    # points (81 %) quadratic; RMS affine 0.0543 / 0.0544, quadratic 0.00264 / 0.00939, auto 0.00233
+    # / 0.00891 px (noise-free / 3 grey levels): auto also corrects the quadratic points' model error
+    from tests.unit._blobs import pair
+
+    def wave(x, y):
+        return 0.5 * np.sin(2 * np.pi * x / 100.0), np.zeros_like(y)
+
+    reference, deformed = pair((300, 300), wave, sigma=1.6, seed=5)
+    rng = np.random.default_rng(0)
+    reference, deformed = ((200 * image + noise * rng.standard_normal(image.shape)).astype(np.float32)
+                           for image in (reference, deformed))
+    fields = {name: correlate_pair(reference, deformed, CorrelateOptions(step=10, shape_function=name))
+              for name in ("affine", "quadratic", "auto")}
+    both = fields["affine"].valid & fields["quadratic"].valid & fields["auto"].valid
+    true_u, true_v = wave(fields["affine"].x[both], fields["affine"].y[both])
+    errors = {name: float(np.sqrt(np.mean((f.u[both] - true_u) ** 2 + (f.v[both] - true_v) ** 2)))
+              for name, f in fields.items()}
     auto = fields["auto"]
     share = auto.meta["shape_function"]["n_quadratic"] / auto.valid.sum()
     assert 0.6 < share < 0.95
-    assert errors["auto"] < 1.05 * errors["quadratic"] and errors["auto"] < 0.3 * errors["affine"]
+    assert errors["auto"] < errors["quadratic"] and errors["auto"] < 0.3 * errors["affine"]
+    if noise == 0.0:
+        assert errors["auto"] < 0.92 * errors["quadratic"]
     # the choice per point: second derivatives where quadratic, NaN where affine
     assert np.count_nonzero(np.isfinite(auto.extras["d2udx2"])) == auto.meta["shape_function"]["n_quadratic"]
 
