@@ -451,7 +451,9 @@ CORRELATE = Registry("correlate", (
             help="affine, quadratic or auto subset shape function (Extended DIC); auto: affine, then quadratic at "
                  "the points whose affine solution is curved beyond its predicted random error and the test's "
                  "own noise, and not across an edge; at the other points the affine model error is subtracted "
-                 "where it exceeds twice its own noise (docs/defaults.md). With --curvature-correction: affine."),
+                 "where it exceeds twice its own noise, and at the quadratic points the quadratic's (from the "
+                 "fourth derivatives) where it exceeds three times (docs/defaults.md). With "
+                 "--curvature-correction: affine."),
     Setting("seed_point", tuple, None, unit="px", metavar="X,Y", parse=_numbers("--seed-point", 2, float),
             validate=_check_point,
             help="X,Y of the seed for the seeded search. Default: a well-textured point near the ROI centre."),

@@ -196,3 +196,30 @@ def test_star1_curvature_correction_follows_the_wave_better(realdata):
     assert errors["affine"] > 0.03
     assert errors["corrected"] < 0.013
     assert errors["quadratic"] < 0.003
+
+
+@pytest.mark.parametrize("star, folder, names", [
+    (1, "dicchallenge2_star1_disp_nonoise", ("Reference_NoiseFree", "Deformed_NoiseFree")),
+    (3, "dicchallenge2_star3_strain_nonoise", ("Reference_Strain", "Deformed_Strain")),
+])
+def test_the_defaults_on_the_noise_free_stars_beat_the_best_recipe(realdata, star, folder, names):
+    # benchmarks/bench_defaults.py --sections real: RMS error vector at x >= 1000 px (periods of 80 px
+    # and more), subset 31, step 10. Measured: Star 1 defaults 0.00305 against 0.00308 with
+    # --shape-function quadratic --interpolation bspline5 (0.00325 before the quadratic points'
+    # model error was corrected); Star 3 0.00374 against 0.00413 (0.00410 before)
+    reference, deformed = (read_image(realdata / folder / f"DIC_Challenge_Wave_{name}.tif").data.astype(np.float32)
+                           for name in names)
+
+    def rms(**options):
+        field = correlate_pair(reference, deformed, CorrelateOptions(subset_size=31, step=10, **options))
+        height, width = reference.shape
+        chosen = (field.valid & (field.x >= 1000) & (field.x <= width - 32) & (field.y >= 31)
+                  & (field.y <= height - 32))
+        period = 10 + 0.07 * field.x[chosen]  # SOURCE.md
+        phase = 2 * np.pi * (field.y[chosen] - 250) / period
+        true_v = 0.5 * np.cos(phase) if star == 1 else 0.05 * period / (2 * np.pi) * np.sin(phase)
+        return float(np.sqrt(np.mean(field.u[chosen] ** 2 + (field.v[chosen] - true_v) ** 2)))
+
+    defaults, recipe = rms(), rms(shape_function="quadratic", interpolation="bspline5")
+    assert defaults < recipe
+    assert defaults < (0.0031 if star == 1 else 0.0039)

@@ -124,8 +124,8 @@ def test_shape_function_auto_takes_the_quadratic_on_a_wave(noise):
     share = auto.meta["shape_function"]["n_quadratic"] / auto.valid.sum()
     assert 0.6 < share < 0.95
     assert errors["auto"] < errors["quadratic"] and errors["auto"] < 0.3 * errors["affine"]
-    if noise == 0.0:
-        assert errors["auto"] < 0.92 * errors["quadratic"]
+    if noise == 0.0:  # the figure for the wave with default options: 0.005 px
+        assert errors["auto"] < 0.92 * errors["quadratic"] and errors["auto"] < 0.005
     # the choice per point: second derivatives where quadratic, NaN where affine
     assert np.count_nonzero(np.isfinite(auto.extras["d2udx2"])) == auto.meta["shape_function"]["n_quadratic"]
 
