@@ -418,6 +418,10 @@ def correct_significant_model_error(prepared_reference, reference: np.ndarray, g
     edge). The value subtracted is the subset's own response
     (:func:`dicpipe.correlate.curvature.subset_model_sensitivity`), computed at those points only.
     Schreier & Sutton (2002) give the model error; docs/defaults.md the evidence for each limit.
+    At the quadratic points (finite second derivatives in ``params``) the quadratic subset's own
+    model error, from the fourth derivatives, is subtracted where each term is significant
+    (:func:`dicpipe.correlate.quadratic_error.quadratic_model_error`); ``info["quadratic_points"]``
+    holds its counts and reason.
 
     Returns
     -------
@@ -446,16 +450,19 @@ def correct_significant_model_error(prepared_reference, reference: np.ndarray, g
     info = _correction_info(error_u, error_v, n_affine=int(np.count_nonzero(affine)), n_candidates=n_candidates,
                             window=window, window_points=estimate.window_points)
     if params.shape[-1] == 12:
-        quadratic = usable & np.isfinite(params[:, :, 6])
-        info["quadratic_points"] = _correct_quadratic_points(params, quadratic, steps, subset_size, error_u, error_v)
+        quadratic = _quadratic_model_error(params, usable & np.isfinite(params[:, :, 6]), steps, subset_size)
+        corrected = np.isfinite(quadratic["error_u"])  # disjoint from the affine points
+        error_u[corrected], error_v[corrected] = quadratic["error_u"][corrected], quadratic["error_v"][corrected]
+        info["quadratic_points"] = quadratic["info"]
     return {"error_u": error_u, "error_v": error_v, "info": info}
 
 
-def _correct_quadratic_points(params: np.ndarray, quadratic: np.ndarray, steps: tuple[float, float], subset_size: int,
-                              error_u: np.ndarray, error_v: np.ndarray) -> dict:
-    """The quadratic points' model error (:mod:`dicpipe.correlate.quadratic_error`), into ``error_u, error_v``.
+def _quadratic_model_error(params: np.ndarray, quadratic: np.ndarray, steps: tuple[float, float],
+                           subset_size: int) -> dict:
+    """The quadratic points' model error (:mod:`dicpipe.correlate.quadratic_error`) and its part of ``meta``.
 
-    Returns its part of ``meta["curvature_correction"]``.
+    Returns ``error_u``, ``error_v`` (finite where corrected) and ``info`` for
+    ``meta["curvature_correction"]["quadratic_points"]``.
     """
     from dicpipe.correlate import quadratic_error
     from dicpipe.fields import SECOND_DERIVATIVE_NAMES
@@ -463,7 +470,6 @@ def _correct_quadratic_points(params: np.ndarray, quadratic: np.ndarray, steps: 
     second = {name: params[:, :, 6 + k] for k, name in enumerate(SECOND_DERIVATIVE_NAMES)}
     estimate = quadratic_error.quadratic_model_error(quadratic, second, steps=steps, subset_size=subset_size)
     corrected = np.isfinite(estimate.error_u)
-    error_u[corrected], error_v[corrected] = estimate.error_u[corrected], estimate.error_v[corrected]
     n_quadratic, n_corrected = int(np.count_nonzero(quadratic)), int(np.count_nonzero(corrected))
     window = int(round(quadratic_error.WINDOW_FACTOR * subset_size))
     if not estimate.window_points:
@@ -474,9 +480,10 @@ def _correct_quadratic_points(params: np.ndarray, quadratic: np.ndarray, steps: 
                   f"the fourth derivatives from quadratic surfaces fitted to the measured second derivatives "
                   f"({window} px window), each term where it exceeds {quadratic_error.CONFIDENCE:g} times its std "
                   f"from the fit's residuals.")
-    return {"n_quadratic": n_quadratic, "n_corrected": n_corrected, "window_px": window,
+    info = {"n_quadratic": n_quadratic, "n_corrected": n_corrected, "window_px": window,
             "window_points": estimate.window_points, "confidence": quadratic_error.CONFIDENCE,
             "terms_kept": estimate.kept, "reason": reason}
+    return {"error_u": estimate.error_u, "error_v": estimate.error_v, "info": info}
 
 
 def _grid_steps(grid_x: np.ndarray, grid_y: np.ndarray) -> tuple[float, float]:
