@@ -39,6 +39,10 @@ Pairs (Extended DIC, subset 31, step ``--step``, unless said otherwise):
   (1000 x 1000 translation) and on the analytic translation, subset 31, step 5, alternated, best of 5.
 - ``interp-cost``: the seconds of ``--interpolation auto`` against ``bspline5-up6`` on the speed pair
   (the trial only) and on the analytic translation (the exact spline's step at every point), step 5.
+- ``quadratic-error``: the defaults with and without the quadratic points' model error correction
+  (``quadratic_error.CONFIDENCE`` set to infinity), in one run: the analytic sinusoid (noise-free
+  and noisy), the DIC Challenge 2.0 Stars 1-4 and Star 2's static pair (x >= 1000 px) and DIC
+  Challenge 1.0 Sample 15's ramps (K50, K200, K400; rows 31-960, its Lagrangian table).
 - ``real``: external sets in ../shared/realdata (skipped when absent): DIC Challenge 1.0
   Sample 3 (0.3 px shift), Sample 14 (L5), Sample 12 (no truth: the change against the
   defaults), DIC Challenge 2.0 Star 1, Star 3, and the noisy Star 2 (with its noise-floor image) and
@@ -492,6 +496,61 @@ def section_hole(args):
            "switched, subset on the plate: affine", "auto", "switched, subset on an edge: affine", "auto"], rows)
 
 
+def _sample15_pairs():
+    """DIC Challenge 1.0 Sample 15: (label, reference, deformed, truth) of its three ramps."""
+    folder = REALDATA / "dicchallenge1_sample15_vertical_steps"
+    with open(folder / "ground_truth_v_vs_y_lagrangian.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    table_y = np.array([float(r["y_reference_px"]) for r in rows])
+    reference = read_image(folder / "Reference.tif").data
+    for ramp in ("K50", "K200", "K400"):
+        table_v = np.array([float(r[f"v_{ramp}_px"]) for r in rows])
+        yield (f"Sample 15 {ramp} (rows 31-960)", reference, read_image(folder / f"P200_{ramp}_N2.tif").data,
+               lambda x, y, table_v=table_v: (np.zeros_like(x), np.interp(y, table_y, table_v)))
+
+
+def section_quadratic_error(args):
+    """The defaults with and without the quadratic points' model error correction, on curved fields."""
+    pairs = []
+    name, params = FIELDS["sinusoid 0.5 px / 100 px"]
+    model = make_field(name, params, width=SIZE, height=SIZE)
+    rng = np.random.default_rng(3)
+    clean_ref, clean_def = analytic_speckle(None), analytic_speckle(model)
+    for noise in (0.0, NOISE):
+        pairs.append((f"analytic sinusoid, noise {noise:g}", clean_ref + noise * rng.standard_normal(clean_ref.shape),
+                      clean_def + noise * rng.standard_normal(clean_def.shape),
+                      lambda x, y: (model.evaluate(x, y).u, model.evaluate(x, y).v), None))
+    if REALDATA.is_dir():
+        for label, ref_path, def_path, _, truth in _real_pairs():
+            if label.startswith("Star") and ref_path.is_file():
+                pairs.append((label, read_image(ref_path).data, read_image(def_path).data, truth, 1000))
+        if (REALDATA / "dicchallenge1_sample15_vertical_steps").is_dir():
+            pairs += [(*pair, "rows") for pair in _sample15_pairs()]
+    rows = []
+    saved = quadratic_error.CONFIDENCE
+    for label, reference, deformed, truth, region in pairs:
+        errors = []
+        for confidence in (np.inf, saved):
+            quadratic_error.CONFIDENCE = confidence
+            try:
+                field, _ = run(reference, deformed, {}, subset=31, step=args.step)
+            finally:
+                quadratic_error.CONFIDENCE = saved
+            chosen = _interior(field, np.shape(reference), 31)
+            if region == 1000:
+                chosen &= field.x >= 1000
+            elif region == "rows":
+                chosen &= field.y <= 960
+            true_u, true_v = truth(field.x[chosen], field.y[chosen])
+            errors.append(rms_vector_error(field, true_u, true_v, chosen))
+        info = field.meta["curvature_correction"]["quadratic_points"]
+        rows.append([label, f"{info['n_corrected']} of {info['n_quadratic']}", errors[0], errors[1],
+                     errors[1] / errors[0]])
+    table(f"the quadratic points' model error, subset 31, step {args.step}: RMS error vector (px) of the defaults "
+          "without and with it", ["pair", "corrected of the quadratic points", "without", "with", "with / without"],
+          rows)
+
+
 def section_sample12(args):
     """Sample 12 (no truth): where --shape-function auto switches, and which solution a smaller subset backs.
 
@@ -692,7 +751,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sections", nargs="+", default=["synthetic", "paper", "noisy", "interp", "strained-filter",
                                                           "shape", "border", "occluder", "hole", "sample12",
-                                                          "shape-cost", "interp-cost", "real"])
+                                                          "shape-cost", "interp-cost", "quadratic-error", "real"])
     parser.add_argument("--step", type=int, default=10)
     args = parser.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
@@ -711,6 +770,7 @@ def main() -> None:
         "hole": lambda: section_hole(args),
         "sample12": lambda: section_sample12(args),
         "shape-cost": lambda: section_shape_cost(args),
+        "quadratic-error": lambda: section_quadratic_error(args),
         "interp-cost": lambda: section_interp_cost(args),
         "real": lambda: section_real(args, RECIPES),
     }
