@@ -549,6 +549,39 @@ def section_quadratic_error(args):
     table(f"the quadratic points' model error, subset 31, step {args.step}: RMS error vector (px) of the defaults "
           "without and with it", ["pair", "corrected of the quadratic points", "without", "with", "with / without"],
           rows)
+    if REALDATA.is_dir():
+        _quadratic_error_on_noise()
+
+
+def _quadratic_error_on_noise():
+    """The correction's false alarms on pure noise: Star 2's static pair, the quadratic subset everywhere."""
+    from dicpipe.correlate.autochoice import _grid_steps
+
+    label, ref_path, def_path, _, _ = next(p for p in _real_pairs() if p[0].startswith("Star 2, noise floor"))
+    reference, deformed = read_image(ref_path).data, read_image(def_path).data
+    rows = []
+    for step in (10, 5):
+        field, _ = run(reference, deformed, {"shape_function": "quadratic"}, subset=31, step=step)
+        chosen = _interior(field, reference.shape, 31) & (field.x >= 1000)
+        second = {name: field.extras[name] for name in ("d2udx2", "d2udy2", "d2vdx2", "d2vdy2")}
+        row = [step, rms_vector_error(field, 0.0, 0.0, chosen)]
+        for confidence in (quadratic_error.CONFIDENCE, 0.0):
+            saved, quadratic_error.CONFIDENCE = quadratic_error.CONFIDENCE, confidence
+            try:
+                estimate = quadratic_error.quadratic_model_error(field.valid, second, steps=_grid_steps(field.x, field.y),
+                                                                 subset_size=31)
+            finally:
+                quadratic_error.CONFIDENCE = saved
+            u, v = field.u - np.nan_to_num(estimate.error_u), field.v - np.nan_to_num(estimate.error_v)
+            error = float(np.sqrt(np.mean(u[chosen] ** 2 + v[chosen] ** 2)))
+            if confidence:
+                row += [f"{sum(estimate.kept.values()) / (6 * field.valid.sum()):.3f}",
+                        f"{np.isfinite(estimate.error_u)[chosen].mean():.3f}"]
+            row.append(error)
+        rows.append(row)
+    table(f"{label}, the quadratic subset everywhere, subset 31: the correction's false alarms and their cost "
+          "(RMS error vector, px)", ["step", "uncorrected", "terms passing", "points corrected", "with the test",
+                                     "every term at every point"], rows)
 
 
 def section_sample12(args):

@@ -23,10 +23,11 @@ kept where it exceeds ``CONFIDENCE`` times its standard deviation, which the fit
 give (:meth:`dicpipe.correlate.curvature._QuadraticFit.second_derivatives`).
 
 That standard deviation treats the residuals as independent. Neighbouring subsets share pixels,
-so it is low: on a pure-noise pair it let 5-6 % of the terms through at 3 standard deviations
-(a 0.3 % rate for independent residuals). With the window of two subsets a term's noise is a
-small part of the point's random error, so these false alarms cost nothing measurable there
-(docs/defaults.md has the figures).
+so it is low: on a pure-noise pair with the quadratic subset everywhere it let 3.8 % (step 10) and
+14 % (step 5) of the terms through at 3 standard deviations (0.27 % for independent residuals).
+With the window of two subsets a term's noise is a small part of the point's random error, so
+these false alarms cost 0.03-0.07 % of the RMS error there (``benchmarks/bench_defaults.py
+--sections quadratic-error``; docs/defaults.md has the figures).
 
 References
 ----------
@@ -47,8 +48,8 @@ import numpy as np
 
 # The fitting window (px) as a multiple of the subset size. One subset plus a step left a
 # noise of 1 % of the random error on a pure-noise pair where every term was kept (DIC
-# Challenge 2.0 Star 2's static pair, step 10); two subsets, 0.07 %, for the same gain on the
-# noise-free Star 1 (0.00325 -> 0.00305 px; scratch runs of 2026-12-18, docs/defaults.md).
+# Challenge 2.0 Star 2's static pair, step 10); two subsets, 0.1 %, for about the same gain on the
+# noise-free Star 1 (0.00325 -> 0.00305 px; 2.5 and 3 subsets: 0.00309, 0.00314; docs/defaults.md).
 WINDOW_FACTOR = 2.0
 # A fourth-derivative term is subtracted where it exceeds this many of its standard deviations.
 CONFIDENCE = 3.0
