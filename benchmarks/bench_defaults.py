@@ -516,19 +516,25 @@ def section_quadratic_error(args):
     model = make_field(name, params, width=SIZE, height=SIZE)
     rng = np.random.default_rng(3)
     clean_ref, clean_def = analytic_speckle(None), analytic_speckle(model)
+
+    def sinusoid(x, y):
+        values = model.evaluate(x, y)
+        return values.u, values.v
+
+    everywhere = lambda field: True  # noqa: E731  (the interior points, as every section)
     for noise in (0.0, NOISE):
         pairs.append((f"analytic sinusoid, noise {noise:g}", clean_ref + noise * rng.standard_normal(clean_ref.shape),
-                      clean_def + noise * rng.standard_normal(clean_def.shape),
-                      lambda x, y: (model.evaluate(x, y).u, model.evaluate(x, y).v), None))
+                      clean_def + noise * rng.standard_normal(clean_def.shape), sinusoid, everywhere))
     if REALDATA.is_dir():
         for label, ref_path, def_path, _, truth in _real_pairs():
             if label.startswith("Star") and ref_path.is_file():
-                pairs.append((label, read_image(ref_path).data, read_image(def_path).data, truth, 1000))
+                pairs.append((label, read_image(ref_path).data, read_image(def_path).data, truth,
+                              lambda field: field.x >= 1000))
         if (REALDATA / "dicchallenge1_sample15_vertical_steps").is_dir():
-            pairs += [(*pair, "rows") for pair in _sample15_pairs()]
+            pairs += [(*pair, lambda field: field.y <= 960) for pair in _sample15_pairs()]
     rows = []
     saved = quadratic_error.CONFIDENCE
-    for label, reference, deformed, truth, region in pairs:
+    for label, reference, deformed, truth, where in pairs:
         errors = []
         for confidence in (np.inf, saved):
             quadratic_error.CONFIDENCE = confidence
@@ -536,11 +542,7 @@ def section_quadratic_error(args):
                 field, _ = run(reference, deformed, {}, subset=31, step=args.step)
             finally:
                 quadratic_error.CONFIDENCE = saved
-            chosen = _interior(field, np.shape(reference), 31)
-            if region == 1000:
-                chosen &= field.x >= 1000
-            elif region == "rows":
-                chosen &= field.y <= 960
+            chosen = _interior(field, np.shape(reference), 31) & where(field)
             true_u, true_v = truth(field.x[chosen], field.y[chosen])
             errors.append(rms_vector_error(field, true_u, true_v, chosen))
         info = field.meta["curvature_correction"]["quadratic_points"]

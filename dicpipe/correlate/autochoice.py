@@ -474,7 +474,7 @@ def _quadratic_model_error(params: np.ndarray, quadratic: np.ndarray, steps: tup
     window = int(round(quadratic_error.WINDOW_FACTOR * subset_size))
     if not estimate.window_points:
         reason = (f"no quadratic point corrected: a {window} px window spans fewer than "
-                  f"{2 * quadratic_error.MIN_HALF_POINTS + 1} grid points along each axis at this step.")
+                  f"{2 * quadratic_error.MIN_QUADRATIC_HALF + 1} grid points along each axis at this step.")
     else:
         reason = (f"the quadratic subset's model error subtracted at {n_corrected} of {n_quadratic} quadratic points: "
                   f"the fourth derivatives from quadratic surfaces fitted to the measured second derivatives "

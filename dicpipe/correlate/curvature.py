@@ -246,6 +246,8 @@ class _PlaneFit:
 
 
 _QUADRATIC_TERMS = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))
+# The least window half-width (grid points) that fits a quadratic surface (quadratic_slopes).
+MIN_QUADRATIC_HALF = 3
 
 
 def quadratic_slopes(values: np.ndarray, usable: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -257,7 +259,7 @@ def quadratic_slopes(values: np.ndarray, usable: np.ndarray, half: int) -> tuple
     edge of the measured area) the plane's slope is that of the window's centroid, the
     quadratic's that of the point. Where the valid points do not determine a quadratic
     well (fewer than 15, or a normal matrix with condition number above 1e8), and for windows
-    narrower than 7 points (``half < 3``: a one-sided quadratic through 3-point rows is
+    narrower than 7 points (``half < MIN_QUADRATIC_HALF``: a one-sided quadratic through 3-point rows is
     4 times noisier than the plane in the tests), the plane's slope is used.
     """
     return _QuadraticFit(usable, half).slopes(values)
@@ -285,7 +287,7 @@ class _QuadraticFit:
                 key = (a[0] + b[0], a[1] + b[1])
                 if key not in moments:
                     moments[key] = sums(*key) / self.scale ** sum(key)
-        candidates = usable & (moments[(0, 0)] >= 14.5) & (half >= 3)
+        candidates = usable & (moments[(0, 0)] >= 14.5) & (half >= MIN_QUADRATIC_HALF)
         index = np.flatnonzero(candidates)
         keys = list(moments)
         per_point = np.ascontiguousarray(np.stack([moments[key].ravel()[index] for key in keys], axis=-1))

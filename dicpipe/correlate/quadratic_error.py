@@ -46,6 +46,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dicpipe.correlate.curvature import MIN_QUADRATIC_HALF
+
 # The fitting window (px) as a multiple of the subset size. One subset plus a step left a
 # noise of 1 % of the random error on a pure-noise pair where every term was kept (DIC
 # Challenge 2.0 Star 2's static pair, step 10); two subsets, 0.1 %, for about the same gain on the
@@ -53,9 +55,6 @@ import numpy as np
 WINDOW_FACTOR = 2.0
 # A fourth-derivative term is subtracted where it exceeds this many of its standard deviations.
 CONFIDENCE = 3.0
-# The least half-width (grid points) of a window that fits a quadratic surface
-# (:func:`dicpipe.correlate.curvature.quadratic_slopes` falls back to a plane below it).
-MIN_HALF_POINTS = 3
 TERMS = ("xxxx", "yyyy", "xxyy")
 
 
@@ -89,9 +88,9 @@ def quartic_response(subset_size: int) -> tuple[float, float]:
 
 
 def window_half_points(subset_size: int, step: float) -> int:
-    """The window's half-width in grid points for ``WINDOW_FACTOR`` subsets; 0 below ``MIN_HALF_POINTS``."""
+    """The window's half-width in grid points for ``WINDOW_FACTOR`` subsets; 0 where no quadratic fits."""
     half = int(round(WINDOW_FACTOR * subset_size / (2.0 * step)))
-    return half if half >= MIN_HALF_POINTS else 0
+    return half if half >= MIN_QUADRATIC_HALF else 0
 
 
 def quadratic_model_error(usable: np.ndarray, second_derivatives: dict[str, np.ndarray], *, steps: tuple[float, float],
